@@ -1,0 +1,43 @@
+# Two commands for a new user: `make demo` and `make test`. Everything else is set up by them.
+PYTHON ?= python3.11
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+MODELS := models/hand_landmarker.task
+
+.PHONY: install models demo test lint bench clean train
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Skyhand needs Python 3.11)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev,tools]'
+	@touch $@
+
+install: $(STAMP)
+
+$(MODELS): $(STAMP) scripts/fetch_models.py
+	$(PY) scripts/fetch_models.py --out models
+
+models: $(MODELS)
+
+demo: install models
+	$(VENV)/bin/skyhand demo --json build/demo/report.json
+
+test: install models
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -q
+
+lint: install
+	$(VENV)/bin/ruff check .
+
+bench: install models
+	$(PY) bench/vision_latency.py
+	$(PY) bench/transport.py
+
+train: install
+	$(PY) -m pip install --quiet -e '.[train]'
+	$(VENV)/bin/skyhand train
+
+clean:
+	rm -rf build

@@ -1,0 +1,195 @@
+"""The ``skyhand`` command: router, run SERVICE, up, demo, train."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from shared.config import DEFAULT_ENDPOINT, load_profile
+from shared.keys import KeyGrammarError, check_id
+from shared.service import ServiceContext, setup_logging, stop_on_signals
+
+SERVICES = ("drone-agent", "vision-worker", "commander", "safety-monitor")
+log = logging.getLogger("skyhand")
+
+
+def _settings_model(service: str) -> type[BaseModel]:
+    if service == "drone-agent":
+        from services.drone_agent.main import AgentSettings
+        return AgentSettings
+    if service == "vision-worker":
+        from services.vision_worker.main import WorkerSettings
+        return WorkerSettings
+    if service == "commander":
+        from services.commander.main import CommanderSettings
+        return CommanderSettings
+    from services.safety_monitor.main import SafetySettings
+    return SafetySettings
+
+
+def _runner(service: str):
+    if service == "drone-agent":
+        from services.drone_agent.main import run
+    elif service == "vision-worker":
+        from services.vision_worker.main import run
+    elif service == "commander":
+        from services.commander.main import run
+    else:
+        from services.safety_monitor.main import run
+    return run
+
+
+def _assign(tree: dict[str, Any], dotted: str, raw: str) -> None:
+    *parents, leaf = dotted.replace("-", "_").split(".")
+    node = tree
+    for part in parents:
+        node = node.setdefault(part, {})
+    node[leaf] = yaml.safe_load(raw)
+
+
+def _add_bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}); repeatable")
+    p.add_argument("--profile", type=Path, help="deploy profile YAML (see deploy/)")
+    p.add_argument("--drone", help="drone id (default sky1)")
+    p.add_argument("--log-level", default="INFO")
+
+
+def _context(args: argparse.Namespace, instance: str | None = None) -> tuple[ServiceContext, dict]:
+    profile = load_profile(args.profile)
+    bus = profile.bus
+    if args.connect:
+        bus = bus.model_copy(update={"connect": args.connect, "mode": "client" if bus.mode == "router" else bus.mode})
+    fields: dict[str, Any] = {"drone": check_id(args.drone or profile.drone, "drone id"), "bus": bus}
+    if instance:
+        fields["instance"] = check_id(instance, "instance id")
+    return ServiceContext(**fields), profile.services
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from shared.bus import run_router
+
+    profile = load_profile(args.profile)
+    listen = args.listen or (profile.bus.listen if profile.bus.mode == "router" and profile.bus.listen
+                             else [DEFAULT_ENDPOINT])
+    print(f"skyhand router listening on {', '.join(listen)} (Ctrl-C to stop)", flush=True)
+    run_router(listen, stop_on_signals())
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    ctx, per_service = _context(args, args.instance)
+    raw: dict[str, Any] = dict(per_service.get(args.service, {}))
+    for flag, dotted in _SERVICE_FLAGS.get(args.service, []):
+        value = getattr(args, flag, None)
+        if value is not None:
+            raw[dotted] = value
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        _assign(raw, key, value)
+    settings = _settings_model(args.service).model_validate(raw)
+    stop = stop_on_signals()
+    log.info("starting %s as %s on drone %s via %s", args.service, ctx.instance, ctx.drone,
+             ", ".join(ctx.bus.connect) or ctx.bus.mode)
+    _runner(args.service)(ctx, settings, stop)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from services.demo.run import run_up
+    return run_up(args)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from services.demo.run import run_demo
+    return run_demo(args)
+
+
+def cmd_train(argv: list[str]) -> int:
+    from services.vision_worker.train import main
+    return main(argv)
+
+
+# (argparse attribute, settings field) pairs for the most used per-service options.
+_SERVICE_FLAGS: dict[str, list[tuple[str, str]]] = {
+    "drone-agent": [("scenario", "scenario"), ("fps", "fps"), ("imagery", "imagery"), ("vehicle", "vehicle")],
+    "vision-worker": [("shard", "shard")],
+    "commander": [("slot_s", "slot_s"), ("map", "map_path")],
+    "safety-monitor": [],
+}
+
+
+def parser() -> argparse.ArgumentParser:
+    top = argparse.ArgumentParser(prog="skyhand", description="Fly a drone with your hands, over Zenoh.")
+    sub = top.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("router", help="run a Zenoh router in this process")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"default {DEFAULT_ENDPOINT}")
+    p.add_argument("--profile", type=Path)
+    p.add_argument("--log-level", default="INFO")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("run", help="run one service (each may run on its own host)")
+    p.add_argument("service", choices=SERVICES)
+    _add_bus_args(p)
+    p.add_argument("--instance", help="instance id (default host-pid)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any service setting, dotted for nested ones (e.g. executor.link_loss_s=5)")
+    p.add_argument("--scenario", help="drone-agent: scenario name or file")
+    p.add_argument("--fps", type=float, help="drone-agent: camera frame rate")
+    p.add_argument("--imagery", choices=["auto", "photos", "landmark-templates"], help="drone-agent (sim)")
+    p.add_argument("--vehicle", choices=["sim"], help="drone-agent: vehicle backend")
+    p.add_argument("--shard", choices=["auto", "all"], help="vision-worker: split frames between workers")
+    p.add_argument("--slot-s", type=float, help="commander: decision slot length in seconds")
+    p.add_argument("--map", type=Path, help="commander: gesture map YAML")
+    p.set_defaults(func=cmd_run)
+
+    for name, helptext, func in (("up", "router + every service on this host, until Ctrl-C", cmd_up),
+                                 ("demo", "fly a scripted scenario on the simulated drone and report", cmd_demo)):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--scenario", default="square", help="scenario name (services/demo/scenarios) or file")
+        p.add_argument("--vehicle", default="sim", choices=["sim"])
+        p.add_argument("--imagery", default="auto", choices=["auto", "photos", "landmark-templates"])
+        p.add_argument("--workers", type=int, default=1, help="vision workers to start")
+        p.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)")
+        p.add_argument("--drone", default="sky1")
+        p.add_argument("--fps", type=float, default=30.0)
+        p.add_argument("--log-level", default="INFO")
+        p.set_defaults(func=func)
+        if name == "demo":
+            p.add_argument("--json", type=Path, metavar="OUT", help="write the report as JSON")
+            p.add_argument("--out", type=Path, default=Path("build/demo"), help="plot, logs and report folder")
+            p.add_argument("--timeout", type=float, default=240.0, help="give up after this many seconds")
+            p.add_argument("--restart-worker-at", type=float, metavar="S",
+                           help="stop the vision worker S seconds into the flight and start it again")
+            p.add_argument("--restart-gap", type=float, default=3.0, metavar="S",
+                           help="how long the worker stays down")
+    sub.add_parser("train", help="train the gesture classifier (see skyhand train --help)", add_help=False)
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["train"]:
+        return cmd_train(argv[1:])
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        return args.func(args)
+    except (ValidationError, KeyGrammarError, FileNotFoundError, ValueError) as exc:
+        print(f"skyhand {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

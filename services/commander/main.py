@@ -1,0 +1,95 @@
+"""Commander: gestures in, at most one flight command per decision slot out."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.commander.mapping import load_map
+from services.commander.policy import CommandPolicy, RateLimiter
+from services.commander.voting import DecisionWindow, Vote
+from shared.bus import Bus, QoS
+from shared.keys import Service, Topic
+from shared.messages import Command, FlightState, Gesture, Telemetry, now_ns
+from shared.service import ServiceContext
+
+log = logging.getLogger("skyhand.commander")
+
+
+class CommanderSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    slot_s: float = Field(1.0, gt=0.05, le=10.0, description="decision slot (the paper uses 1 s)")
+    confidence_floor: float = Field(0.6, ge=0.0, le=1.0)
+    min_share: float = Field(0.6, gt=0.0, le=1.0)
+    min_votes: int = Field(3, ge=1)
+    max_rate_hz: int = Field(10, ge=1, le=50)
+    ttl_ms: int = Field(500, ge=50)
+    max_gesture_age_s: float = Field(0.5, gt=0.0)
+    map_path: Path | None = None
+
+
+def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event) -> None:
+    gesture_map = load_map(settings.map_path)
+    window = DecisionWindow(settings.confidence_floor, settings.min_share, settings.min_votes)
+    policy = CommandPolicy(gesture_map, settings.slot_s)
+    limiter = RateLimiter(settings.max_rate_hz)
+    lock = threading.Lock()
+    flight_state = FlightState.LANDED
+    stale = 0
+
+    bus = Bus(ctx.bus, ctx.drone, Service.COMMANDER, ctx.instance)
+
+    def on_gesture(g: Gesture) -> None:
+        nonlocal stale
+        received = now_ns()
+        if g.age_s(received) > settings.max_gesture_age_s:
+            stale += 1
+            return
+        with lock:
+            window.add(Vote(g.frame_seq, g.gesture, g.score, g.stamp_ns, received))
+
+    def on_telemetry(t: Telemetry) -> None:
+        nonlocal flight_state
+        flight_state = t.flight_state
+
+    bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
+    bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
+    publisher = bus.publisher(Topic.COMMAND, QoS.COMMAND)
+    log.info("commander %s for drone %s: %.2f s slots, map %s", ctx.instance, ctx.drone, settings.slot_s,
+             settings.map_path or "default")
+    seq = 0
+    slot = 0
+    next_slot = time.monotonic() + settings.slot_s
+    try:
+        while not stop.wait(max(0.0, next_slot - time.monotonic())):
+            next_slot += settings.slot_s
+            slot += 1
+            with lock:
+                decision = window.close()
+            order = policy.on_slot(decision, flight_state)
+            log.debug("slot %d: %s (%s)", slot, decision.gesture, decision.reason)
+            if order is None:
+                continue
+            now = now_ns()
+            if not limiter.allow(now):
+                log.warning("rate cap %d/s reached: %s not sent", settings.max_rate_hz, order.spec.name)
+                continue
+            publisher.put(Command(
+                drone=ctx.drone, seq=seq, stamp_ns=decision.newest_stamp_ns or now, sender=ctx.instance,
+                action=order.spec.action, name=order.spec.name, velocity_mps=order.spec.velocity_mps,
+                duration_s=order.duration_s, ttl_ms=settings.ttl_ms, slot=slot,
+                gesture=decision.gesture or "", votes=decision.votes,
+                last_gesture_received_ns=decision.last_received_ns, publish_ns=now_ns(),
+            ))
+            seq += 1
+            log.info("slot %d: %s -> %s (%d votes, %.0f%%)", slot, decision.gesture or "unclear",
+                     order.spec.name, decision.votes, 100 * decision.share)
+    finally:
+        if stale:
+            log.info("ignored %d stale gestures (older than %.2f s)", stale, settings.max_gesture_age_s)
+        bus.close()

@@ -1,0 +1,90 @@
+"""From slot decisions to flight commands: the map, latching of one-shot commands, and the rate cap."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from services.commander.mapping import CommandSpec, GestureMap
+from services.commander.voting import Decision
+from shared.messages import Action, FlightState
+
+HOLD = CommandSpec(name="hold", action=Action.HOVER)
+
+
+@dataclass(frozen=True)
+class Order:
+    """What the commander will send: a command spec, how long a move lasts, and the slot behind it."""
+
+    spec: CommandSpec
+    duration_s: float
+    decision: Decision
+
+
+class CommandPolicy:
+    """Turns one decision per slot into at most one command.
+
+    - Moves are re-sent every slot while the gesture holds and last a little longer than a slot, so
+      a held gesture flies smoothly and a released one stops within a slot.
+    - One-shot commands (take-off, land) fire once; the gesture that fired one is latched until the
+      operator shows something else, so a thumbs-up held through take-off does not become "up".
+    - An unclear or rejected slot after a move sends "hold" (hover) at once instead of waiting for
+      the move to run out.
+    """
+
+    def __init__(self, gesture_map: GestureMap, slot_s: float = 1.0, move_overlap: float = 1.2) -> None:
+        self.map = gesture_map
+        self.slot_s = slot_s
+        self.move_overlap = move_overlap
+        self._latched: str | None = None
+        self._last: CommandSpec | None = None
+
+    def on_slot(self, decision: Decision, flight_state: FlightState) -> Order | None:
+        gesture = decision.gesture
+        if gesture != self._latched:
+            self._latched = None
+        if gesture is None or self._latched is not None:
+            return self._stop_if_moving(decision)
+        spec = self.map.command_for(gesture, flight_state)
+        if spec is None:
+            return self._stop_if_moving(decision)
+        if not self._applies(spec, flight_state):
+            return None
+        if spec.is_one_shot:
+            self._latched = gesture
+        elif spec.action is Action.HOVER and self._last == spec:
+            return None  # already hovering on the operator's request
+        self._last = spec
+        duration = self.slot_s * self.move_overlap if spec.is_move else 0.0
+        return Order(spec, duration, decision)
+
+    def _stop_if_moving(self, decision: Decision) -> Order | None:
+        if self._last is not None and self._last.is_move:
+            self._last = HOLD
+            return Order(HOLD, 0.0, decision)
+        return None
+
+    @staticmethod
+    def _applies(spec: CommandSpec, flight_state: FlightState) -> bool:
+        landed = flight_state is FlightState.LANDED
+        if spec.action is Action.TAKEOFF:
+            return landed
+        return not landed
+
+
+class RateLimiter:
+    """At most ``max_per_s`` sends in any one-second window (the paper's 10 commands/s)."""
+
+    def __init__(self, max_per_s: int = 10) -> None:
+        if max_per_s < 1:
+            raise ValueError("max_per_s must be >= 1")
+        self.max_per_s = max_per_s
+        self._sent: deque[int] = deque()
+
+    def allow(self, now_ns: int) -> bool:
+        while self._sent and now_ns - self._sent[0] >= 1_000_000_000:
+            self._sent.popleft()
+        if len(self._sent) >= self.max_per_s:
+            return False
+        self._sent.append(now_ns)
+        return True

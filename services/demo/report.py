@@ -1,0 +1,115 @@
+"""Scores a recorded flight: commands intended vs executed, path deviation, latency per stage."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.messages import Command, CommandAck, Gesture, Telemetry
+
+# Stages in the order a frame travels through them.
+STAGES = ("capture_to_publish", "transport", "decode", "landmarks", "classify", "frame_to_gesture",
+          "decision", "command", "end_to_end")
+
+# Commands the commander sends by itself (unclear or rejected slots); not the operator's intent.
+IMPLICIT = frozenset({"hold"})
+
+
+@dataclass
+class Recording:
+    telemetry: list[Telemetry] = field(default_factory=list)
+    gestures: list[Gesture] = field(default_factory=list)
+    commands: list[Command] = field(default_factory=list)
+    acks: list[CommandAck] = field(default_factory=list)
+    safety: list[tuple[int, str, str]] = field(default_factory=list)
+
+
+def collapse(names: Sequence[str]) -> list[str]:
+    """Runs of one command are one command: 'forward' re-sent every slot is one move."""
+    out: list[str] = []
+    for name in names:
+        if name in IMPLICIT:
+            continue
+        if not out or out[-1] != name:
+            out.append(name)
+    return out
+
+
+def executed_commands(acks: Sequence[CommandAck]) -> list[str]:
+    return collapse([a.name for a in sorted(acks, key=lambda a: a.received_ns) if a.accepted])
+
+
+def distance_to_polyline(point: np.ndarray, polyline: np.ndarray) -> float:
+    if len(polyline) == 1:
+        return float(np.linalg.norm(point - polyline[0]))
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    length2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
+    t = np.clip(((point - a) * ab).sum(axis=1) / length2, 0.0, 1.0)
+    nearest = a + ab * t[:, None]
+    return float(np.min(np.linalg.norm(point - nearest, axis=1)))
+
+
+def path_deviation_cm(trajectory: Sequence[tuple[float, float, float]],
+                      planned: Sequence[tuple[float, float, float]]) -> dict[str, float]:
+    """Distance of every flown point from the planned path (a polyline through the waypoints)."""
+    if not trajectory or not planned:
+        return {"mean": math.nan, "max": math.nan, "samples": 0}
+    poly = np.asarray(planned, dtype=float)
+    d = np.array([distance_to_polyline(np.asarray(p, dtype=float), poly) for p in trajectory]) * 100.0
+    return {"mean": round(float(d.mean()), 1), "max": round(float(d.max()), 1), "samples": len(d)}
+
+
+def percentiles(values: Sequence[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": math.nan, "p99": math.nan, "n": 0}
+    arr = np.asarray(values, dtype=float)
+    return {"p50": round(float(np.percentile(arr, 50)), 2), "p99": round(float(np.percentile(arr, 99)), 2),
+            "n": len(arr)}
+
+
+def stage_latencies(rec: Recording) -> dict[str, dict[str, float]]:
+    samples: dict[str, list[float]] = {s: [] for s in STAGES}
+    for g in rec.gestures:
+        samples["capture_to_publish"].append((g.frame_publish_ns - g.stamp_ns) / 1e6)
+        samples["transport"].append((g.received_ns - g.frame_publish_ns) / 1e6)
+        for stage in ("decode", "landmarks", "classify"):
+            if stage in g.timings_ms:
+                samples[stage].append(g.timings_ms[stage])
+        samples["frame_to_gesture"].append((g.publish_ns - g.stamp_ns) / 1e6)
+    for c in rec.commands:
+        if c.last_gesture_received_ns:
+            samples["decision"].append((c.publish_ns - c.last_gesture_received_ns) / 1e6)
+    for a in rec.acks:
+        samples["command"].append((a.received_ns - a.command_publish_ns) / 1e6)
+        samples["end_to_end"].append((a.received_ns - a.stamp_ns) / 1e6)
+    return {stage: percentiles(values) for stage, values in samples.items()}
+
+
+def flight_trajectory(rec: Recording) -> list[tuple[float, float, float]]:
+    return [t.position_m for t in rec.telemetry if t.flight_state.value != "landed"]
+
+
+def print_summary(report: dict) -> None:
+    print()
+    print(f"Scenario {report['scenario']!r}: {'completed' if report['completed'] else 'NOT completed'}"
+          + (f" ({report['failure']})" if report.get("failure") else ""))
+    print(f"Imagery: {report['imagery']}"
+          + ("  (no photo data found: gestures are landmark templates, not images)"
+             if report["imagery"] == "landmark-templates" else ""))
+    print(f"Commands intended: {' '.join(report['commands_intended'])}")
+    print(f"Commands executed: {' '.join(report['commands_executed'])}"
+          f"   [{'match' if report['commands_match'] else 'MISMATCH'}]")
+    dev = report["path_deviation_cm"]
+    print(f"Path deviation from plan: mean {dev['mean']} cm, max {dev['max']} cm over {dev['samples']} samples")
+    print(f"Flight time {report['flight_time_s']:.1f} s; frames processed {report['frames_processed']}; "
+          f"refused commands {report['commands_refused']}")
+    print()
+    print(f"{'stage':<20}{'p50 ms':>10}{'p99 ms':>10}{'n':>8}")
+    for stage, row in report["latency_ms"].items():
+        print(f"{stage:<20}{row['p50']:>10.2f}{row['p99']:>10.2f}{row['n']:>8}")
+    print("(decision is the commander's own time after the last vote; end_to_end runs from the capture of the"
+          " newest voting frame to execution and includes waiting for the slot to close)")

@@ -1,0 +1,200 @@
+"""``skyhand up`` and ``skyhand demo``: every service as its own process, one router, on this host."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+
+from services.demo.plot import plot_trajectory
+from services.demo.report import (
+    Recording,
+    executed_commands,
+    flight_trajectory,
+    path_deviation_cm,
+    print_summary,
+    stage_latencies,
+)
+from services.launcher import Launcher, free_port, wait_for_port
+from shared.bus import Bus
+from shared.config import BusSettings
+from shared.keys import Service, Topic
+from shared.messages import Command, CommandAck, Gesture, Safety, Telemetry, now_ns
+
+log = logging.getLogger("skyhand.demo")
+
+
+def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str:
+    endpoint = f"tcp/127.0.0.1:{port}"
+    common = ["--connect", endpoint, "--drone", args.drone, "--log-level", args.log_level]
+    launcher.start("router", ["router", "--listen", endpoint, "--log-level", args.log_level])
+    if not wait_for_port("127.0.0.1", port, 15.0):
+        raise RuntimeError(f"the router did not open {endpoint} within 15 s")
+    launcher.start("safety-monitor", ["run", "safety-monitor", *common, "--instance", "safety-1"])
+    launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1"])
+    for i in range(1, args.workers + 1):
+        launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}"])
+    launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1",
+                                   "--scenario", args.scenario, "--imagery", args.imagery, "--fps", str(args.fps)])
+    return endpoint
+
+
+def run_up(args: argparse.Namespace) -> int:
+    port = args.port or 7447
+    with Launcher() as launcher:
+        endpoint = _start_stack(launcher, args, port)
+        print(f"Skyhand is up on {endpoint}: router, safety monitor, commander, {args.workers} vision worker(s), "
+              f"drone agent (scenario {args.scenario}). Ctrl-C stops everything.", flush=True)
+        try:
+            while not launcher.dead():
+                time.sleep(0.5)
+            for child in launcher.dead():
+                print(f"{child.name} exited with code {child.process.returncode}; stopping the rest")
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+class Recorder:
+    """Listens to one drone's key space like any other client and keeps what the report needs."""
+
+    def __init__(self, endpoint: str, drone: str) -> None:
+        self.endpoint = endpoint
+        self.rec = Recording()
+        self.lock = threading.Lock()
+        self.done = threading.Event()
+        self.last: Telemetry | None = None
+        self.flight_started_ns: int | None = None
+        self.flight_ended_ns: int | None = None
+        self.bus = Bus(BusSettings(connect=[endpoint]), drone, Service.RECORDER, "recorder")
+        self.bus.subscribe(Topic.TELEMETRY, Telemetry, self._telemetry)
+        self.bus.subscribe(Topic.GESTURE, Gesture, lambda m: self._keep(self.rec.gestures, m))
+        self.bus.subscribe(Topic.COMMAND, Command, lambda m: self._keep(self.rec.commands, m))
+        self.bus.subscribe(Topic.COMMAND_ACK, CommandAck, self._ack)
+        self.bus.subscribe(Topic.SAFETY, Safety, self._safety)
+        self._last_level = "nominal"
+
+    def _keep(self, bucket: list, message: object) -> None:
+        with self.lock:
+            bucket.append(message)
+
+    def _telemetry(self, t: Telemetry) -> None:
+        with self.lock:
+            self.rec.telemetry.append(t)
+            self.last = t
+            if self.flight_started_ns is None and t.flight_state.value != "landed":
+                self.flight_started_ns = t.stamp_ns
+        if t.scenario_done or t.scenario_failed:
+            self.flight_ended_ns = self.flight_ended_ns or t.stamp_ns
+            self.done.set()
+
+    def _ack(self, a: CommandAck) -> None:
+        self._keep(self.rec.acks, a)
+        print(f"  drone {'executed' if a.accepted else 'refused'} {a.name}"
+              + (f" ({a.reason})" if a.reason else ""), flush=True)
+
+    def _safety(self, s: Safety) -> None:
+        if s.level.value != self._last_level:
+            self._last_level = s.level.value
+            self._keep(self.rec.safety, (s.stamp_ns, s.level.value, s.reason))
+            print(f"  safety monitor: {s.level.value} ({s.reason})", flush=True)
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+def build_report(scenario_name: str, rec: Recording, started_ns: int | None, ended_ns: int | None) -> dict:
+    from services.drone_agent.sim.scenario import load_scenario, planned_waypoints
+
+    scenario = load_scenario(scenario_name)
+    last = rec.telemetry[-1] if rec.telemetry else None
+    home = last.home_m if last else (scenario.start.distance_m, 0.0, 0.0)
+    planned = planned_waypoints(scenario, home)
+    intended = [s.command for s in scenario.steps]
+    executed = executed_commands(rec.acks)
+    failure = last.scenario_failed if last else "no telemetry received"
+    completed = bool(last and last.scenario_done and not last.scenario_failed)
+    return {
+        "scenario": scenario.name,
+        "completed": completed,
+        "failure": failure,
+        "imagery": (last.imagery if last and last.imagery else "unknown"),
+        "commands_intended": intended,
+        "commands_executed": executed,
+        "commands_match": executed == intended,
+        "commands_refused": sum(1 for a in rec.acks if not a.accepted),
+        "path_deviation_cm": path_deviation_cm(flight_trajectory(rec), planned),
+        "planned_path_m": [list(p) for p in planned],
+        "latency_ms": stage_latencies(rec),
+        "frames_processed": len(rec.gestures),
+        "workers": sorted({g.worker for g in rec.gestures}),
+        "flight_time_s": ((ended_ns - started_ns) / 1e9) if started_ns and ended_ns else 0.0,
+        "safety_events": [{"t_ns": t, "level": lvl, "reason": why} for t, lvl, why in rec.safety],
+    }, planned
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    port = args.port or free_port()
+    print(f"Skyhand demo: scenario {args.scenario!r} on a simulated drone; logs in {out / 'logs'}", flush=True)
+    with Launcher(log_dir=out / "logs") as launcher:
+        endpoint = _start_stack(launcher, args, port)
+        recorder = Recorder(endpoint, args.drone)
+        try:
+            _fly(launcher, recorder, args)
+        finally:
+            recorder.close()
+    with recorder.lock:
+        report, planned = build_report(args.scenario, recorder.rec, recorder.flight_started_ns,
+                                       recorder.flight_ended_ns)
+    report["plot"] = str(plot_trajectory(out / "trajectory.png", recorder.rec.telemetry, planned,
+                                         f"Skyhand demo: {report['scenario']}"))
+    print_summary(report)
+    print(f"Trajectory plot: {report['plot']}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2))
+        print(f"Report: {args.json}")
+    lat = report["latency_ms"]
+    print(f"completed={int(report['completed'])} commands_match={int(report['commands_match'])} "
+          f"path_dev_mean_cm={report['path_deviation_cm']['mean']} "
+          f"path_dev_max_cm={report['path_deviation_cm']['max']} "
+          f"frame_to_gesture_p50_ms={lat['frame_to_gesture']['p50']} end_to_end_p50_ms={lat['end_to_end']['p50']}")
+    return 0 if report["completed"] else 1
+
+
+def _fly(launcher: Launcher, recorder: Recorder, args: argparse.Namespace) -> None:
+    deadline = time.monotonic() + args.timeout
+    restarted = False
+    last_step = None
+    while not recorder.done.wait(0.25):
+        if time.monotonic() > deadline:
+            print(f"  timed out after {args.timeout:.0f} s", flush=True)
+            return
+        dead = [c for c in launcher.dead() if not c.name.startswith("vision-worker") or not restarted]
+        if dead:
+            names = ", ".join(f"{c.name} (exit {c.process.returncode}, log {c.log_path})" for c in dead)
+            print(f"  a service exited early: {names}", flush=True)
+            return
+        t = recorder.last
+        if t is not None and t.scenario_step != last_step:
+            last_step = t.scenario_step
+            print(f"  step {last_step}: drone {t.flight_state.value} at "
+                  f"({t.position_m[0]:.2f}, {t.position_m[1]:.2f}, {t.position_m[2]:.2f}) m", flush=True)
+        started = recorder.flight_started_ns
+        if (args.restart_worker_at is not None and not restarted and started
+                and (now_ns() - started) / 1e9 >= args.restart_worker_at):
+            restarted = True
+            worker = launcher.find("vision-worker-1")
+            if worker:
+                print(f"  stopping {worker.name} for {args.restart_gap:.1f} s", flush=True)
+                launcher.stop(worker)
+                time.sleep(args.restart_gap)
+                launcher.start("vision-worker-1b", ["run", "vision-worker", "--connect", recorder.endpoint,
+                                                    "--drone", args.drone, "--instance", "worker-1b"])
+                print("  vision worker started again", flush=True)
+    time.sleep(0.5)  # let the last acks and telemetry arrive

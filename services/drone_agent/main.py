@@ -1,0 +1,124 @@
+"""Drone agent: the light process beside the vehicle.
+
+Publishes camera frames (JPEG) and telemetry, executes commands through the CommandExecutor, which
+lets the safety monitor and the onboard failsafes override everything.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from typing import Literal
+
+import cv2
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.drone_agent.executor import CommandExecutor, ExecutorSettings
+from shared.bus import Bus, QoS
+from shared.keys import Service, Topic
+from shared.messages import Command, CommandAck, Frame, Safety, Telemetry, now_ns
+from shared.service import ServiceContext
+
+log = logging.getLogger("skyhand.drone_agent")
+
+
+class AgentSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    vehicle: Literal["sim"] = "sim"
+    scenario: str = "square"
+    fps: float = Field(30.0, gt=0, le=60)
+    jpeg_quality: int = Field(80, ge=30, le=100)
+    telemetry_hz: float = Field(10.0, gt=0, le=100)
+    imagery: Literal["auto", "photos", "landmark-templates"] = "auto"
+    seed: int = 0
+    executor: ExecutorSettings = Field(default_factory=ExecutorSettings)
+
+
+def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> None:
+    from services.drone_agent.sim.world import SimWorld  # the only backend so far
+
+    world = SimWorld.from_scenario(settings.scenario, fps=settings.fps, seed=settings.seed,
+                                   imagery=settings.imagery)
+    vehicle, camera = world.vehicle, world.camera
+    vehicle.start()
+    executor = CommandExecutor(vehicle, settings.executor)
+    lock = threading.Lock()
+    bus = Bus(ctx.bus, ctx.drone, Service.DRONE_AGENT, ctx.instance)
+    frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
+    telemetry = bus.publisher(Topic.TELEMETRY, QoS.STATE)
+    acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)
+    ack_seq = 0
+
+    def on_command(cmd: Command) -> None:
+        nonlocal ack_seq
+        received = now_ns()
+        with lock:
+            verdict = executor.on_command(cmd, received)
+            seq, ack_seq = ack_seq, ack_seq + 1
+        log.info("command %s from %s: %s%s", cmd.name, cmd.sender, "done" if verdict.accepted else "refused",
+                 f" ({verdict.reason})" if verdict.reason else "")
+        acks.put(CommandAck(drone=ctx.drone, seq=seq, stamp_ns=cmd.stamp_ns, sender=ctx.instance,
+                            command_seq=cmd.seq, command_sender=cmd.sender, name=cmd.name,
+                            accepted=verdict.accepted, reason=verdict.reason,
+                            command_publish_ns=cmd.publish_ns, received_ns=received))
+
+    def on_safety(msg: Safety) -> None:
+        with lock:
+            executor.on_safety(msg.level, msg.reason, now_ns())
+
+    bus.subscribe(Topic.COMMAND, Command, on_command)
+    bus.subscribe(Topic.SAFETY, Safety, on_safety)
+
+    def camera_loop() -> None:
+        seq = 0
+        params = [int(cv2.IMWRITE_JPEG_QUALITY), settings.jpeg_quality]
+        period = 1.0 / settings.fps
+        next_at = time.monotonic()
+        while not stop.is_set():
+            next_at += period
+            with lock:
+                world.tick(time.monotonic())
+            image = camera.read()
+            if image is not None:
+                ok, jpeg = cv2.imencode(".jpg", image.bgr, params)
+                if ok:
+                    h, w = image.bgr.shape[:2]
+                    frames.put(Frame(drone=ctx.drone, seq=seq, stamp_ns=image.capture_ns, sender=ctx.instance,
+                                     width=w, height=h, jpeg=jpeg.tobytes(), publish_ns=now_ns(),
+                                     synthetic_landmarks=image.synthetic_landmarks))
+                    seq += 1
+            delay = next_at - time.monotonic()
+            if delay < -period:  # fell behind: skip frames rather than bursting
+                next_at = time.monotonic()
+            stop.wait(max(0.0, delay))
+
+    threading.Thread(target=camera_loop, name="camera", daemon=True).start()
+    log.info("drone agent %s: drone %s, %s vehicle, scenario %s, %s imagery, %.0f fps", ctx.instance,
+             ctx.drone, settings.vehicle, settings.scenario, world.imagery, settings.fps)
+    seq = 0
+    period = 1.0 / settings.telemetry_hz
+    try:
+        while not stop.wait(period):
+            now = now_ns()
+            with lock:
+                executor.tick(now)
+                state = vehicle.state()
+                progress = world.operator.progress
+            telemetry.put(Telemetry(
+                drone=ctx.drone, seq=seq, stamp_ns=now, sender=ctx.instance,
+                flight_state=state.flight_state, position_m=state.position_m, velocity_mps=state.velocity_mps,
+                yaw_rad=state.yaw_rad, battery_pct=state.battery_pct, home_m=state.home_m,
+                distance_to_operator_m=math.dist(state.position_m[:2], (0.0, 0.0)),
+                active_action=executor.active_action,
+                safety_override=None if executor.safety_level.value == "nominal" else executor.safety_level.value,
+                failsafe=executor.failsafe, scenario_step=progress.step_index, scenario_done=progress.done,
+                scenario_failed=progress.failed_reason, imagery=world.imagery,
+            ))
+            seq += 1
+    finally:
+        stop.set()
+        vehicle.close()
+        bus.close()

@@ -1,0 +1,89 @@
+"""Starts Skyhand services as separate processes on this host and stops exactly those it started."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(host: str, port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection((host, port), timeout=0.2):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@dataclass
+class Child:
+    name: str
+    process: subprocess.Popen
+    log_path: Path | None
+    log_file: IO[bytes] | None = field(default=None, repr=False)
+
+
+class Launcher:
+    """``skyhand`` subcommands in child processes; ``stop_all`` ends them by their own pids."""
+
+    def __init__(self, log_dir: Path | None = None, env: dict[str, str] | None = None) -> None:
+        self.log_dir = log_dir
+        self.env = {**os.environ, **(env or {})}
+        self.children: list[Child] = []
+        if log_dir:
+            log_dir.mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str, args: list[str]) -> Child:
+        cmd = [sys.executable, "-m", "services.cli", *args]
+        log_file = None
+        log_path = None
+        if self.log_dir:
+            log_path = self.log_dir / f"{name}.log"
+            log_file = log_path.open("wb")
+        process = subprocess.Popen(cmd, stdout=log_file or None, stderr=subprocess.STDOUT if log_file else None,
+                                   env=self.env, cwd=Path(__file__).resolve().parent.parent)
+        child = Child(name, process, log_path, log_file)
+        self.children.append(child)
+        return child
+
+    def find(self, name: str) -> Child | None:
+        return next((c for c in reversed(self.children) if c.name == name), None)
+
+    def stop(self, child: Child, timeout_s: float = 5.0) -> int | None:
+        if child.process.poll() is None:
+            child.process.send_signal(signal.SIGTERM)
+            try:
+                child.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                child.process.kill()
+                child.process.wait(timeout_s)
+        if child.log_file:
+            child.log_file.close()
+        return child.process.returncode
+
+    def dead(self) -> list[Child]:
+        return [c for c in self.children if c.process.poll() is not None]
+
+    def stop_all(self) -> None:
+        for child in reversed(self.children):
+            self.stop(child)
+
+    def __enter__(self) -> Launcher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()

@@ -1,0 +1,86 @@
+"""Vision worker: frames in, one gesture message per processed frame out. Run as many as you like."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.vision_worker.sharding import ShardPlan
+from shared.bus import Bus, QoS
+from shared.config import models_dir
+from shared.keys import Service, Topic
+from shared.messages import Frame, Gesture, Hand, now_ns
+from shared.service import ServiceContext
+
+log = logging.getLogger("skyhand.vision_worker")
+
+
+class WorkerSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    hand_task: Path | None = None
+    classifier: Path | None = None
+    num_hands: int = Field(1, ge=1, le=4)
+    roi_tracking: bool = True
+    shard: Literal["auto", "all"] = "auto"
+    max_frame_age_s: float = Field(0.5, gt=0)
+
+
+def build_pipeline(settings: WorkerSettings):
+    from services.vision_worker.classifier import GestureClassifier
+    from services.vision_worker.pipeline import HandPipeline
+
+    models = models_dir()
+    task = settings.hand_task or models / "hand_landmarker.task"
+    if not task.is_file():
+        raise FileNotFoundError(f"hand landmarker bundle not found: {task} (run `make models`)")
+    classifier = GestureClassifier(settings.classifier or models / "gesture_classifier.onnx")
+    return HandPipeline(task, classifier, num_hands=settings.num_hands, roi_tracking=settings.roi_tracking)
+
+
+def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:
+    pipeline = build_pipeline(settings)
+    model_hash = pipeline.classifier.model_hash
+    bus = Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance)
+    shards = ShardPlan(ctx.instance, settings.shard)
+    bus.watch_alive(Service.VISION_WORKER, shards.on_alive)
+    inbox = bus.latest(Topic.CAMERA, Frame)
+    gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
+    log.info("vision worker %s for drone %s (model %s, shard %s)", ctx.instance, ctx.drone, model_hash,
+             settings.shard)
+    seq = processed = stale = 0
+    last_report = time.monotonic()
+    try:
+        while not stop.is_set():
+            frame = inbox.take(timeout_s=0.2)
+            if frame is None or not shards.mine(frame.seq):
+                continue
+            received = now_ns()
+            if frame.age_s(received) > settings.max_frame_age_s:
+                stale += 1
+                continue
+            if frame.synthetic_landmarks is not None:
+                result = pipeline.process_landmarks(frame.synthetic_landmarks, (frame.width, frame.height))
+            else:
+                result = pipeline.process_jpeg(frame.jpeg)
+            hands = [Hand(gesture=h.gesture, score=h.score, handedness=h.handedness, box_px=h.box_px,
+                          landmarks=h.landmarks) for h in result.hands]
+            gestures.put(Gesture(
+                drone=ctx.drone, seq=seq, stamp_ns=frame.stamp_ns, sender=ctx.instance, frame_seq=frame.seq,
+                gesture=result.gesture, score=result.score, hands=hands, frame_publish_ns=frame.publish_ns,
+                received_ns=received, publish_ns=now_ns(), timings_ms=result.timings_ms, worker=ctx.instance,
+                model_hash=model_hash,
+            ))
+            seq += 1
+            processed += 1
+            if time.monotonic() - last_report > 10:
+                log.info("%d frames processed, %d overwritten before processing, %d stale, peers %s",
+                         processed, inbox.overwritten, stale, ",".join(shards.peers))
+                last_report = time.monotonic()
+    finally:
+        bus.close()

@@ -1,0 +1,170 @@
+"""The only module that talks to Zenoh: sessions, typed publishers and subscribers, liveliness.
+
+Service logic never imports zenoh; a service's ``main`` wires its pure parts to a :class:`Bus`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable
+from enum import StrEnum
+from typing import Generic, TypeVar
+
+import zenoh
+
+from shared import keys
+from shared.codec import DecodeError, DropLog, decode, encode
+from shared.config import BusSettings
+from shared.messages import Message
+
+log = logging.getLogger("skyhand.bus")
+M = TypeVar("M", bound=Message)
+
+
+class QoS(StrEnum):
+    """Delivery profiles. Frames may be dropped under congestion; commands never are."""
+
+    FRAME = "frame"
+    COMMAND = "command"
+    STATE = "state"
+
+
+_QOS: dict[QoS, dict] = {
+    QoS.FRAME: {"congestion_control": zenoh.CongestionControl.DROP, "express": True,
+                "priority": zenoh.Priority.DATA},
+    QoS.COMMAND: {"congestion_control": zenoh.CongestionControl.BLOCK, "express": True,
+                  "priority": zenoh.Priority.REAL_TIME},
+    QoS.STATE: {"congestion_control": zenoh.CongestionControl.DROP, "priority": zenoh.Priority.DATA_HIGH},
+}
+
+
+def zenoh_config(settings: BusSettings) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(settings.mode))
+    config.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    config.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if settings.mode == "client":
+        # Keep retrying the router forever: services may start before it.
+        config.insert_json5("connect/timeout_ms", "-1")
+    return config
+
+
+def open_session(settings: BusSettings) -> zenoh.Session:
+    zenoh.try_init_log_from_env()
+    return zenoh.open(zenoh_config(settings))
+
+
+class Publisher(Generic[M]):
+    def __init__(self, session: zenoh.Session, key: str, qos: QoS) -> None:
+        self.key = key
+        self._pub = session.declare_publisher(key, **_QOS[qos])
+
+    def put(self, message: M) -> None:
+        self._pub.put(encode(message))
+
+    def put_bytes(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+
+class Bus:
+    """One Zenoh session with Skyhand's typing and drop policy on top."""
+
+    def __init__(self, settings: BusSettings, drone: str, service: keys.Service, instance: str) -> None:
+        self.drone = keys.check_id(drone, "drone id")
+        self.service = service
+        self.instance = keys.check_id(instance, "instance id")
+        self.session = open_session(settings)
+        self.drops = DropLog(log)
+        self._keep: list[object] = []
+        self._token = self.session.liveliness().declare_token(keys.alive(drone, service, instance))
+
+    def key(self, which: keys.Topic) -> str:
+        return keys.topic(self.drone, which)
+
+    def publisher(self, which: keys.Topic, qos: QoS) -> Publisher:
+        return Publisher(self.session, self.key(which), qos)
+
+    def _decoder(self, expected: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
+        def handle(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                message = decode(sample.payload.to_bytes(), expected)
+            except DecodeError as exc:
+                self.drops.drop(key, exc.reason)
+                return
+            if message.drone != self.drone:
+                self.drops.drop(key, f"message for drone {message.drone!r} on {self.drone!r}'s key")
+                return
+            try:
+                on_message(message)
+            except Exception:  # a bug in one handler must not kill the subscriber thread
+                log.exception("handler for %s failed", key)
+
+        return handle
+
+    def subscribe(self, which: keys.Topic, expected: type[M], on_message: Callable[[M], None]) -> None:
+        """Calls ``on_message`` on Zenoh's thread for each valid message; keep it short."""
+        sub = self.session.declare_subscriber(self.key(which), self._decoder(expected, on_message))
+        self._keep.append(sub)
+
+    def latest(self, which: keys.Topic, expected: type[M]) -> Latest[M]:
+        """Keeps only the newest message: for frames, where a late one is worthless."""
+        latest: Latest[M] = Latest()
+        self.subscribe(which, expected, latest.set)
+        return latest
+
+    def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
+        """``on_change(instance, alive)`` for every instance of ``service``, starting with those alive now."""
+
+        def handle(sample: zenoh.Sample) -> None:
+            parsed = keys.parse(str(sample.key_expr))
+            if parsed.instance is not None:
+                on_change(parsed.instance, sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(
+            keys.alive_pattern(self.drone, service), handle, history=True
+        )
+        self._keep.append(sub)
+
+    def close(self) -> None:
+        try:
+            self._token.undeclare()
+        finally:
+            self._keep.clear()
+            self.session.close()
+
+
+class Latest(Generic[M]):
+    """A one-slot mailbox: ``set`` overwrites, ``take`` waits for something newer than last taken."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._value: M | None = None
+        self.overwritten = 0
+
+    def set(self, value: M) -> None:
+        with self._cond:
+            if self._value is not None:
+                self.overwritten += 1
+            self._value = value
+            self._cond.notify()
+
+    def take(self, timeout_s: float) -> M | None:
+        with self._cond:
+            if self._value is None:
+                self._cond.wait(timeout_s)
+            value, self._value = self._value, None
+            return value
+
+
+def run_router(listen: list[str], stop: threading.Event | None = None) -> None:
+    """A Zenoh router in this process (no zenohd on the package registries)."""
+    session = open_session(BusSettings.router(listen))
+    log.info("router %s listening on %s", session.zid(), ", ".join(listen))
+    try:
+        (stop or threading.Event()).wait()
+    finally:
+        session.close()

@@ -1,0 +1,65 @@
+"""Settings shared by every service: where the bus is, which drone, and how to reach the data."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from shared.keys import check_id
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class BusSettings(BaseModel):
+    """How a process joins Zenoh. Defaults keep everything on loopback with no multicast scouting."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["client", "peer", "router"] = "client"
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    listen: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = False
+
+    @classmethod
+    def router(cls, listen: list[str] | None = None) -> BusSettings:
+        return cls(mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT])
+
+
+class Profile(BaseModel):
+    """A deploy profile (deploy/*.yaml): bus settings plus per-service options."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    drone: str = "sky1"
+    bus: BusSettings = Field(default_factory=BusSettings)
+    services: dict[str, dict] = Field(default_factory=dict)
+
+    @field_validator("drone")
+    @classmethod
+    def _drone_id(cls, value: str) -> str:
+        return check_id(value, "drone id")
+
+
+def load_profile(path: str | Path | None) -> Profile:
+    if path is None:
+        return Profile()
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"deploy profile not found: {p}")
+    return Profile.model_validate(yaml.safe_load(p.read_text()) or {})
+
+
+def data_dir() -> Path | None:
+    """The shared hand data (SKYHAND_DATA, default ../shared/data beside the project), if present."""
+    raw = os.environ.get("SKYHAND_DATA")
+    path = Path(raw) if raw else REPO_ROOT.parent / "shared" / "data"
+    return path if path.is_dir() else None
+
+
+def models_dir() -> Path:
+    return Path(os.environ.get("SKYHAND_MODELS", REPO_ROOT / "models"))

@@ -1,0 +1,95 @@
+"""The Skyhand key space: the one place that spells Zenoh key expressions.
+
+    skyhand/v1/<drone>/camera/jpeg        JPEG frames (best effort, newest wins)
+    skyhand/v1/<drone>/telemetry          vehicle state, 10 Hz
+    skyhand/v1/<drone>/gesture            recognised gestures, one per processed frame
+    skyhand/v1/<drone>/cmd                flight commands (reliable, real-time priority)
+    skyhand/v1/<drone>/cmd/ack            what the drone agent did with each command
+    skyhand/v1/<drone>/safety             the safety monitor's verdict, 5 Hz
+    skyhand/v1/<drone>/alive/<service>/<instance>   liveliness token of every running service
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from enum import StrEnum
+
+ROOT = "skyhand/v1"
+_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+class Topic(StrEnum):
+    CAMERA = "camera/jpeg"
+    TELEMETRY = "telemetry"
+    GESTURE = "gesture"
+    COMMAND = "cmd"
+    COMMAND_ACK = "cmd/ack"
+    SAFETY = "safety"
+
+
+class Service(StrEnum):
+    DRONE_AGENT = "drone-agent"
+    VISION_WORKER = "vision-worker"
+    COMMANDER = "commander"
+    SAFETY_MONITOR = "safety-monitor"
+    RECORDER = "recorder"
+
+
+class KeyGrammarError(ValueError):
+    """A key or id that does not fit the grammar."""
+
+
+def check_id(value: str, what: str = "id") -> str:
+    if not _ID.match(value):
+        raise KeyGrammarError(
+            f"invalid {what} {value!r}: use letters, digits, '_', '-' or '.', starting with a letter or digit"
+        )
+    return value
+
+
+def topic(drone: str, which: Topic) -> str:
+    return f"{ROOT}/{check_id(drone, 'drone id')}/{which.value}"
+
+
+def alive(drone: str, service: Service, instance: str) -> str:
+    return f"{ROOT}/{check_id(drone, 'drone id')}/alive/{service.value}/{check_id(instance, 'instance id')}"
+
+
+def alive_pattern(drone: str, service: Service | None = None) -> str:
+    tail = f"{service.value}/*" if service else "**"
+    return f"{ROOT}/{check_id(drone, 'drone id')}/alive/{tail}"
+
+
+def drone_pattern(drone: str = "*") -> str:
+    """Everything about one drone (or every drone with '*'), for recorders and the zenoh CLI."""
+    if drone != "*":
+        check_id(drone, "drone id")
+    return f"{ROOT}/{drone}/**"
+
+
+@dataclass(frozen=True)
+class ParsedKey:
+    drone: str
+    topic: Topic | None
+    service: Service | None = None
+    instance: str | None = None
+
+
+def parse(key: str) -> ParsedKey:
+    prefix = ROOT + "/"
+    if not key.startswith(prefix):
+        raise KeyGrammarError(f"not a Skyhand key (expected {prefix}…): {key!r}")
+    drone, _, rest = key[len(prefix) :].partition("/")
+    check_id(drone, "drone id")
+    parts = rest.split("/")
+    if parts[0] == "alive" and len(parts) == 3:
+        try:
+            service = Service(parts[1])
+        except ValueError as exc:
+            raise KeyGrammarError(f"unknown service {parts[1]!r} in {key!r}") from exc
+        return ParsedKey(drone, None, service, check_id(parts[2], "instance id"))
+    try:
+        return ParsedKey(drone, Topic(rest))
+    except ValueError as exc:
+        raise KeyGrammarError(f"unknown topic {rest!r} in {key!r}") from exc

@@ -1,0 +1,161 @@
+"""Every message that crosses the bus. Pydantic models, encoded by shared.codec.
+
+Each message carries the schema version, its kind, the drone id, the sender's sequence number and
+``stamp_ns``: the capture time of the camera frame it derives from (wall clock, ns since the epoch),
+so any consumer can compute the age of what it acts on and drop stale data.
+"""
+
+from __future__ import annotations
+
+import time
+from enum import StrEnum
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SCHEMA_VERSION = 1
+
+
+def now_ns() -> int:
+    return time.time_ns()
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    schema_version: int = SCHEMA_VERSION
+    kind: str
+    drone: str
+    seq: Annotated[int, Field(ge=0)]
+    stamp_ns: Annotated[int, Field(ge=0)]
+    sender: str = ""
+
+    def age_s(self, at_ns: int | None = None) -> float:
+        return ((at_ns if at_ns is not None else now_ns()) - self.stamp_ns) / 1e9
+
+
+class Frame(Message):
+    kind: Literal["frame"] = "frame"
+    width: int
+    height: int
+    jpeg: bytes
+    publish_ns: int
+    # Set only by the simulator when it has no photos: the landmarks it would have drawn.
+    synthetic_landmarks: list[tuple[float, float]] | None = None
+
+
+class FlightState(StrEnum):
+    LANDED = "landed"
+    TAKING_OFF = "taking_off"
+    FLYING = "flying"
+    LANDING = "landing"
+    RETURNING = "returning"
+
+
+class Telemetry(Message):
+    kind: Literal["telemetry"] = "telemetry"
+    flight_state: FlightState
+    position_m: tuple[float, float, float]
+    velocity_mps: tuple[float, float, float]
+    yaw_rad: float
+    battery_pct: float
+    home_m: tuple[float, float, float]
+    distance_to_operator_m: float
+    active_action: str
+    safety_override: str | None = None
+    failsafe: str | None = None
+    # Simulator only: the scenario's progress, so a recorder knows when the flight is over.
+    scenario_step: int | None = None
+    scenario_done: bool = False
+    scenario_failed: str | None = None
+    imagery: str | None = None
+
+
+class Hand(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    gesture: str
+    score: float
+    handedness: str
+    box_px: tuple[float, float, float, float]
+    landmarks: list[tuple[float, float, float]]
+
+
+class Gesture(Message):
+    """One processed frame. ``gesture`` is ``none`` when no hand was found."""
+
+    kind: Literal["gesture"] = "gesture"
+    frame_seq: int
+    gesture: str
+    score: float
+    hands: list[Hand] = Field(default_factory=list)
+    frame_publish_ns: int
+    received_ns: int
+    publish_ns: int
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+    worker: str
+    model_hash: str = ""
+
+
+class Action(StrEnum):
+    TAKEOFF = "takeoff"
+    LAND = "land"
+    HOVER = "hover"
+    MOVE = "move"
+    RETURN_HOME = "return_home"
+
+
+class Command(Message):
+    """A flight command in the operator's frame (forward = away from the operator, left = their left).
+
+    ``stamp_ns`` is the capture time of the newest frame that voted for it; ``ttl_ms`` bounds how
+    long after ``publish_ns`` it may still be executed.
+    """
+
+    kind: Literal["command"] = "command"
+    action: Action
+    name: str
+    velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    duration_s: float = 0.0
+    ttl_ms: int = 500
+    slot: int = 0
+    gesture: str = ""
+    votes: int = 0
+    last_gesture_received_ns: int = 0
+    publish_ns: int
+
+
+class CommandAck(Message):
+    kind: Literal["command_ack"] = "command_ack"
+    command_seq: int
+    command_sender: str
+    name: str
+    accepted: bool
+    reason: str = ""
+    command_publish_ns: int
+    received_ns: int
+
+
+class SafetyLevel(StrEnum):
+    NOMINAL = "nominal"
+    HOVER = "hover"
+    LAND = "land"
+    RETURN_HOME = "return_home"
+
+
+class Safety(Message):
+    kind: Literal["safety"] = "safety"
+    level: SafetyLevel
+    reason: str = ""
+    since_ns: int = 0
+
+
+AnyMessage = Frame | Telemetry | Gesture | Command | CommandAck | Safety
+KINDS: dict[str, type[Message]] = {
+    "frame": Frame,
+    "telemetry": Telemetry,
+    "gesture": Gesture,
+    "command": Command,
+    "command_ack": CommandAck,
+    "safety": Safety,
+}
