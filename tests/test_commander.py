@@ -1,0 +1,124 @@
+import pytest
+
+from services.commander.mapping import DEFAULT_MAP, MapError, load_map
+from services.commander.policy import CommandPolicy, RateLimiter
+from services.commander.voting import Decision, DecisionWindow, Vote
+from shared.messages import Action, FlightState
+
+LANDED, FLYING = FlightState.LANDED, FlightState.FLYING
+
+
+def votes(pairs, start=0):
+    return [Vote(frame_seq=start + i, gesture=g, score=s, stamp_ns=1000 + i, received_ns=2000 + i)
+            for i, (g, s) in enumerate(pairs)]
+
+
+def decide(pairs, **kw):
+    window = DecisionWindow(**kw)
+    for v in votes(pairs):
+        window.add(v)
+    return window.close()
+
+
+def test_clear_majority_wins():
+    d = decide([("fist", 0.9)] * 8 + [("other", 0.9)] * 2)
+    assert d.gesture == "fist" and d.votes == 10 and d.share == pytest.approx(0.8)
+    assert d.newest_stamp_ns == 1009 and d.last_received_ns == 2009
+
+
+def test_split_slot_is_unclear():
+    d = decide([("fist", 0.9)] * 5 + [("victory", 0.9)] * 5)
+    assert d.gesture is None and "won only 50%" in d.reason
+
+
+def test_unsure_frames_count_against_the_winner():
+    d = decide([("fist", 0.9)] * 3 + [("fist", 0.3)] * 7, confidence_floor=0.6)
+    assert d.gesture is None
+
+
+def test_too_few_frames():
+    assert decide([("fist", 0.99)] * 2, min_votes=3).gesture is None
+
+
+def test_a_frame_votes_once_even_from_two_workers():
+    window = DecisionWindow(min_votes=1)
+    for v in votes([("fist", 0.9)] * 3):
+        window.add(v)
+        window.add(Vote(v.frame_seq, "victory", 0.99, v.stamp_ns, v.received_ns))
+    assert len(window) == 3
+    assert window.close().gesture == "fist"
+    assert len(window) == 0
+
+
+def test_default_map_vocabulary():
+    m = load_map()
+    assert m.command_for("thumbs_up", LANDED).action is Action.TAKEOFF
+    assert m.command_for("thumbs_up", FLYING).name == "up"
+    assert m.command_for("fist", FLYING).action is Action.LAND
+    assert m.command_for("open_palm", FLYING).action is Action.HOVER
+    forward = m.command_for("victory", FLYING)
+    assert forward.action is Action.MOVE and forward.velocity_mps == (0.5, 0.0, 0.0)
+    assert m.command_for("point_left_user", FLYING).velocity_mps == (0.0, 0.5, 0.0)
+    assert m.command_for("point_right_user", FLYING).velocity_mps == (0.0, -0.5, 0.0)
+    assert m.command_for("thumbs_down", FLYING).velocity_mps == (0.0, 0.0, -0.4)
+    for rejected in ("other", "none"):
+        assert m.command_for(rejected, FLYING) is None
+
+
+def test_map_errors_are_clear(tmp_path):
+    bad = tmp_path / "m.yaml"
+    bad.write_text("commands: {fist: somersault}\n")
+    with pytest.raises(MapError, match="unknown command 'somersault'"):
+        load_map(bad)
+    with pytest.raises(MapError, match="not found"):
+        load_map(tmp_path / "missing.yaml")
+    assert DEFAULT_MAP.is_file()
+
+
+def test_user_map_is_used(tmp_path):
+    custom = tmp_path / "m.yaml"
+    custom.write_text("speed_mps: 1.0\ncommands: {fist: forward}\n")
+    assert load_map(custom).command_for("fist", FLYING).velocity_mps == (1.0, 0.0, 0.0)
+
+
+def decision(gesture):
+    return Decision(gesture, 10, 1.0, 0.9, "test")
+
+
+def test_policy_takeoff_is_latched_until_released():
+    policy = CommandPolicy(load_map(), slot_s=1.0)
+    assert policy.on_slot(decision("thumbs_up"), LANDED).spec.name == "takeoff"
+    # still showing thumbs up while climbing and once airborne: no "up"
+    assert policy.on_slot(decision("thumbs_up"), FlightState.TAKING_OFF) is None
+    assert policy.on_slot(decision("thumbs_up"), FLYING) is None
+    assert policy.on_slot(decision("none"), FLYING) is None
+    assert policy.on_slot(decision("thumbs_up"), FLYING).spec.name == "up"
+
+
+def test_policy_moves_repeat_and_stop_with_hold():
+    policy = CommandPolicy(load_map(), slot_s=1.0, move_overlap=1.2)
+    first = policy.on_slot(decision("victory"), FLYING)
+    assert first.spec.name == "forward" and first.duration_s == pytest.approx(1.2)
+    assert policy.on_slot(decision("victory"), FLYING).spec.name == "forward"
+    assert policy.on_slot(decision(None), FLYING).spec.name == "hold"
+    assert policy.on_slot(decision(None), FLYING) is None
+
+
+def test_policy_rejection_never_moves():
+    policy = CommandPolicy(load_map())
+    for state in (LANDED, FLYING):
+        assert policy.on_slot(decision("other"), state) is None
+        assert policy.on_slot(decision("none"), state) is None
+
+
+def test_policy_nothing_moves_on_the_ground():
+    policy = CommandPolicy(load_map())
+    assert policy.on_slot(decision("victory"), LANDED) is None
+    assert policy.on_slot(decision("fist"), LANDED) is None
+
+
+def test_rate_limiter_caps_per_second():
+    limiter = RateLimiter(10)
+    sent = sum(limiter.allow(i * 10_000_000) for i in range(100))  # 100 tries within one second
+    assert sent == 10
+    assert limiter.allow(1_000_000_000)

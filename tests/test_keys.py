@@ -1,0 +1,32 @@
+import pytest
+
+from shared import keys
+from shared.keys import KeyGrammarError, Service, Topic
+
+
+def test_topics():
+    assert keys.topic("sky1", Topic.CAMERA) == "skyhand/v1/sky1/camera/jpeg"
+    assert keys.topic("sky1", Topic.COMMAND_ACK) == "skyhand/v1/sky1/cmd/ack"
+    assert keys.alive("sky1", Service.VISION_WORKER, "edge-a-12") == "skyhand/v1/sky1/alive/vision-worker/edge-a-12"
+    assert keys.alive_pattern("sky1", Service.COMMANDER) == "skyhand/v1/sky1/alive/commander/*"
+    assert keys.drone_pattern() == "skyhand/v1/*/**"
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "a*", "with space", "$x", "-lead", "x" * 65])
+def test_bad_ids_are_refused(bad):
+    with pytest.raises(KeyGrammarError):
+        keys.topic(bad, Topic.TELEMETRY)
+
+
+def test_parse_round_trip():
+    for which in Topic:
+        parsed = keys.parse(keys.topic("d-2", which))
+        assert (parsed.drone, parsed.topic) == ("d-2", which)
+    parsed = keys.parse(keys.alive("d", Service.SAFETY_MONITOR, "s1"))
+    assert (parsed.service, parsed.instance, parsed.topic) == (Service.SAFETY_MONITOR, "s1", None)
+
+
+@pytest.mark.parametrize("bad", ["other/v1/d/cmd", "skyhand/v1/d/nope", "skyhand/v1/d/alive/ghost/x"])
+def test_parse_rejects(bad):
+    with pytest.raises(KeyGrammarError):
+        keys.parse(bad)
