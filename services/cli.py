@@ -76,10 +76,9 @@ def cmd_router(args: argparse.Namespace) -> int:
     from shared.bus import run_router
 
     profile = load_profile(args.profile)
-    listen = args.listen or (profile.bus.listen if profile.bus.mode == "router" and profile.bus.listen
-                             else [DEFAULT_ENDPOINT])
+    listen = args.listen or profile.bus.listen or [DEFAULT_ENDPOINT]
     print(f"skyhand router listening on {', '.join(listen)} (Ctrl-C to stop)", flush=True)
-    run_router(listen, stop_on_signals())
+    run_router(listen, stop_on_signals(), multicast_scouting=profile.bus.multicast_scouting)
     return 0
 
 

@@ -160,9 +160,10 @@ class Latest(Generic[M]):
             return value
 
 
-def run_router(listen: list[str], stop: threading.Event | None = None) -> None:
+def run_router(listen: list[str], stop: threading.Event | None = None, multicast_scouting: bool = False) -> None:
     """A Zenoh router in this process (no zenohd on the package registries)."""
-    session = open_session(BusSettings.router(listen))
+    settings = BusSettings.router(listen).model_copy(update={"multicast_scouting": multicast_scouting})
+    session = open_session(settings)
     log.info("router %s listening on %s", session.zid(), ", ".join(listen))
     try:
         (stop or threading.Event()).wait()

@@ -1,0 +1,69 @@
+"""The Zenoh adapter on loopback: a router from Python, typed pub/sub, drops, liveliness."""
+
+import threading
+import time
+
+import pytest
+
+from services.launcher import free_port
+from shared.bus import Bus, QoS, run_router
+from shared.config import BusSettings
+from shared.keys import Service, Topic
+from shared.messages import Safety, SafetyLevel
+
+
+@pytest.fixture()
+def router():
+    port = free_port()
+    stop = threading.Event()
+    thread = threading.Thread(target=run_router, args=([f"tcp/127.0.0.1:{port}"], stop), daemon=True)
+    thread.start()
+    time.sleep(0.3)
+    yield f"tcp/127.0.0.1:{port}"
+    stop.set()
+    thread.join(5)
+
+
+def wait_until(predicate, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_typed_pubsub_drops_garbage_and_keeps_running(router):
+    settings = BusSettings(connect=[router])
+    a = Bus(settings, "sky1", Service.SAFETY_MONITOR, "a")
+    b = Bus(settings, "sky1", Service.DRONE_AGENT, "b")
+    got: list[Safety] = []
+    try:
+        b.subscribe(Topic.SAFETY, Safety, got.append)
+        pub = a.publisher(Topic.SAFETY, QoS.COMMAND)
+        time.sleep(0.3)
+        pub.put_bytes(b"not a message")
+        pub.put(Safety(drone="other", seq=0, stamp_ns=1, level=SafetyLevel.HOVER))
+        pub.put(Safety(drone="sky1", seq=1, stamp_ns=1, level=SafetyLevel.LAND, reason="x"))
+        assert wait_until(lambda: len(got) == 1)
+        assert got[0].level is SafetyLevel.LAND
+        assert wait_until(lambda: b.drops.total == 2)
+        assert any("not msgpack" in k for k in b.drops.counts)
+        assert any("drone 'other'" in k for k in b.drops.counts)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_liveliness_sees_services_come_and_go(router):
+    settings = BusSettings(connect=[router])
+    watcher = Bus(settings, "sky1", Service.SAFETY_MONITOR, "watch")
+    events: list[tuple[str, bool]] = []
+    try:
+        watcher.watch_alive(Service.VISION_WORKER, lambda i, alive: events.append((i, alive)))
+        worker = Bus(settings, "sky1", Service.VISION_WORKER, "w1")
+        assert wait_until(lambda: ("w1", True) in events)
+        worker.close()
+        assert wait_until(lambda: ("w1", False) in events)
+    finally:
+        watcher.close()
