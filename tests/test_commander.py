@@ -122,3 +122,24 @@ def test_rate_limiter_caps_per_second():
     sent = sum(limiter.allow(i * 10_000_000) for i in range(100))  # 100 tries within one second
     assert sent == 10
     assert limiter.allow(1_000_000_000)
+
+
+def test_early_stop_holds_before_the_slot_ends_and_the_slot_does_not_restart_it():
+    policy = CommandPolicy(load_map(), slot_s=1.0, early_stop_frames=3)
+    assert policy.on_slot(decision("victory"), FLYING).spec.name == "forward"
+    assert policy.on_vote("victory") is None
+    assert policy.on_vote("none") is None
+    assert policy.on_vote("victory") is None  # one frame of the gesture again resets the count
+    assert policy.on_vote("none") is None
+    assert policy.on_vote("unclear") is None
+    assert policy.on_vote("none").name == "hold"
+    assert policy.on_vote("none") is None  # only once
+    # the slot that closes now was mostly victory: it must not send the drone off again
+    assert policy.on_slot(decision("victory"), FLYING) is None
+    assert policy.on_slot(decision("victory"), FLYING).spec.name == "forward"
+
+
+def test_early_stop_only_for_moves():
+    policy = CommandPolicy(load_map(), early_stop_frames=2)
+    policy.on_slot(decision("open_palm"), FLYING)
+    assert [policy.on_vote("none") for _ in range(4)] == [None] * 4

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.commander.mapping import load_map
+from services.commander.mapping import CommandSpec, load_map
 from services.commander.policy import CommandPolicy, RateLimiter
 from services.commander.voting import DecisionWindow, Vote
 from shared.bus import Bus, QoS
@@ -27,6 +27,8 @@ class CommanderSettings(BaseModel):
     confidence_floor: float = Field(0.6, ge=0.0, le=1.0)
     min_share: float = Field(0.6, gt=0.0, le=1.0)
     min_votes: int = Field(3, ge=1)
+    early_stop_frames: int = Field(6, ge=0, description="frames without the moving gesture that stop a move "
+                                   "before the slot ends (0: only at slot ends)")
     max_rate_hz: int = Field(10, ge=1, le=50)
     ttl_ms: int = Field(500, ge=50)
     max_gesture_age_s: float = Field(0.5, gt=0.0)
@@ -36,13 +38,32 @@ class CommanderSettings(BaseModel):
 def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event) -> None:
     gesture_map = load_map(settings.map_path)
     window = DecisionWindow(settings.confidence_floor, settings.min_share, settings.min_votes)
-    policy = CommandPolicy(gesture_map, settings.slot_s)
+    policy = CommandPolicy(gesture_map, settings.slot_s, early_stop_frames=settings.early_stop_frames)
     limiter = RateLimiter(settings.max_rate_hz)
     lock = threading.Lock()
     flight_state = FlightState.LANDED
     stale = 0
 
     bus = Bus(ctx.bus, ctx.drone, Service.COMMANDER, ctx.instance)
+
+    publisher = bus.publisher(Topic.COMMAND, QoS.COMMAND)
+    seq = 0
+    slot = 0
+
+    def send(spec: CommandSpec, duration_s: float, stamp_ns: int, gesture: str, votes: int,
+             last_received_ns: int) -> None:
+        nonlocal seq
+        now = now_ns()
+        if not limiter.allow(now):
+            log.warning("rate cap %d/s reached: %s not sent", settings.max_rate_hz, spec.name)
+            return
+        publisher.put(Command(
+            drone=ctx.drone, seq=seq, stamp_ns=stamp_ns or now, sender=ctx.instance, action=spec.action,
+            name=spec.name, velocity_mps=spec.velocity_mps, duration_s=duration_s, ttl_ms=settings.ttl_ms,
+            slot=slot, gesture=gesture, votes=votes, last_gesture_received_ns=last_received_ns,
+            publish_ns=now_ns(),
+        ))
+        seq += 1
 
     def on_gesture(g: Gesture) -> None:
         nonlocal stale
@@ -52,6 +73,11 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
             return
         with lock:
             window.add(Vote(g.frame_seq, g.gesture, g.score, g.stamp_ns, received))
+            vote = g.gesture if g.score >= settings.confidence_floor else "unclear"
+            early = policy.on_vote(vote)
+            if early is not None:
+                send(early, 0.0, g.stamp_ns, g.gesture, 0, received)
+                log.info("slot %d: move let go of (%s) -> hold before the slot ends", slot, g.gesture)
 
     def on_telemetry(t: Telemetry) -> None:
         nonlocal flight_state
@@ -59,34 +85,21 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
 
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
     bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
-    publisher = bus.publisher(Topic.COMMAND, QoS.COMMAND)
     log.info("commander %s for drone %s: %.2f s slots, map %s", ctx.instance, ctx.drone, settings.slot_s,
              settings.map_path or "default")
-    seq = 0
-    slot = 0
     next_slot = time.monotonic() + settings.slot_s
     try:
         while not stop.wait(max(0.0, next_slot - time.monotonic())):
             next_slot += settings.slot_s
-            slot += 1
             with lock:
+                slot += 1
                 decision = window.close()
-            order = policy.on_slot(decision, flight_state)
-            log.debug("slot %d: %s (%s)", slot, decision.gesture, decision.reason)
-            if order is None:
-                continue
-            now = now_ns()
-            if not limiter.allow(now):
-                log.warning("rate cap %d/s reached: %s not sent", settings.max_rate_hz, order.spec.name)
-                continue
-            publisher.put(Command(
-                drone=ctx.drone, seq=seq, stamp_ns=decision.newest_stamp_ns or now, sender=ctx.instance,
-                action=order.spec.action, name=order.spec.name, velocity_mps=order.spec.velocity_mps,
-                duration_s=order.duration_s, ttl_ms=settings.ttl_ms, slot=slot,
-                gesture=decision.gesture or "", votes=decision.votes,
-                last_gesture_received_ns=decision.last_received_ns, publish_ns=now_ns(),
-            ))
-            seq += 1
+                order = policy.on_slot(decision, flight_state)
+                log.debug("slot %d: %s (%s)", slot, decision.gesture, decision.reason)
+                if order is None:
+                    continue
+                send(order.spec, order.duration_s, decision.newest_stamp_ns, decision.gesture or "",
+                     decision.votes, decision.last_received_ns)
             log.info("slot %d: %s -> %s (%d votes, %.0f%%)", slot, decision.gesture or "unclear",
                      order.spec.name, decision.votes, 100 * decision.share)
     finally:

@@ -30,17 +30,39 @@ class CommandPolicy:
       operator shows something else, so a thumbs-up held through take-off does not become "up".
     - An unclear or rejected slot after a move sends "hold" (hover) at once instead of waiting for
       the move to run out.
+    - Stopping does not wait for the slot to close: once ``early_stop_frames`` frames in a row stop
+      showing the moving gesture, :meth:`on_vote` asks for "hold" straight away. Starting a move needs
+      a whole slot of evidence; stopping one is always safe, so it may be quick.
     """
 
-    def __init__(self, gesture_map: GestureMap, slot_s: float = 1.0, move_overlap: float = 1.2) -> None:
+    def __init__(self, gesture_map: GestureMap, slot_s: float = 1.0, move_overlap: float = 1.2,
+                 early_stop_frames: int = 6) -> None:
         self.map = gesture_map
         self.slot_s = slot_s
         self.move_overlap = move_overlap
+        self.early_stop_frames = early_stop_frames
         self._latched: str | None = None
         self._last: CommandSpec | None = None
+        self._moving_gesture: str | None = None
+        self._disagreeing = 0
+        self._let_go: str | None = None  # stopped early in this slot: its majority must not restart it
+
+    def on_vote(self, gesture: str) -> CommandSpec | None:
+        """Per frame, between slot decisions: "hold" when a move has clearly been let go of."""
+        if self._moving_gesture is None or self.early_stop_frames <= 0:
+            return None
+        self._disagreeing = 0 if gesture == self._moving_gesture else self._disagreeing + 1
+        if self._disagreeing < self.early_stop_frames:
+            return None
+        self._let_go, self._moving_gesture = self._moving_gesture, None
+        self._last = HOLD
+        return HOLD
 
     def on_slot(self, decision: Decision, flight_state: FlightState) -> Order | None:
         gesture = decision.gesture
+        let_go, self._let_go = self._let_go, None
+        if gesture is not None and gesture == let_go:
+            return None
         if gesture != self._latched:
             self._latched = None
         if gesture is None or self._latched is not None:
@@ -55,10 +77,12 @@ class CommandPolicy:
         elif spec.action is Action.HOVER and self._last == spec:
             return None  # already hovering on the operator's request
         self._last = spec
+        self._moving_gesture, self._disagreeing = (gesture, 0) if spec.is_move else (None, 0)
         duration = self.slot_s * self.move_overlap if spec.is_move else 0.0
         return Order(spec, duration, decision)
 
     def _stop_if_moving(self, decision: Decision) -> Order | None:
+        self._moving_gesture = None
         if self._last is not None and self._last.is_move:
             self._last = HOLD
             return Order(HOLD, 0.0, decision)

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.drone_agent.executor import CommandExecutor, ExecutorSettings
 from shared.bus import Bus, QoS
 from shared.keys import Service, Topic
-from shared.messages import Command, CommandAck, Frame, Safety, Telemetry, now_ns
+from shared.messages import Command, CommandAck, Frame, Safety, SafetyLevel, Telemetry, now_ns
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.drone_agent")
@@ -113,9 +113,9 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
                 yaw_rad=state.yaw_rad, battery_pct=state.battery_pct, home_m=state.home_m,
                 distance_to_operator_m=math.dist(state.position_m[:2], (0.0, 0.0)),
                 active_action=executor.active_action,
-                safety_override=None if executor.safety_level.value == "nominal" else executor.safety_level.value,
+                safety_override=None if executor.safety_level is SafetyLevel.NOMINAL else executor.safety_level.value,
                 failsafe=executor.failsafe, scenario_step=progress.step_index, scenario_done=progress.done,
-                scenario_failed=progress.failed_reason, imagery=world.imagery,
+                scenario_failed=progress.reason if progress.failed else None, imagery=world.imagery,
             ))
             seq += 1
     finally:

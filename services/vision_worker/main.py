@@ -10,6 +10,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.vision_worker.pipeline import FrameDecodeError
 from services.vision_worker.sharding import ShardPlan
 from shared.bus import Bus, QoS
 from shared.config import models_dir
@@ -64,10 +65,14 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
             if frame.age_s(received) > settings.max_frame_age_s:
                 stale += 1
                 continue
-            if frame.synthetic_landmarks is not None:
-                result = pipeline.process_landmarks(frame.synthetic_landmarks, (frame.width, frame.height))
-            else:
-                result = pipeline.process_jpeg(frame.jpeg)
+            try:
+                if frame.synthetic_landmarks is not None:
+                    result = pipeline.process_landmarks(frame.synthetic_landmarks, (frame.width, frame.height))
+                else:
+                    result = pipeline.process_jpeg(frame.jpeg)
+            except FrameDecodeError as exc:
+                bus.drops.drop(bus.key(Topic.CAMERA), str(exc))
+                continue
             hands = [Hand(gesture=h.gesture, score=h.score, handedness=h.handedness, box_px=h.box_px,
                           landmarks=h.landmarks) for h in result.hands]
             gestures.put(Gesture(

@@ -1,0 +1,123 @@
+"""Gesture classifier: the trained MLP (ONNX) run by onnxruntime on kz42 features.
+
+onnxruntime, not torch, so a running service stays small; torch is only ever imported by train.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from services.vision_worker.features import N_FEATURES
+
+MODEL_FILE = "gesture_classifier.onnx"
+LABELS_FILE = "gesture_labels.json"
+INPUT_NAME = "features"
+OUTPUT_NAME = "probs"
+
+
+class ModelError(ValueError):
+    """The model or its labels file is missing, unreadable or does not fit the kz42 contract."""
+
+
+def default_models_dir() -> Path:
+    # Imported lazily so this module stays usable where shared/ settings are not wanted (e.g. a test's tmp dir).
+    from shared.config import models_dir
+
+    return Path(models_dir())
+
+
+class GestureClassifier:
+    """Loads `gesture_classifier.onnx` + `gesture_labels.json` and classifies (n, 42) kz42 features."""
+
+    def __init__(
+        self,
+        model_path: str | Path | None = None,
+        labels_path: str | Path | None = None,
+    ) -> None:
+        base = default_models_dir()
+        self.model_path = Path(model_path) if model_path is not None else base / MODEL_FILE
+        self.labels_path = Path(labels_path) if labels_path is not None else self.model_path.with_name(LABELS_FILE)
+        self.labels: list[str] = self._load_labels(self.labels_path)
+        try:
+            model_bytes = self.model_path.read_bytes()
+        except OSError as exc:
+            raise ModelError(f"cannot read gesture model {self.model_path}: {exc}") from exc
+        self._sha256 = hashlib.sha256(model_bytes).hexdigest()
+
+        opts = ort.SessionOptions()
+        # One thread: the vision worker already runs MediaPipe on the other core, and a 42-input MLP gains
+        # nothing from a thread pool but wake-up latency.
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        try:
+            self._session = ort.InferenceSession(model_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for bad files
+            raise ModelError(f"{self.model_path} is not a loadable ONNX model: {exc}") from exc
+        self._check_signature()
+
+    @staticmethod
+    def _load_labels(path: Path) -> list[str]:
+        try:
+            labels = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ModelError(f"cannot read labels {path}: {exc}") from exc
+        if not isinstance(labels, list) or not labels or not all(isinstance(s, str) and s for s in labels):
+            raise ModelError(f"{path} must hold a non-empty JSON list of label strings")
+        if len(set(labels)) != len(labels):
+            raise ModelError(f"{path} repeats a label: {labels}")
+        return labels
+
+    def _check_signature(self) -> None:
+        inputs = self._session.get_inputs()
+        outputs = self._session.get_outputs()
+        if len(inputs) != 1 or inputs[0].name != INPUT_NAME:
+            raise ModelError(
+                f"{self.model_path}: expected one input named {INPUT_NAME!r}, got {[i.name for i in inputs]}"
+            )
+        shape = inputs[0].shape
+        if len(shape) != 2 or shape[1] != N_FEATURES:
+            raise ModelError(f"{self.model_path}: input must be [N, {N_FEATURES}], got {shape}")
+        names = [o.name for o in outputs]
+        if OUTPUT_NAME not in names:
+            raise ModelError(f"{self.model_path}: no output named {OUTPUT_NAME!r} (outputs: {names})")
+        # The output width may be symbolic in the graph, so run it once to learn it for sure.
+        probe = self._session.run([OUTPUT_NAME], {INPUT_NAME: np.zeros((2, N_FEATURES), dtype=np.float32)})[0]
+        if probe.shape != (2, len(self.labels)):
+            raise ModelError(
+                f"{self.model_path} outputs {probe.shape[1:]} classes but {self.labels_path} lists "
+                f"{len(self.labels)} labels"
+            )
+        if not np.allclose(probe.sum(axis=1), 1.0, atol=1e-3):
+            raise ModelError(f"{self.model_path}: output {OUTPUT_NAME!r} is not a softmax (rows do not sum to 1)")
+
+    @property
+    def model_hash(self) -> str:
+        """First 12 hex digits of the ONNX file's sha256: names the model in messages and logs."""
+        return self._sha256[:12]
+
+    @property
+    def sha256(self) -> str:
+        return self._sha256
+
+    def probabilities(self, features: np.ndarray) -> np.ndarray:
+        """Class probabilities (n, len(labels)) for features (n, 42); a single (42,) row is accepted too."""
+        x = np.asarray(features, dtype=np.float32)
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2 or x.shape[1] != N_FEATURES:
+            raise ValueError(f"features must have shape (n, {N_FEATURES}), got {x.shape}")
+        if x.shape[0] == 0:
+            return np.zeros((0, len(self.labels)), dtype=np.float32)
+        return self._session.run([OUTPUT_NAME], {INPUT_NAME: np.ascontiguousarray(x)})[0]
+
+    def predict(self, features: np.ndarray) -> list[tuple[str, float]]:
+        """Best label and its probability for each row of features (n, 42)."""
+        probs = self.probabilities(features)
+        best = np.argmax(probs, axis=1)
+        return [(self.labels[int(i)], float(probs[r, i])) for r, i in enumerate(best)]

@@ -1,0 +1,247 @@
+"""Frame → gesture: MediaPipe hand landmarks (with ROI tracking), kz42 features, the ONNX gesture classifier."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from mediapipe import Image, ImageFormat
+from mediapipe.tasks.python.core.base_options import BaseOptions
+from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions, RunningMode
+
+from services.vision_worker import roi
+from services.vision_worker.classifier import GestureClassifier
+from services.vision_worker.features import N_LANDMARKS, kz42_batch
+
+NO_HAND = "none"
+TASK_FILE = "hand_landmarker.task"
+
+
+class FrameDecodeError(ValueError):
+    """The bytes handed to process_jpeg are not a decodable image."""
+
+
+@dataclass(frozen=True, slots=True)
+class HandResult:
+    """One hand: landmarks normalised to the full frame (x/W, y/H, z/W), as MediaPipe reports them."""
+
+    landmarks: list[tuple[float, float, float]]
+    handedness: str
+    handedness_score: float
+    box_px: tuple[float, float, float, float]  # x, y, w, h in full-frame pixels
+    gesture: str
+    score: float
+
+
+@dataclass(frozen=True, slots=True)
+class Recognition:
+    """The result for one frame. `gesture` is "none" when no hand was found; then `score` is 0."""
+
+    gesture: str
+    score: float
+    hands: list[HandResult] = field(default_factory=list)
+    timings_ms: dict[str, float] = field(default_factory=dict)  # exactly "decode", "landmarks", "classify"
+    roi_used: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class _Found:
+    points_px: np.ndarray  # (21, 3) full-frame pixels (z scaled like x)
+    handedness: str
+    handedness_score: float
+
+
+def _ms(t0: float, t1: float) -> float:
+    return (t1 - t0) * 1000.0
+
+
+class HandPipeline:
+    """Runs the hand landmarker and the gesture classifier on frames of one camera.
+
+    Keeps state between frames (the ROI track), so use one instance per video stream and call it in frame order.
+    With ROI tracking on, while hands are tracked only the window around them is searched: a new hand elsewhere
+    is found once the tracked ones are lost (or after `reset()`).
+    """
+
+    def __init__(
+        self,
+        task_path: str | Path | None = None,
+        classifier: GestureClassifier | None = None,
+        *,
+        num_hands: int = 1,
+        min_hand_detection_confidence: float = 0.5,
+        min_hand_presence_confidence: float = 0.5,
+        min_tracking_confidence: float = 0.5,
+        roi_tracking: bool = True,
+        roi_scale: float = roi.DEFAULT_SCALE,
+        roi_min_side: int = roi.DEFAULT_MIN_SIDE,
+    ) -> None:
+        if num_hands < 1:
+            raise ValueError("num_hands must be at least 1")
+        if task_path is None:
+            from shared.config import models_dir
+
+            task_path = Path(models_dir()) / TASK_FILE
+        self.task_path = Path(task_path)
+        if not self.task_path.is_file():
+            raise FileNotFoundError(f"hand landmarker bundle not found: {self.task_path} (run `make models`)")
+        self.classifier = classifier if classifier is not None else GestureClassifier()
+        self.num_hands = num_hands
+        self.roi_tracking = roi_tracking
+        self.roi_scale = roi_scale
+        self.roi_min_side = roi_min_side
+        options = HandLandmarkerOptions(
+            base_options=BaseOptions(model_asset_path=str(self.task_path)),
+            # IMAGE mode: every call is independent, so a crop one frame and the whole frame the next is fine
+            # (VIDEO mode's own tracking assumes one fixed image geometry and monotonic timestamps).
+            running_mode=RunningMode.IMAGE,
+            num_hands=num_hands,
+            min_hand_detection_confidence=min_hand_detection_confidence,
+            min_hand_presence_confidence=min_hand_presence_confidence,
+            min_tracking_confidence=min_tracking_confidence,
+        )
+        self._landmarker = HandLandmarker.create_from_options(options)
+        self._track: list[roi.Box] = []
+
+    # -- public API -----------------------------------------------------------------------------------------
+
+    def process_jpeg(self, jpeg: bytes) -> Recognition:
+        t0 = time.perf_counter()
+        buf = np.frombuffer(jpeg, dtype=np.uint8)
+        # Straight to RGB (what MediaPipe wants) saves a separate colour conversion of the whole frame.
+        rgb = cv2.imdecode(buf, cv2.IMREAD_COLOR_RGB) if buf.size else None
+        if rgb is None:
+            raise FrameDecodeError(f"could not decode a {len(jpeg)}-byte frame as an image")
+        return self._process_rgb(rgb, _ms(t0, time.perf_counter()))
+
+    def process_bgr(self, img: np.ndarray) -> Recognition:
+        """An OpenCV BGR uint8 image (h, w, 3); "decode" then times the colour conversion."""
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ValueError(f"expected a BGR uint8 image (h, w, 3), got {img.dtype} {img.shape}")
+        t0 = time.perf_counter()
+        rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return self._process_rgb(rgb, _ms(t0, time.perf_counter()))
+
+    def process_landmarks(
+        self, points_px: Sequence[Sequence[float]] | np.ndarray | None, image_size: tuple[int, int]
+    ) -> Recognition:
+        """Classify landmarks given directly (synthetic frames): no decoding, no detection, no ROI.
+
+        `points_px` is 21 (x, y) points in pixels of an unmirrored image of `image_size` (width, height), or
+        None/empty for a frame without a hand.
+        """
+        width, height = int(image_size[0]), int(image_size[1])
+        if points_px is None or len(points_px) == 0:
+            return self._no_hand({"decode": 0.0, "landmarks": 0.0, "classify": 0.0}, roi_used=False)
+        pts = np.asarray(points_px, dtype=np.float64)
+        if pts.shape not in ((N_LANDMARKS, 2), (N_LANDMARKS, 3)):
+            raise ValueError(f"expected 21 (x, y) points, got shape {pts.shape}")
+        if pts.shape[1] == 2:
+            pts = np.concatenate([pts, np.zeros((N_LANDMARKS, 1))], axis=1)
+        found = [_Found(points_px=pts, handedness="unknown", handedness_score=0.0)]
+        t0 = time.perf_counter()
+        hands = self._classify(found, (width, height))
+        t1 = time.perf_counter()
+        return self._result(hands, {"decode": 0.0, "landmarks": 0.0, "classify": _ms(t0, t1)}, roi_used=False)
+
+    def reset(self) -> None:
+        """Forget the tracked hands (e.g. when the stream restarts or the camera changes)."""
+        self._track = []
+
+    def track_hint(self, boxes_px: Sequence[tuple[float, float, float, float]]) -> None:
+        """Search around these boxes (x, y, w, h in pixels) first on the next frame, e.g. from a person detector.
+
+        Has no effect with roi_tracking off.
+        """
+        self._track = [roi.Box(*map(float, b)) for b in boxes_px] if self.roi_tracking else []
+
+    @property
+    def tracked_boxes(self) -> list[tuple[float, float, float, float]]:
+        return [b.as_tuple() for b in self._track]
+
+    def close(self) -> None:
+        self._landmarker.close()
+
+    def __enter__(self) -> HandPipeline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals ------------------------------------------------------------------------------------------
+
+    def _process_rgb(self, rgb: np.ndarray, decode_ms: float) -> Recognition:
+        height, width = rgb.shape[:2]
+        t0 = time.perf_counter()
+        found: list[_Found] = []
+        roi_used = False
+        if self.roi_tracking and self._track:
+            window = roi.roi_window(
+                roi.union_box(self._track), (width, height), scale=self.roi_scale, min_side=self.roi_min_side
+            )
+            found = self._detect(window.crop(rgb), window)
+            roi_used = bool(found)
+        if not found:
+            # Nothing tracked, or the hand left the window: search the whole frame.
+            found = self._detect(rgb, None)
+        self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found] if self.roi_tracking else []
+        t1 = time.perf_counter()
+        hands = self._classify(found, (width, height))
+        t2 = time.perf_counter()
+        timings = {"decode": decode_ms, "landmarks": _ms(t0, t1), "classify": _ms(t1, t2)}
+        return self._result(hands, timings, roi_used=roi_used)
+
+    def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:
+        """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels."""
+        h, w = rgb.shape[:2]
+        image = Image(image_format=ImageFormat.SRGB, data=np.ascontiguousarray(rgb))
+        result = self._landmarker.detect(image)
+        frame_window = window if window is not None else roi.Window(0, 0, w, h)
+        out: list[_Found] = []
+        for i, marks in enumerate(result.hand_landmarks):
+            norm = np.array([(m.x, m.y, m.z) for m in marks], dtype=np.float64)
+            pts = roi.crop_to_frame(norm, frame_window)
+            cats = result.handedness[i] if i < len(result.handedness) else []
+            label = cats[0].category_name if cats else "unknown"
+            score = float(cats[0].score) if cats else 0.0
+            out.append(_Found(points_px=pts, handedness=label or "unknown", handedness_score=score))
+        return out
+
+    def _classify(self, found: list[_Found], image_size: tuple[int, int]) -> list[HandResult]:
+        if not found:
+            return []
+        # The drone camera is not mirrored; the features flip x to the mirrored convention of the training data.
+        feats = kz42_batch([f.points_px[:, :2] for f in found], mirrored=False)
+        preds = self.classifier.predict(feats)
+        hands: list[HandResult] = []
+        for f, (label, score) in zip(found, preds, strict=True):
+            norm = roi.frame_px_to_norm(f.points_px, image_size)
+            box = roi.box_from_points(f.points_px[:, :2])
+            hands.append(
+                HandResult(
+                    landmarks=[(float(x), float(y), float(z)) for x, y, z in norm],
+                    handedness=f.handedness,
+                    handedness_score=f.handedness_score,
+                    box_px=box.as_tuple(),
+                    gesture=label,
+                    score=score,
+                )
+            )
+        # The largest hand first: with several in view, the nearest one is most likely the operator's.
+        hands.sort(key=lambda h: h.box_px[2] * h.box_px[3], reverse=True)
+        return hands
+
+    @staticmethod
+    def _no_hand(timings: dict[str, float], roi_used: bool) -> Recognition:
+        return Recognition(gesture=NO_HAND, score=0.0, hands=[], timings_ms=timings, roi_used=roi_used)
+
+    def _result(self, hands: list[HandResult], timings: dict[str, float], roi_used: bool) -> Recognition:
+        if not hands:
+            return self._no_hand(timings, roi_used)
+        return Recognition(
+            gesture=hands[0].gesture, score=hands[0].score, hands=hands, timings_ms=timings, roi_used=roi_used
+        )

@@ -1,0 +1,127 @@
+"""Region-of-interest window maths for hand tracking (pure functions, no MediaPipe).
+
+Why: on a 1280×720 frame MediaPipe's whole-frame palm detector works on a 192×192 downscale, so a hand under about
+100 px tall is mostly lost (73 % found at 100 px, 30 % at 70 px, 0 % at 28 px). Given a square window around the
+hand at full resolution, the same detector finds even a 28 px hand most of the time. So once a hand is found, the
+next frame looks only in a window around where it was.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+DEFAULT_SCALE = 3.0
+DEFAULT_MIN_SIDE = 256
+
+
+@dataclass(frozen=True, slots=True)
+class Box:
+    """Axis-aligned box in pixels: top-left corner plus size."""
+
+    x: float
+    y: float
+    w: float
+    h: float
+
+    @property
+    def cx(self) -> float:
+        return self.x + self.w / 2.0
+
+    @property
+    def cy(self) -> float:
+        return self.y + self.h / 2.0
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.x, self.y, self.w, self.h)
+
+
+@dataclass(frozen=True, slots=True)
+class Window:
+    """Integer crop window in full-frame pixels; the crop is image[y:y+h, x:x+w]."""
+
+    x: int
+    y: int
+    w: int
+    h: int
+
+    def crop(self, image: np.ndarray) -> np.ndarray:
+        return image[self.y : self.y + self.h, self.x : self.x + self.w]
+
+
+def box_from_points(points_px: np.ndarray | Sequence[Sequence[float]]) -> Box:
+    """Tight bounding box of landmark points (n, 2+) in pixels."""
+    pts = np.asarray(points_px, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] == 0 or pts.shape[1] < 2:
+        raise ValueError(f"expected points of shape (n, 2+), got {pts.shape}")
+    x0, y0 = pts[:, 0].min(), pts[:, 1].min()
+    x1, y1 = pts[:, 0].max(), pts[:, 1].max()
+    return Box(float(x0), float(y0), float(x1 - x0), float(y1 - y0))
+
+
+def union_box(boxes: Sequence[Box]) -> Box:
+    """Smallest box holding all boxes (several tracked hands share one window)."""
+    if not boxes:
+        raise ValueError("union_box needs at least one box")
+    x0 = min(b.x for b in boxes)
+    y0 = min(b.y for b in boxes)
+    x1 = max(b.x + b.w for b in boxes)
+    y1 = max(b.y + b.h for b in boxes)
+    return Box(x0, y0, x1 - x0, y1 - y0)
+
+
+def roi_window(
+    box: Box,
+    image_size: tuple[int, int],
+    *,
+    scale: float = DEFAULT_SCALE,
+    min_side: int = DEFAULT_MIN_SIDE,
+) -> Window:
+    """Square window centred on `box`, side = max(scale × the box's longer side, min_side), kept inside the image.
+
+    The window stays square because the palm detector letterboxes its input to a square: a non-square crop would
+    waste detector pixels on padding. If the wanted side is larger than the image's shorter side it is cut down
+    to that; the window is then shifted (not shrunk) to lie inside the image, so the hand stays in it even at an
+    edge. `image_size` is (width, height).
+    """
+    width, height = int(image_size[0]), int(image_size[1])
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {image_size}")
+    if scale <= 0 or min_side <= 0:
+        raise ValueError("scale and min_side must be positive")
+    want = max(scale * max(box.w, box.h), float(min_side))
+    side = int(min(round(want), width, height))
+    x0 = round(box.cx - side / 2.0)
+    y0 = round(box.cy - side / 2.0)
+    x0 = min(max(x0, 0), width - side)
+    y0 = min(max(y0, 0), height - side)
+    return Window(x0, y0, side, side)
+
+
+def crop_to_frame(points_norm: np.ndarray | Sequence[Sequence[float]], window: Window) -> np.ndarray:
+    """Map landmarks normalised to the crop (0..1, as MediaPipe returns them) to full-frame pixels.
+
+    Input (n, 2) or (n, 3); a z column (MediaPipe scales it like x, i.e. by the crop width) is rescaled to pixels
+    by the same crop width, so it stays comparable with x in the full frame.
+    """
+    pts = np.asarray(points_norm, dtype=np.float64).copy()
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+        raise ValueError(f"expected points of shape (n, 2) or (n, 3), got {pts.shape}")
+    pts[:, 0] = window.x + pts[:, 0] * window.w
+    pts[:, 1] = window.y + pts[:, 1] * window.h
+    if pts.shape[1] == 3:
+        pts[:, 2] = pts[:, 2] * window.w
+    return pts
+
+
+def frame_px_to_norm(points_px: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """Full-frame pixels (n, 2) or (n, 3) → MediaPipe-style normalised coordinates (z divided by the width)."""
+    width, height = float(image_size[0]), float(image_size[1])
+    pts = np.asarray(points_px, dtype=np.float64).copy()
+    pts[:, 0] /= width
+    pts[:, 1] /= height
+    if pts.shape[1] == 3:
+        pts[:, 2] /= width
+    return pts

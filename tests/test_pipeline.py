@@ -1,0 +1,171 @@
+"""The whole vision pipeline on real shared photos pasted into 1280×720 frames."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from shared.config import REPO_ROOT, data_dir
+
+TASK = REPO_ROOT / "models" / "hand_landmarker.task"
+DATA = data_dir()
+PALMS = DATA / "photos" / "palm" if DATA else None
+
+if PALMS is None or not PALMS.is_dir():
+    pytest.skip("shared data not found (set SKYHAND_DATA): photos/palm/", allow_module_level=True)
+if not TASK.is_file():
+    pytest.skip("models/hand_landmarker.task missing: run `make models`", allow_module_level=True)
+
+from services.vision_worker.pipeline import FrameDecodeError, HandPipeline  # noqa: E402
+
+FRAME_W, FRAME_H = 1280, 720
+TIMING_KEYS = {"decode", "landmarks", "classify"}
+
+
+def largest_palms(n: int) -> list[np.ndarray]:
+    """The n largest palm crops (least upscaling needed), in a fixed order."""
+    imgs = [(f.name, cv2.imread(str(f))) for f in sorted(PALMS.glob("*.jpg"))]
+    imgs = [(name, im) for name, im in imgs if im is not None]
+    imgs.sort(key=lambda t: (-t[1].shape[0] * t[1].shape[1], t[0]))
+    return [im for _, im in imgs[:n]]
+
+
+def paste(photo: np.ndarray, hand_px: int, centre: tuple[int, int] = (640, 360)) -> tuple[np.ndarray, tuple]:
+    """The crop scaled to hand_px tall, padded with its own edge pixels (a bare tight crop gives the detector no
+    wrist or background), on a plain grey frame. Returns the frame and the crop's box (x, y, w, h)."""
+    s = hand_px / photo.shape[0]
+    img = cv2.resize(photo, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC if s > 1 else cv2.INTER_AREA)
+    h, w = img.shape[:2]
+    border = int(0.3 * hand_px)
+    padded = cv2.copyMakeBorder(img, border, border, border, border, cv2.BORDER_REPLICATE)
+    frame = np.full((FRAME_H, FRAME_W, 3), (118, 122, 126), dtype=np.uint8)
+    ph, pw = padded.shape[:2]
+    x0, y0 = centre[0] - pw // 2, centre[1] - ph // 2
+    frame[y0 : y0 + ph, x0 : x0 + pw] = padded
+    return frame, (x0 + border, y0 + border, w, h)
+
+
+def jpeg(frame: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert ok
+    return buf.tobytes()
+
+
+@pytest.fixture(scope="module")
+def whole() -> Iterator[HandPipeline]:
+    with HandPipeline(TASK, roi_tracking=False) as p:
+        yield p
+
+
+@pytest.fixture(scope="module")
+def tracked() -> Iterator[HandPipeline]:
+    with HandPipeline(TASK, roi_tracking=True) as p:
+        yield p
+
+
+def test_palm_photo_at_200px_is_detected_and_classified(whole: HandPipeline) -> None:
+    hits = 0
+    for photo in largest_palms(8):
+        frame, (bx, by, bw, bh) = paste(photo, 200)
+        r = whole.process_jpeg(jpeg(frame))
+        assert set(r.timings_ms) == TIMING_KEYS and not r.roi_used
+        if not r.hands:
+            continue
+        assert r.gesture == "open_palm", f"a palm read as {r.gesture} ({r.score:.2f})"
+        hand = r.hands[0]
+        assert r.score == hand.score and 0.5 < r.score <= 1.0
+        x, y, w, h = hand.box_px
+        # The landmarks lie on the pasted hand, at its size (full-frame pixel coordinates).
+        assert bx - 20 <= x and x + w <= bx + bw + 20 and by - 20 <= y and y + h <= by + bh + 20
+        assert 120 <= h <= 230
+        lm = np.array(hand.landmarks)
+        assert lm.shape == (21, 3)
+        assert np.all((lm[:, 0] > 0.3) & (lm[:, 0] < 0.7) & (lm[:, 1] > 0.2) & (lm[:, 1] < 0.8))
+        assert hand.handedness in {"Left", "Right"}
+        hits += 1
+    assert hits >= 5, f"only {hits} of the 8 largest palm photos found at 200 px"
+
+
+def test_roi_tracking_maps_landmarks_back(whole: HandPipeline, tracked: HandPipeline) -> None:
+    for photo in largest_palms(8):
+        frame = jpeg(paste(photo, 200, centre=(900, 300))[0])
+        ref = whole.process_jpeg(frame)
+        if ref.hands:
+            break
+    else:
+        pytest.fail("no palm photo found at 200 px")
+    tracked.reset()
+    first = tracked.process_jpeg(frame)
+    second = tracked.process_jpeg(frame)
+    assert not first.roi_used and second.roi_used
+    assert second.gesture == ref.gesture == "open_palm"
+    a = np.array(ref.hands[0].landmarks)[:, :2] * (FRAME_W, FRAME_H)
+    b = np.array(second.hands[0].landmarks)[:, :2] * (FRAME_W, FRAME_H)
+    assert np.abs(a - b).mean() < 6.0, "ROI landmarks do not land where the whole-frame ones do"
+    # The hand leaves: the crop finds nothing, the whole frame is searched, and the track is dropped.
+    empty = tracked.process_jpeg(jpeg(np.full((FRAME_H, FRAME_W, 3), 120, np.uint8)))
+    assert empty.gesture == "none" and not empty.roi_used and tracked.tracked_boxes == []
+
+
+def test_roi_finds_a_small_hand_the_whole_frame_misses(whole: HandPipeline, tracked: HandPipeline) -> None:
+    """At 60 px MediaPipe's whole-frame detector (a 192 px downscale) misses the hand; a window around where
+    the hand is expected finds it."""
+    whole_hits = roi_hits = 0
+    for photo in largest_palms(5):
+        frame, box = paste(photo, 60)
+        data = jpeg(frame)
+        whole_hits += bool(whole.process_jpeg(data).hands)
+        tracked.reset()
+        tracked.track_hint([box])
+        r = tracked.process_jpeg(data)
+        roi_hits += r.roi_used and r.gesture == "open_palm"
+    assert roi_hits >= 4 and roi_hits > whole_hits, (roi_hits, whole_hits)
+
+
+def test_no_hand_frame(whole: HandPipeline) -> None:
+    r = whole.process_bgr(np.full((FRAME_H, FRAME_W, 3), 200, np.uint8))
+    assert r.gesture == "none" and r.score == 0.0 and r.hands == []
+    assert set(r.timings_ms) == TIMING_KEYS and all(v >= 0 for v in r.timings_ms.values())
+
+
+def test_bad_jpeg_is_refused(whole: HandPipeline) -> None:
+    with pytest.raises(FrameDecodeError):
+        whole.process_jpeg(b"\xff\xd8 definitely not a jpeg")
+    with pytest.raises(FrameDecodeError):
+        whole.process_jpeg(b"")
+
+
+def test_process_landmarks_classifies_synthetic_hands(whole: HandPipeline) -> None:
+    # A CSV row (g11 "Move Left": pointing to the user's own left in the mirrored training view) drawn as the
+    # unmirrored drone camera sees it: x flipped, so the finger points to the image's right.
+    row = (
+        "0.0000,0.0000,-0.1186,-0.2213,-0.3043,-0.2885,-0.4545,-0.2806,-0.5494,-0.2213,-0.4545,-0.3241,-0.7233,"
+        "-0.3399,-0.8775,-0.3399,-1.0000,-0.3399,-0.4941,-0.1937,-0.6245,-0.1937,-0.5534,-0.1897,-0.4664,-0.1897,"
+        "-0.4862,-0.0672,-0.5613,-0.0909,-0.4980,-0.0909,-0.4308,-0.0830,-0.4585,0.0514,-0.4941,0.0079,-0.4348,"
+        "0.0040,-0.3715,0.0079"
+    )
+    rel = np.array([float(v) for v in row.split(",")]).reshape(21, 2)
+    pts = np.column_stack([640 - rel[:, 0] * 120, 400 + rel[:, 1] * 120])
+    r = whole.process_landmarks([tuple(p) for p in pts], (FRAME_W, FRAME_H))
+    assert r.gesture == "point_left_user", (r.gesture, r.score)
+    assert r.timings_ms["decode"] == 0.0 and r.timings_ms["landmarks"] == 0.0 and set(r.timings_ms) == TIMING_KEYS
+    x, y, w, h = r.hands[0].box_px
+    assert (x, y) == pytest.approx((pts[:, 0].min(), pts[:, 1].min()))
+    assert (w, h) == pytest.approx((np.ptp(pts[:, 0]), np.ptp(pts[:, 1])))
+    assert r.hands[0].landmarks[0][:2] == pytest.approx((640 / FRAME_W, 400 / FRAME_H))
+    # The same picture flipped (finger to the image's left) is the user pointing to their own right.
+    mirrored = np.column_stack([640 + rel[:, 0] * 120, 400 + rel[:, 1] * 120])
+    assert whole.process_landmarks(mirrored, (FRAME_W, FRAME_H)).gesture == "point_right_user"
+    assert whole.process_landmarks([], (FRAME_W, FRAME_H)).gesture == "none"
+    assert whole.process_landmarks(None, (FRAME_W, FRAME_H)).gesture == "none"
+    with pytest.raises(ValueError):
+        whole.process_landmarks([(1.0, 2.0)] * 5, (FRAME_W, FRAME_H))
+
+
+def test_missing_bundle_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="make models"):
+        HandPipeline(tmp_path / "nope.task")
