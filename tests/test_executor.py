@@ -1,3 +1,4 @@
+import math
 from dataclasses import dataclass, field
 
 import pytest
@@ -35,7 +36,7 @@ class FakeVehicle:
 
     def state(self):
         return VehicleState(flight_state=self.flight_state, position_m=self.position, velocity_mps=(0, 0, 0),
-                            yaw_rad=3.14, battery_pct=self.battery, home_m=(2.0, 0.0, 0.0), time_s=0.0)
+                            yaw_rad=math.pi, battery_pct=self.battery, home_m=(2.0, 0.0, 0.0), time_s=0.0)
 
     def close(self):
         pass
@@ -56,9 +57,11 @@ def flying(settings=None):
 
 
 def test_operator_frame_to_body_frame():
-    # away from the operator = the body's backwards; the operator's left = the body's right
-    assert operator_to_body((0.5, 0.0, 0.0)) == (-0.5, 0.0, 0.0)
-    assert operator_to_body((0.0, 0.5, 0.2)) == (0.0, -0.5, 0.2)
+    # facing the operator: away from them = the body's backwards; their left = the body's right
+    assert operator_to_body((0.5, 0.0, 0.0), math.pi) == pytest.approx((-0.5, 0.0, 0.0))
+    assert operator_to_body((0.0, 0.5, 0.2), math.pi) == pytest.approx((0.0, -0.5, 0.2))
+    # turned 90 degrees to the left (facing +y): the operator's forward (+x) is the body's right
+    assert operator_to_body((0.5, 0.0, 0.0), math.pi / 2) == pytest.approx((0.0, -0.5, 0.0))
 
 
 def test_takeoff_needs_a_live_safety_monitor():
@@ -70,7 +73,7 @@ def test_takeoff_needs_a_live_safety_monitor():
 def test_move_runs_for_its_duration_then_hovers():
     v, ex = flying()
     assert ex.on_command(cmd(Action.MOVE, "forward", S, (0.5, 0, 0), 1.2), S).accepted
-    assert v.calls == [("velocity", -0.5, 0.0, 0.0)]
+    assert v.calls[0] == ("velocity", pytest.approx(-0.5), pytest.approx(0.0, abs=1e-9), 0.0)
     ex.on_safety(SafetyLevel.NOMINAL, "", 2 * S)
     ex.tick(2 * S)
     assert "hover" not in v.calls

@@ -14,8 +14,9 @@ from shared.messages import Command, CommandAck, Gesture, Telemetry
 STAGES = ("capture_to_publish", "transport", "decode", "landmarks", "classify", "frame_to_gesture",
           "decision", "command", "end_to_end")
 
-# Commands the commander sends by itself (unclear or rejected slots); not the operator's intent.
-IMPLICIT = frozenset({"hold"})
+# Not counted in either list: "hold" is the commander's own stop (unclear or rejected slots) and "hover" the
+# operator's pause between steps; the lists compare what the drone was asked to do and did.
+IMPLICIT = frozenset({"hold", "hover"})
 
 
 @dataclass
@@ -36,6 +37,10 @@ def collapse(names: Sequence[str]) -> list[str]:
         if not out or out[-1] != name:
             out.append(name)
     return out
+
+
+def intended_commands(steps: Sequence[str]) -> list[str]:
+    return collapse(steps)
 
 
 def executed_commands(acks: Sequence[CommandAck]) -> list[str]:

@@ -14,6 +14,7 @@ from services.demo.report import (
     Recording,
     executed_commands,
     flight_trajectory,
+    intended_commands,
     path_deviation_cm,
     print_summary,
     stage_latencies,
@@ -113,7 +114,7 @@ def build_report(scenario_name: str, rec: Recording, started_ns: int | None, end
     last = rec.telemetry[-1] if rec.telemetry else None
     home = last.home_m if last else (scenario.start.distance_m, 0.0, 0.0)
     planned = planned_waypoints(scenario, home)
-    intended = [s.command for s in scenario.steps]
+    intended = intended_commands([s.command for s in scenario.steps])
     executed = executed_commands(rec.acks)
     failure = last.scenario_failed if last else "no telemetry received"
     completed = bool(last and last.scenario_done and not last.scenario_failed)

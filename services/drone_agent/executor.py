@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.drone_agent.vehicle import Vehicle, VehicleState
+from services.drone_agent.vehicle import Vehicle, VehicleState, world_to_body
 from shared.messages import Action, Command, FlightState, SafetyLevel
 
 
@@ -59,9 +59,15 @@ class Verdict:
     reason: str = ""
 
 
-def operator_to_body(v: tuple[float, float, float]) -> tuple[float, float, float]:
-    """The drone faces its operator: the operator's forward is the body's back, their left its right."""
-    return (-v[0], -v[1], v[2])
+def operator_to_body(v: tuple[float, float, float], yaw_rad: float) -> tuple[float, float, float]:
+    """An operator-frame (= world-frame) velocity as a body-frame setpoint for a drone heading ``yaw_rad``.
+
+    Facing the operator (yaw = pi on the centre line) the operator's forward is the body's back and their
+    left the body's right; off the centre line the drone's real heading is used, so "left" stays the
+    operator's left instead of curving around them.
+    """
+    forward, left = world_to_body(v[0], v[1], yaw_rad)
+    return (forward, left, v[2])
 
 
 class CommandExecutor:
@@ -176,7 +182,8 @@ class CommandExecutor:
             case Action.RETURN_HOME:
                 self.vehicle.return_home()
             case Action.MOVE:
-                self.vehicle.set_body_velocity(*operator_to_body(command.velocity_mps))
+                yaw = self.vehicle.state().yaw_rad
+                self.vehicle.set_body_velocity(*operator_to_body(command.velocity_mps, yaw))
                 self._move_until_ns = now_ns + int(command.duration_s * 1e9)
         self.active_action = command.name
 

@@ -13,6 +13,7 @@ velocity targets; the drone agent turns operator-frame commands into body-frame 
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -20,7 +21,17 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from shared.messages import FlightState
 
-__all__ = ["Camera", "CameraImage", "FlightState", "Vehicle", "VehicleState"]
+__all__ = ["Camera", "CameraImage", "FlightState", "Vehicle", "VehicleState", "body_to_world", "world_to_body"]
+
+
+def body_to_world(forward: float, left: float, yaw: float) -> tuple[float, float]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return forward * c - left * s, forward * s + left * c
+
+
+def world_to_body(vx: float, vy: float, yaw: float) -> tuple[float, float]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return vx * c + vy * s, -vx * s + vy * c
 
 
 class VehicleState(BaseModel):

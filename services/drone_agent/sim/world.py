@@ -1,0 +1,101 @@
+"""One simulated flight: the vehicle, the operator flying a scenario, and the camera that films them.
+
+The drone agent drives ``world.vehicle`` (a :class:`~services.drone_agent.vehicle.Vehicle`) and reads
+``world.camera`` (a :class:`~services.drone_agent.vehicle.Camera`); something calls ``world.tick(now)``
+regularly (every frame is enough) so the operator reacts to the drone. Two ways to run it:
+
+* real time: ``world.start()`` runs the physics thread; call ``tick(time.monotonic())`` from your loop;
+* deterministic: ``world.step(dt)`` advances the physics and ticks the operator on simulated time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from services.drone_agent.sim.camera import SimCamera, SimCameraConfig
+from services.drone_agent.sim.imagery import (
+    Display,
+    ImageryMode,
+    LandmarkTemplates,
+    PhotoLibrary,
+    default_data_dir,
+    resolve_imagery,
+)
+from services.drone_agent.sim.operator import OperatorConfig, ScenarioOperator, ScenarioProgress
+from services.drone_agent.sim.scenario import Scenario, load_scenario
+from services.drone_agent.sim.vehicle import SimVehicle, SimVehicleConfig
+
+
+class SimWorld:
+    def __init__(self, scenario: Scenario, vehicle: SimVehicle, camera: SimCamera,
+                 operator: ScenarioOperator) -> None:
+        self.scenario = scenario
+        self.vehicle = vehicle
+        self.camera = camera
+        self.operator = operator
+
+    @property
+    def imagery(self) -> ImageryMode:
+        return self.camera.imagery
+
+    @property
+    def progress(self) -> ScenarioProgress:
+        return self.operator.progress
+
+    @classmethod
+    def from_scenario(
+        cls,
+        path_or_name: str | Path | Scenario,
+        data_dir: str | Path | None = None,
+        fps: float = 30.0,
+        seed: int = 0,
+        imagery: str = "auto",
+        *,
+        vehicle_config: SimVehicleConfig | None = None,
+        camera_config: SimCameraConfig | None = None,
+        operator_config: OperatorConfig | None = None,
+        clock_ns: Callable[[], int] = time.time_ns,
+    ) -> SimWorld:
+        """A world for a scenario (a file, a name in ``services/demo/scenarios/``, or a parsed one).
+
+        ``data_dir`` defaults to ``$SKYHAND_DATA`` (else ``../shared/data``); ``imagery`` is ``auto``
+        (photos when that folder has them), ``photos`` (insist) or ``landmark-templates``. The vehicle
+        starts on the ground at the scenario's home with ``seed`` (overriding ``vehicle_config.seed``).
+        """
+        scenario = path_or_name if isinstance(path_or_name, Scenario) else load_scenario(path_or_name)
+        data = Path(data_dir) if data_dir is not None else default_data_dir()
+        mode = resolve_imagery(data, imagery)
+        base = vehicle_config or SimVehicleConfig()
+        # Re-validated rather than model_copy(update=...), which would let a bad fps or seed through.
+        vehicle = SimVehicle(SimVehicleConfig.model_validate(
+            {**base.model_dump(), "home_m": scenario.home_m, "seed": seed}))
+        cam_base = camera_config or SimCameraConfig()
+        cam_cfg = SimCameraConfig.model_validate({**cam_base.model_dump(), "fps": fps})
+        camera = SimCamera(
+            vehicle.state,
+            photos=PhotoLibrary(data, seed=seed) if mode == "photos" else None,
+            templates=None if mode == "photos" else LandmarkTemplates.load(),
+            config=cam_cfg, seed=seed, clock_ns=clock_ns,
+        )
+        op_cfg = operator_config or OperatorConfig(camera=cam_cfg.camera)
+        operator = ScenarioOperator(scenario, op_cfg)
+        return cls(scenario, vehicle, camera, operator)
+
+    def tick(self, now: float) -> Display:
+        """Let the operator react to the drone's true state at time ``now`` (seconds, any monotonic base)."""
+        display = self.operator.update(now, self.vehicle.state())
+        self.camera.set_display(display)
+        return display
+
+    def step(self, dt: float) -> Display:
+        """Deterministic mode: advance the physics by ``dt``, then tick on simulated time."""
+        self.vehicle.step(dt)
+        return self.tick(self.vehicle.state().time_s)
+
+    def start(self) -> None:
+        self.vehicle.start()
+
+    def close(self) -> None:
+        self.vehicle.close()

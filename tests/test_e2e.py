@@ -1,0 +1,60 @@
+"""The whole loop on loopback: router + four services as separate processes fly a scenario.
+
+These start real processes and take a minute or so each; every wait is bounded.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from shared.config import models_dir
+
+ROOT = Path(__file__).resolve().parent.parent
+pytestmark = [pytest.mark.e2e, pytest.mark.skipif(
+    not (models_dir() / "hand_landmarker.task").is_file(), reason="run `make models` first")]
+
+
+def fly(tmp_path: Path, *extra: str, timeout_s: float = 240) -> tuple[int, dict, str]:
+    report = tmp_path / "report.json"
+    cmd = [sys.executable, "-m", "services.cli", "demo", "--scenario", "short-hop", "--out", str(tmp_path),
+           "--json", str(report), "--timeout", "150", "--log-level", "WARNING", *extra]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s,
+                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    output = proc.stdout + proc.stderr
+    assert report.is_file(), f"no report written; output:\n{output[-4000:]}"
+    return proc.returncode, json.loads(report.read_text()), output
+
+
+def test_scenario_commands_are_executed_in_order(tmp_path):
+    code, report, output = fly(tmp_path)
+    assert code == 0, output[-4000:]
+    assert report["completed"]
+    assert report["commands_intended"] == ["takeoff", "forward", "land"]
+    assert report["commands_executed"] == report["commands_intended"], output[-4000:]
+    assert report["imagery"] in ("photos", "landmark-templates")
+    assert report["path_deviation_cm"]["max"] < 100
+    for stage in ("capture_to_publish", "transport", "decode", "landmarks", "classify", "decision", "command"):
+        assert report["latency_ms"][stage]["n"] > 0, stage
+    assert (tmp_path / "trajectory.png").stat().st_size > 10_000
+
+
+def test_landmark_templates_without_photos(tmp_path):
+    code, report, output = fly(tmp_path, "--imagery", "landmark-templates")
+    assert code == 0, output[-4000:]
+    assert report["imagery"] == "landmark-templates"
+    assert report["commands_executed"] == report["commands_intended"]
+    assert "landmark templates" in output
+
+
+def test_worker_restart_mid_flight_hovers_then_resumes(tmp_path):
+    code, report, output = fly(tmp_path, "--restart-worker-at", "6", "--restart-gap", "3")
+    assert code == 0, output[-4000:]
+    levels = [e["level"] for e in report["safety_events"]]
+    assert "hover" in levels, report["safety_events"]
+    assert levels[-1] == "nominal"
+    assert report["commands_executed"][-1] == "land"
+    assert {"worker-1", "worker-1b"} <= set(report["workers"])
