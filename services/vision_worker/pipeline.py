@@ -79,6 +79,7 @@ class HandPipeline:
         roi_tracking: bool = True,
         roi_scale: float = roi.DEFAULT_SCALE,
         roi_min_side: int = roi.DEFAULT_MIN_SIDE,
+        search_tile_side: int = 384,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -106,6 +107,8 @@ class HandPipeline:
         )
         self._landmarker = HandLandmarker.create_from_options(options)
         self._track: list[roi.Box] = []
+        self.search_tile_side = search_tile_side
+        self._search: roi.SearchSchedule | None = None
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -186,14 +189,23 @@ class HandPipeline:
             found = self._detect(window.crop(rgb), window)
             roi_used = bool(found)
         if not found:
-            # Nothing tracked, or the hand left the window: search the whole frame.
-            found = self._detect(rgb, None)
+            # Nothing tracked, or the hand left the window: search the whole frame or, on most frames, the next
+            # full-resolution tile, so a small hand is found within a cycle without doubling the per-frame cost.
+            search = self._search_schedule(width, height).next() if self.roi_tracking else None
+            found = self._detect(search.crop(rgb) if search else rgb, search)
+        else:
+            self._search = None
         self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found] if self.roi_tracking else []
         t1 = time.perf_counter()
         hands = self._classify(found, (width, height))
         t2 = time.perf_counter()
         timings = {"decode": decode_ms, "landmarks": _ms(t0, t1), "classify": _ms(t1, t2)}
         return self._result(hands, timings, roi_used=roi_used)
+
+    def _search_schedule(self, width: int, height: int) -> roi.SearchSchedule:
+        if self._search is None or self._search.image_size != (width, height):
+            self._search = roi.SearchSchedule((width, height), self.search_tile_side)
+        return self._search
 
     def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:
         """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels."""

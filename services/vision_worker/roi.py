@@ -125,3 +125,52 @@ def frame_px_to_norm(points_px: np.ndarray, image_size: tuple[int, int]) -> np.n
     if pts.shape[1] == 3:
         pts[:, 2] /= width
     return pts
+
+
+def search_tiles(image_size: tuple[int, int], side: int) -> list[Window]:
+    """Overlapping square tiles of ``side`` px covering the image, the centre ones first.
+
+    Why: while no hand is tracked, the whole-frame detector misses any hand under ~70 px. A tile of ``side``
+    px is searched at ``side / frame width`` times the detector's resolution on the whole frame, so cycling
+    through tiles (one per frame, so the per-frame cost stays one detector pass) finds small hands too.
+    """
+    width, height = int(image_size[0]), int(image_size[1])
+    side = int(min(side, width, height))
+    if side <= 0:
+        raise ValueError(f"tile side must be positive, got {side}")
+
+    def starts(length: int) -> list[int]:
+        count = -(-length // side)  # ceil: tiles overlap by whatever the last one would stick out
+        if count == 1:
+            return [0]
+        return [round(i * (length - side) / (count - 1)) for i in range(count)]
+
+    tiles = [Window(x, y, side, side) for y in starts(height) for x in starts(width)]
+    centre = (width / 2.0, height / 2.0)
+    return sorted(tiles, key=lambda t: (t.x + side / 2 - centre[0]) ** 2 + (t.y + side / 2 - centre[1]) ** 2)
+
+
+class SearchSchedule:
+    """What to search on a frame when nothing is tracked: the whole frame every ``whole_every`` frames, else
+    the next tile in rotation. Pure and deterministic; ``reset`` starts over (e.g. after a track is found)."""
+
+    def __init__(self, image_size: tuple[int, int], tile_side: int = 384, whole_every: int = 3) -> None:
+        if whole_every < 1:
+            raise ValueError("whole_every must be >= 1")
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.tiles = search_tiles(image_size, tile_side) if tile_side > 0 else []
+        self.whole_every = whole_every
+        self._frame = 0
+        self._next_tile = 0
+
+    def next(self) -> Window | None:
+        """The window to search on this frame, or None for the whole frame."""
+        frame, self._frame = self._frame, self._frame + 1
+        if not self.tiles or frame % self.whole_every == 0:
+            return None
+        tile = self.tiles[self._next_tile % len(self.tiles)]
+        self._next_tile += 1
+        return tile
+
+    def reset(self) -> None:
+        self._frame = 0
