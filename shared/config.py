@@ -54,10 +54,15 @@ def load_profile(path: str | Path | None) -> Profile:
     return Profile.model_validate(yaml.safe_load(p.read_text()) or {})
 
 
-def data_dir() -> Path | None:
-    """The shared hand data (SKYHAND_DATA, default ../shared/data beside the project), if present."""
+def data_path() -> Path:
+    """Where the shared hand data should be: SKYHAND_DATA, else ../shared/data beside the project."""
     raw = os.environ.get("SKYHAND_DATA")
-    path = Path(raw) if raw else REPO_ROOT.parent / "shared" / "data"
+    return Path(raw) if raw else REPO_ROOT.parent / "shared" / "data"
+
+
+def data_dir() -> Path | None:
+    """The shared hand data folder if it is there."""
+    path = data_path()
     return path if path.is_dir() else None
 
 

@@ -24,6 +24,7 @@ from shared.bus import Bus
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import Command, CommandAck, Gesture, Safety, Telemetry, now_ns
+from shared.service import stop_on_signals
 
 log = logging.getLogger("skyhand.demo")
 
@@ -45,17 +46,18 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
 
 def run_up(args: argparse.Namespace) -> int:
     port = args.port or 7447
+    stop = stop_on_signals()
     with Launcher() as launcher:
         endpoint = _start_stack(launcher, args, port)
         print(f"Skyhand is up on {endpoint}: router, safety monitor, commander, {args.workers} vision worker(s), "
               f"drone agent (scenario {args.scenario}). Ctrl-C stops everything.", flush=True)
-        try:
-            while not launcher.dead():
-                time.sleep(0.5)
-            for child in launcher.dead():
-                print(f"{child.name} exited with code {child.process.returncode}; stopping the rest")
-        except KeyboardInterrupt:
-            pass
+        while not stop.wait(0.5):
+            dead = launcher.dead()
+            if dead:
+                for child in dead:
+                    print(f"{child.name} exited with code {child.process.returncode}; stopping the rest", flush=True)
+                return 1
+        print("stopping every service", flush=True)
     return 0
 
 

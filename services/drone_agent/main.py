@@ -95,7 +95,8 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
                 next_at = time.monotonic()
             stop.wait(max(0.0, delay))
 
-    threading.Thread(target=camera_loop, name="camera", daemon=True).start()
+    camera_thread = threading.Thread(target=camera_loop, name="camera", daemon=True)
+    camera_thread.start()
     log.info("drone agent %s: drone %s, %s vehicle, scenario %s, %s imagery, %.0f fps", ctx.instance,
              ctx.drone, settings.vehicle, settings.scenario, world.imagery, settings.fps)
     seq = 0
@@ -120,5 +121,6 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
             seq += 1
     finally:
         stop.set()
+        camera_thread.join(timeout=2.0)
         vehicle.close()
         bus.close()

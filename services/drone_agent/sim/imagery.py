@@ -11,7 +11,6 @@ pointing to the operator's left (``point_left_user``) is ``one`` turned clockwis
 from __future__ import annotations
 
 import json
-import os
 from collections import OrderedDict
 from pathlib import Path
 from typing import Literal
@@ -19,6 +18,8 @@ from typing import Literal
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from shared.config import data_path
 
 GESTURES: tuple[str, ...] = (
     "open_palm", "fist", "thumbs_up", "thumbs_down", "pointing_up", "victory",
@@ -66,8 +67,8 @@ def hand_box_m(gesture: str) -> float:
 
 
 def default_data_dir() -> Path:
-    """``$SKYHAND_DATA``, else ``../shared/data`` relative to the current directory."""
-    return Path(os.environ.get("SKYHAND_DATA", "../shared/data"))
+    """``$SKYHAND_DATA``, else ``../shared/data`` beside the project (see shared.config)."""
+    return data_path()
 
 
 class Display(BaseModel):
