@@ -33,9 +33,9 @@ class QoS(StrEnum):
 
 _QOS: dict[QoS, dict] = {
     QoS.FRAME: {"congestion_control": zenoh.CongestionControl.DROP, "express": True,
-                "priority": zenoh.Priority.DATA},
+                "priority": zenoh.Priority.DATA, "reliability": zenoh.Reliability.BEST_EFFORT},
     QoS.COMMAND: {"congestion_control": zenoh.CongestionControl.BLOCK, "express": True,
-                  "priority": zenoh.Priority.REAL_TIME},
+                  "priority": zenoh.Priority.REAL_TIME, "reliability": zenoh.Reliability.RELIABLE},
     QoS.STATE: {"congestion_control": zenoh.CongestionControl.DROP, "priority": zenoh.Priority.DATA_HIGH},
 }
 
