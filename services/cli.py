@@ -112,6 +112,56 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def cmd_model_push(args: argparse.Namespace) -> int:
+    import threading
+    import time
+
+    from services.vision_worker.model_swap import offer_from_files
+    from shared.bus import Bus, QoS
+    from shared.keys import Service, Topic
+    from shared.messages import ModelStatus, now_ns
+
+    ctx, _ = _context(args, "model-push")
+    offer = offer_from_files(args.model, args.labels, ctx.drone, ctx.instance, 0, now_ns())
+    answers: dict[str, ModelStatus] = {}
+    lock = threading.Lock()
+    bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance)
+    try:
+        workers: set[str] = set()
+        bus.watch_alive(Service.VISION_WORKER, lambda i, alive: workers.add(i) if alive else workers.discard(i))
+
+        def on_status(status: ModelStatus) -> None:
+            if status.offered_sha256 == offer.sha256:
+                with lock:
+                    answers[status.worker] = status
+
+        bus.subscribe(Topic.MODEL_STATUS, ModelStatus, on_status)
+        time.sleep(0.5)  # let liveliness history arrive
+        if not workers:
+            print(f"no vision worker alive for drone {ctx.drone}: nothing to update", file=sys.stderr)
+            return 1
+        print(f"offering model {offer.sha256[:12]} ({len(offer.onnx) / 1000:.0f} kB, labels "
+              f"{', '.join(offer.labels)}) to {len(workers)} worker(s): {', '.join(sorted(workers))}")
+        bus.publisher(Topic.MODEL, QoS.COMMAND).put(offer)
+        deadline = time.monotonic() + args.wait
+        while time.monotonic() < deadline:
+            with lock:
+                if workers <= set(answers):
+                    break
+            time.sleep(0.05)
+    finally:
+        bus.close()
+    for worker in sorted(workers):
+        status = answers.get(worker)
+        if status is None:
+            print(f"  {worker}: no answer within {args.wait:.0f} s")
+        elif status.accepted:
+            print(f"  {worker}: now uses {status.model_hash}")
+        else:
+            print(f"  {worker}: REFUSED ({status.reason}); still uses {status.model_hash}")
+    return 0 if workers and all(a.accepted for a in answers.values()) and workers <= set(answers) else 1
+
+
 def cmd_train(argv: list[str]) -> int:
     from services.vision_worker.train import main
     return main(argv)
@@ -172,6 +222,15 @@ def parser() -> argparse.ArgumentParser:
             p.add_argument("--restart-gap", type=float, default=3.0, metavar="S",
                            help="how long the worker stays down")
     sub.add_parser("train", help="train the gesture classifier (see skyhand train --help)", add_help=False)
+
+    p = sub.add_parser("model", help="manage the gesture model of running vision workers")
+    model_sub = p.add_subparsers(dest="model_command", required=True)
+    p = model_sub.add_parser("push", help="send a trained model to every running worker, swapped in live")
+    p.add_argument("model", type=Path, help="gesture_classifier.onnx")
+    p.add_argument("--labels", type=Path, help="labels JSON (default: gesture_labels.json beside the model)")
+    p.add_argument("--wait", type=float, default=5.0, help="seconds to wait for every worker's answer")
+    _add_bus_args(p)
+    p.set_defaults(func=cmd_model_push)
     return top
 
 
@@ -183,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     try:
         return args.func(args)
-    except (ValidationError, KeyGrammarError, FileNotFoundError, ValueError) as exc:
+    except (ValidationError, KeyGrammarError, FileNotFoundError, ValueError) as exc:  # ModelError is a ValueError
         print(f"skyhand {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -6,6 +6,8 @@
     skyhand/v1/<drone>/cmd                flight commands (reliable, real-time priority)
     skyhand/v1/<drone>/cmd/ack            what the drone agent did with each command
     skyhand/v1/<drone>/safety             the safety monitor's verdict, 5 Hz
+    skyhand/v1/<drone>/model              a gesture model offered to the running vision workers
+    skyhand/v1/<drone>/model/status       each worker's answer: the model hash it now uses
     skyhand/v1/<drone>/alive/<service>/<instance>   liveliness token of every running service
 """
 
@@ -26,6 +28,8 @@ class Topic(StrEnum):
     COMMAND = "cmd"
     COMMAND_ACK = "cmd/ack"
     SAFETY = "safety"
+    MODEL = "model"
+    MODEL_STATUS = "model/status"
 
 
 class Service(StrEnum):

@@ -150,7 +150,28 @@ class Safety(Message):
     since_ns: int = 0
 
 
-AnyMessage = Frame | Telemetry | Gesture | Command | CommandAck | Safety
+class ModelUpdate(Message):
+    """A gesture classifier offered to the running vision workers: ONNX bytes, labels and their checksum."""
+
+    kind: Literal["model_update"] = "model_update"
+    onnx: bytes
+    labels: list[str]
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    card: dict = Field(default_factory=dict)
+
+
+class ModelStatus(Message):
+    """A worker's answer to an offered model, and the model it uses from now on."""
+
+    kind: Literal["model_status"] = "model_status"
+    worker: str
+    offered_sha256: str
+    accepted: bool
+    reason: str = ""
+    model_hash: str
+
+
+AnyMessage = Frame | Telemetry | Gesture | Command | CommandAck | Safety | ModelUpdate | ModelStatus
 KINDS: dict[str, type[Message]] = {
     "frame": Frame,
     "telemetry": Telemetry,
@@ -158,4 +179,6 @@ KINDS: dict[str, type[Message]] = {
     "command": Command,
     "command_ack": CommandAck,
     "safety": Safety,
+    "model_update": ModelUpdate,
+    "model_status": ModelStatus,
 }

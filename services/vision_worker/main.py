@@ -10,12 +10,14 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.vision_worker.classifier import ModelError
+from services.vision_worker.model_swap import load_offered
 from services.vision_worker.pipeline import FrameDecodeError
 from services.vision_worker.sharding import ShardPlan
 from shared.bus import Bus, QoS
 from shared.config import models_dir
 from shared.keys import Service, Topic
-from shared.messages import Frame, Gesture, Hand, now_ns
+from shared.messages import Frame, Gesture, Hand, ModelStatus, ModelUpdate, now_ns
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.vision_worker")
@@ -30,6 +32,7 @@ class WorkerSettings(BaseModel):
     roi_tracking: bool = True
     shard: Literal["auto", "all"] = "auto"
     max_frame_age_s: float = Field(0.5, gt=0)
+    model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
 
 
 def build_pipeline(settings: WorkerSettings):
@@ -46,14 +49,35 @@ def build_pipeline(settings: WorkerSettings):
 
 def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:
     pipeline = build_pipeline(settings)
-    model_hash = pipeline.classifier.model_hash
     bus = Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance)
+    statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
+    status_seq = 0
+
+    def on_model(update: ModelUpdate) -> None:
+        nonlocal status_seq
+        try:
+            classifier = load_offered(update, keep_dir=settings.model_cache)
+        except ModelError as exc:
+            accepted, reason = False, str(exc)
+            log.error("refused the offered model %s: %s (keeping %s)", update.sha256[:12], exc,
+                      pipeline.classifier.model_hash)
+        else:
+            # The pipeline reads its classifier once per frame, so swapping the reference is enough.
+            pipeline.classifier = classifier
+            accepted, reason = True, ""
+            log.info("now using model %s (labels %s)", classifier.model_hash, ", ".join(classifier.labels))
+        statuses.put(ModelStatus(drone=ctx.drone, seq=status_seq, stamp_ns=now_ns(), sender=ctx.instance,
+                                 worker=ctx.instance, offered_sha256=update.sha256, accepted=accepted,
+                                 reason=reason, model_hash=pipeline.classifier.model_hash))
+        status_seq += 1
+
+    bus.subscribe(Topic.MODEL, ModelUpdate, on_model)
     shards = ShardPlan(ctx.instance, settings.shard)
     bus.watch_alive(Service.VISION_WORKER, shards.on_alive)
     inbox = bus.latest(Topic.CAMERA, Frame)
     gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
-    log.info("vision worker %s for drone %s (model %s, shard %s)", ctx.instance, ctx.drone, model_hash,
-             settings.shard)
+    log.info("vision worker %s for drone %s (model %s, shard %s)", ctx.instance, ctx.drone,
+             pipeline.classifier.model_hash, settings.shard)
     seq = processed = stale = 0
     last_report = time.monotonic()
     try:
@@ -79,7 +103,7 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
                 drone=ctx.drone, seq=seq, stamp_ns=frame.stamp_ns, sender=ctx.instance, frame_seq=frame.seq,
                 gesture=result.gesture, score=result.score, hands=hands, frame_publish_ns=frame.publish_ns,
                 received_ns=received, publish_ns=now_ns(), timings_ms=result.timings_ms, worker=ctx.instance,
-                model_hash=model_hash,
+                model_hash=pipeline.classifier.model_hash,
             ))
             seq += 1
             processed += 1

@@ -1,0 +1,46 @@
+"""Swapping the gesture classifier of running workers: checking an offered model, and offering one.
+
+A worker never trusts an offered model: the bytes must match their sha256, load in onnxruntime, have the
+expected input and a softmax output, and agree with their labels (GestureClassifier checks all of it).
+A refused model leaves the current one in place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+from pathlib import Path
+
+from services.vision_worker.classifier import GestureClassifier, ModelError
+from shared.messages import ModelUpdate
+
+
+def load_offered(update: ModelUpdate, keep_dir: Path | None = None) -> GestureClassifier:
+    """The classifier in ``update``, or ModelError saying why it cannot be used."""
+    digest = hashlib.sha256(update.onnx).hexdigest()
+    if digest != update.sha256:
+        raise ModelError(f"checksum mismatch: the bytes hash to {digest[:12]}, the offer says {update.sha256[:12]}")
+    folder = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="skyhand-model-"))
+    folder = folder / update.sha256[:12]
+    folder.mkdir(parents=True, exist_ok=True)
+    model_path = folder / "gesture_classifier.onnx"
+    labels_path = folder / "gesture_labels.json"
+    model_path.write_bytes(update.onnx)
+    labels_path.write_text(json.dumps(update.labels))
+    return GestureClassifier(model_path, labels_path)
+
+
+def offer_from_files(model_path: Path, labels_path: Path | None, drone: str, sender: str, seq: int,
+                     stamp_ns: int) -> ModelUpdate:
+    model_path = Path(model_path)
+    labels_path = Path(labels_path) if labels_path else model_path.with_name("gesture_labels.json")
+    card_path = model_path.with_name("gesture_model_card.json")
+    try:
+        onnx = model_path.read_bytes()
+        labels = json.loads(labels_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ModelError(f"cannot read the model to offer: {exc}") from exc
+    card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+    return ModelUpdate(drone=drone, seq=seq, stamp_ns=stamp_ns, sender=sender, onnx=onnx, labels=labels,
+                       sha256=hashlib.sha256(onnx).hexdigest(), card=card)
