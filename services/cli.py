@@ -222,6 +222,8 @@ def parser() -> argparse.ArgumentParser:
             p.add_argument("--restart-gap", type=float, default=3.0, metavar="S",
                            help="how long the worker stays down")
     sub.add_parser("train", help="train the gesture classifier (see skyhand train --help)", add_help=False)
+    sub.add_parser("eval", help="evaluate recognition: landmarks CSV, photos, range (see skyhand eval --help)",
+                   add_help=False)
 
     p = sub.add_parser("model", help="manage the gesture model of running vision workers")
     model_sub = p.add_subparsers(dest="model_command", required=True)
@@ -238,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["train"]:
         return cmd_train(argv[1:])
+    if argv[:1] == ["eval"]:
+        from services.vision_worker.evaluate import main as eval_main
+        return eval_main(argv[1:])
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
     try:

@@ -1,0 +1,333 @@
+"""The shared data sets as the trainer and the evaluator read them: layouts, class mapping, splits, caches.
+
+Layouts are those of `$SKYHAND_DATA/README.md` (landmarks_kz42, photos, scenes). Nothing here trains or scores;
+it only turns files into arrays, so train.py and evaluate.py read the data the same way.
+
+Honesty rules kept here (documented in the model card too):
+- `photos/` crops carry no person ids, but no two share an image. They are split by a hash of the photo's *bytes*
+  (`photo_split`): about 80 % train, 20 % held out. The bytes, not the name, so a copy of a photo elsewhere (a test's
+  tmp folder) lands in the same part. HaGRID people record many photos each, so a held-out photo's person may also
+  appear in the train part: the held-out photos figure is "new photos", the photos_wide figure is "new people".
+- `photos_wide/` (HaGRID test/val people) and `scenes/` never train the model.
+- landmark CSV rows are split by `group` (one recorder) for validation.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+# The project's output vocabulary (model output order).
+LABELS: tuple[str, ...] = (
+    "open_palm",
+    "fist",
+    "thumbs_up",
+    "thumbs_down",
+    "pointing_up",
+    "victory",
+    "point_left_user",
+    "point_right_user",
+    "other",
+)
+POINTING: frozenset[str] = frozenset({"pointing_up", "point_left_user", "point_right_user"})
+NON_ACTION: frozenset[str] = frozenset({"other", "none"})
+# A landmarks CSV target whose direction the source does not give: any of the three pointing classes is right.
+POINTING_ANY = "pointing_any"
+
+# Evaluation mapping of HaGRID class names (issue 3's contract): everything not listed is `other`.
+HAGRID_TO_LABEL: dict[str, str] = {
+    "palm": "open_palm",
+    "stop": "open_palm",
+    "fist": "fist",
+    "like": "thumbs_up",
+    "dislike": "thumbs_down",
+    "one": "pointing_up",
+    "peace": "victory",
+}
+
+KZ42_COLUMNS: tuple[str, ...] = tuple(f"{a}{i}" for i in range(21) for a in ("x", "y"))
+HELD_OUT_PERCENT = 20
+
+
+def hagrid_label(name: str) -> str:
+    """HaGRID class folder name → project label (unknown names, `none`, `no_gesture` → other)."""
+    return HAGRID_TO_LABEL.get(name, "other")
+
+
+def csv_target_label(target: str) -> str | None:
+    """landmarks_kz42 `target` → the label it is scored as; None = skip the row (`unknown`)."""
+    if target == "unknown":
+        return None
+    if target in LABELS or target == POINTING_ANY:
+        return target
+    raise ValueError(f"unexpected target {target!r}")
+
+
+# -- landmarks CSV ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LandmarkRows:
+    x: np.ndarray  # (n, 42) float32, kz42 in the mirrored (selfie) convention
+    target: np.ndarray  # (n,) str
+    group: np.ndarray  # (n,) str
+    label_raw: np.ndarray  # (n,) str
+    skipped: dict[str, int]
+
+
+class DataError(ValueError):
+    """An input file or folder is missing or not in the layout it should be in."""
+
+
+def read_landmarks_csv(path: str | Path) -> LandmarkRows:
+    """Rows of a landmarks_kz42 CSV; `unknown` rows are counted in `skipped` and left out.
+
+    A row with mirrored_frame=0 has its x negated, so every returned row is in the mirrored convention the
+    classifier expects (negative x = the user's own left).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"landmarks CSV not found: {p}")
+    xs: list[list[float]] = []
+    targets: list[str] = []
+    groups: list[str] = []
+    raws: list[str] = []
+    skipped: dict[str, int] = {}
+    with p.open(newline="", encoding="utf-8-sig") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("target", "mirrored_frame", *KZ42_COLUMNS) if c not in (reader.fieldnames or [])]
+        if missing:
+            raise DataError(f"{p} lacks columns {missing[:5]}: is it the landmarks_kz42 layout?")
+        for line, row in enumerate(reader, start=2):
+            try:
+                label = csv_target_label(row["target"])
+            except ValueError as exc:
+                raise DataError(f"{p}:{line}: {exc}") from exc
+            if label is None:
+                skipped[row["target"]] = skipped.get(row["target"], 0) + 1
+                continue
+            try:
+                vals = [float(row[c]) for c in KZ42_COLUMNS]
+            except (TypeError, ValueError) as exc:
+                raise DataError(f"{p}:{line}: a landmark value is not a number ({exc})") from exc
+            if not all(np.isfinite(vals)):
+                raise DataError(f"{p}:{line}: a landmark value is not finite")
+            mirrored = row["mirrored_frame"].strip()
+            if mirrored not in ("0", "1"):
+                raise DataError(f"{p}:{line}: mirrored_frame must be 0 or 1, got {mirrored!r}")
+            if mirrored == "0":
+                vals[0::2] = [-v for v in vals[0::2]]
+            xs.append(vals)
+            targets.append(label)
+            groups.append(row.get("group") or "")
+            raws.append(row.get("label_raw") or "")
+    return LandmarkRows(
+        x=np.asarray(xs, dtype=np.float32).reshape(-1, 42),
+        target=np.asarray(targets, dtype=object).astype(str),
+        group=np.asarray(groups, dtype=object).astype(str),
+        label_raw=np.asarray(raws, dtype=object).astype(str),
+        skipped=skipped,
+    )
+
+
+# -- photos ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Photo:
+    path: Path
+    hagrid_class: str
+
+    @property
+    def label(self) -> str:
+        return hagrid_label(self.hagrid_class)
+
+
+def list_photos(folder: str | Path) -> list[Photo]:
+    """DIR/<class>/*.jpg in a fixed (sorted) order."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise DataError(f"photo folder not found: {root}")
+    photos = [
+        Photo(f, d.name)
+        for d in sorted(p for p in root.iterdir() if p.is_dir())
+        for f in sorted(d.iterdir())
+        if f.suffix.lower() in (".jpg", ".jpeg", ".png")
+    ]
+    if not photos:
+        raise DataError(f"{root} holds no <class>/*.jpg photos (the photos layout)")
+    return photos
+
+
+def content_hash(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def photo_split(data: bytes) -> str:
+    """'heldout' for about HELD_OUT_PERCENT % of photos, else 'train', decided by the photo's bytes only."""
+    return "heldout" if int(content_hash(data)[:8], 16) % 100 < HELD_OUT_PERCENT else "train"
+
+
+# How a tight crop is prepared for the detector (the same for every class, in training and in evaluation): the crop
+# is scaled so its longer side is `hand_px`, padded to a square, then padded on every side by `pad` × that side with
+# its own edge pixels (BORDER_REPLICATE extends the wrist and background; a flat grey frame found far fewer hands).
+# The attempts of PREP_CASCADE are tried in order until MediaPipe finds a hand. Measured on 40 photos per class of
+# photos/ (MediaPipe defaults, confidence 0.5): one attempt finds 86-92 % of hands, this cascade 96.5 %; grey
+# padding 67 %.
+PREP_CASCADE: tuple[tuple[int, float], ...] = ((100, 1.0), (100, 1.5), (80, 0.5))
+PREP_KEY = "cascade:" + ",".join(f"{h}/{p}" for h, p in PREP_CASCADE) + ":replicate"
+
+
+def prepare_crop(bgr: np.ndarray, hand_px: int, pad: float, mode: str = "replicate") -> np.ndarray:
+    h, w = bgr.shape[:2]
+    s = hand_px / max(h, w)
+    img = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC if s > 1 else cv2.INTER_AREA)
+    h, w = img.shape[:2]
+    side = max(h, w)
+    b = round(pad * side)
+    # Pad to a square first, so the palm detector's letterbox wastes nothing.
+    top, left = b + (side - h) // 2, b + (side - w) // 2
+    bottom, right = b + side - h - (side - h) // 2, b + side - w - (side - w) // 2
+    if mode == "replicate":
+        return cv2.copyMakeBorder(img, top, bottom, left, right, cv2.BORDER_REPLICATE)
+    return cv2.copyMakeBorder(img, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(120, 120, 120))
+
+
+# -- scenes ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SceneBox:
+    image: Path
+    hagrid_class: str
+    box: tuple[float, float, float, float]  # x, y, w, h in pixels of the stored image
+
+    @property
+    def label(self) -> str:
+        return hagrid_label(self.hagrid_class)
+
+
+def read_scenes(folder: str | Path) -> list[SceneBox]:
+    root = Path(folder)
+    csv_path = root / "boxes.csv"
+    if not csv_path.is_file():
+        raise DataError(f"scenes layout needs {csv_path} (image,class,x,y,w,h) and {root / 'images'}/")
+    out: list[SceneBox] = []
+    with csv_path.open(newline="", encoding="utf-8-sig") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("image", "class", "x", "y", "w", "h") if c not in (reader.fieldnames or [])]
+        if missing:
+            raise DataError(f"{csv_path} lacks columns {missing}")
+        for line, row in enumerate(reader, start=2):
+            try:
+                box = tuple(float(row[k]) for k in ("x", "y", "w", "h"))
+            except ValueError as exc:
+                raise DataError(f"{csv_path}:{line}: bad box ({exc})") from exc
+            if box[2] <= 0 or box[3] <= 0:
+                raise DataError(f"{csv_path}:{line}: box must have a positive size, got {box}")
+            img = root / "images" / row["image"]
+            if not img.is_file():
+                raise DataError(f"{csv_path}:{line}: image {img} not found")
+            out.append(SceneBox(img, row["class"], box))  # type: ignore[arg-type]
+    if not out:
+        raise DataError(f"{csv_path} has no rows")
+    return out
+
+
+# -- landmark extraction (MediaPipe) ----------------------------------------------------------------------------
+
+
+def open_landmarker(task_path: str | Path | None = None, min_conf: float = 0.5):  # type: ignore[no-untyped-def]
+    """A MediaPipe HandLandmarker in IMAGE mode, one hand (the crop shows one)."""
+    from mediapipe.tasks.python.core.base_options import BaseOptions
+    from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions, RunningMode
+
+    if task_path is None:
+        from shared.config import models_dir
+
+        task_path = Path(models_dir()) / "hand_landmarker.task"
+    opts = HandLandmarkerOptions(
+        base_options=BaseOptions(model_asset_path=str(task_path)),
+        running_mode=RunningMode.IMAGE,
+        num_hands=1,
+        min_hand_detection_confidence=min_conf,
+        min_hand_presence_confidence=min_conf,
+        min_tracking_confidence=min_conf,
+    )
+    return HandLandmarker.create_from_options(opts)
+
+
+def detect_points(landmarker, bgr: np.ndarray) -> np.ndarray | None:  # type: ignore[no-untyped-def]
+    """(21, 3) landmark pixels (z scaled like x) of the most confident hand in a BGR image, or None."""
+    from mediapipe import Image, ImageFormat
+
+    h, w = bgr.shape[:2]
+    rgb = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    res = landmarker.detect(Image(image_format=ImageFormat.SRGB, data=rgb))
+    if not res.hand_landmarks:
+        return None
+    pts = np.array([(m.x * w, m.y * h, m.z * w) for m in res.hand_landmarks[0]], dtype=np.float64)
+    return pts
+
+
+def extract_photo_landmarks(
+    photos: Sequence[Photo], cache_file: Path | None, task_path: str | Path | None = None, progress: bool = True
+) -> dict[str, np.ndarray]:
+    """Landmarks of prepared photos, cached in an .npz keyed by each photo's content hash.
+
+    Returns arrays: hash (n,), cls (n,), split (n,), found (n,) bool, points (n, 21, 3) pixels of the prepared
+    image (NaN where no hand was found). The cache remembers the preparation settings; other settings re-extract.
+    """
+    from tqdm import tqdm
+
+    key = PREP_KEY
+    cached: dict[str, np.ndarray] = {}
+    if cache_file is not None and cache_file.is_file():
+        with np.load(cache_file, allow_pickle=False) as z:
+            if str(z["prep"]) == key:
+                cached = {h: p for h, p in zip(z["hash"].tolist(), z["points"], strict=True)}
+    hashes: list[str] = []
+    classes: list[str] = []
+    splits: list[str] = []
+    points: list[np.ndarray] = []
+    landmarker = None
+    new = 0
+    for ph in tqdm(photos, desc="landmarks from photos", unit="photo", disable=not progress):
+        data = ph.path.read_bytes()
+        h = content_hash(data)
+        if h not in cached:
+            if landmarker is None:
+                landmarker = open_landmarker(task_path)
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            pts = None
+            for hand_px, pad in PREP_CASCADE if img is not None else ():
+                pts = detect_points(landmarker, prepare_crop(img, hand_px, pad))
+                if pts is not None:
+                    break
+            cached[h] = pts if pts is not None else np.full((21, 3), np.nan)
+            new += 1
+        hashes.append(h)
+        classes.append(ph.hagrid_class)
+        splits.append(photo_split(data))
+        points.append(cached[h])
+    if landmarker is not None:
+        landmarker.close()
+    if cache_file is not None and new:
+        cache_file.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            cache_file, prep=np.array(key), hash=np.array(list(cached)), points=np.stack(list(cached.values()))
+        )
+    pts_arr = np.stack(points) if points else np.zeros((0, 21, 3))
+    return {
+        "hash": np.array(hashes),
+        "cls": np.array(classes),
+        "split": np.array(splits),
+        "found": ~np.isnan(pts_arr[:, 0, 0]),
+        "points": pts_arr,
+    }

@@ -1,0 +1,556 @@
+"""`skyhand eval {landmarks,photos,range}`: recognition measured on real people, in the layouts of the shared data.
+
+Every command prints a table and, as its last line, `key=value` pairs (accuracy, macro_f1, false_action_rate, n, …);
+`--json OUT` writes the same plus per-class precision/recall and the confusion matrix, and a confusion-matrix PNG
+next to it (OUT with .png).
+
+Scoring rules (the contract of issue 3):
+- Class mapping: HaGRID palm, stop → open_palm; fist → fist; like → thumbs_up; dislike → thumbs_down;
+  one → pointing_up; peace → victory; every other class, none and no_gesture → other.
+- Landmarks CSV: `target`, `unknown` rows skipped. point_left_user / point_right_user are the project's own classes;
+  `pointing_any` (a pointer whose direction the source does not give) counts as right when the prediction is any of
+  the three pointing classes (pointing_up, point_left_user, point_right_user). It is a truth row of the confusion
+  matrix but not a class of macro-F1 (nothing can predict it).
+- "none" (no hand found) is a prediction: wrong for a command, a correct rejection for a non-command (other).
+- false_action_rate = share of all samples whose prediction is a command (not other/none) that is not the right
+  one: a command read as another command, or a non-command read as a command. A missed command is no false action.
+- `..._conf0.6` figures: predictions below the commander's confidence floor (0.6) count as no action.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from services.vision_worker import dataset as ds
+from services.vision_worker.classifier import ModelError
+from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
+
+NO_HAND = "none"
+CONF_FLOOR = 0.6
+THRESHOLDS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+# Range protocol: the DJI Tello camera, 1280×720 with 82.6° horizontal field of view.
+FRAME_W, FRAME_H = 1280, 720
+FOCAL_PX = 640.0 / math.tan(math.radians(41.3))
+FIST_HEIGHT_M = 0.10
+HAND_HEIGHT_M = 0.19
+MAX_UPSCALE = 3.0
+JPEG_QUALITY = 70
+DEFAULT_DISTANCES = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15)
+
+
+# -- metric maths -------------------------------------------------------------------------------------------------
+
+
+def is_correct(truth: str, pred: str) -> bool:
+    if truth == POINTING_ANY:
+        return pred in POINTING
+    if truth == "other":
+        return pred in NON_ACTION
+    return truth == pred
+
+
+def is_false_action(truth: str, pred: str) -> bool:
+    """The drone would do something other than intended: it acts (a command) and that command is not the right one."""
+    return pred not in NON_ACTION and not is_correct(truth, pred)
+
+
+def gate(preds: Sequence[str], scores: Sequence[float] | np.ndarray, floor: float) -> list[str]:
+    """Predictions below the confidence floor become "no action" (what the commander does with them)."""
+    return [p if (p == NO_HAND or s >= floor) else "other" for p, s in zip(preds, scores, strict=True)]
+
+
+def _effective(truth: str, pred: str) -> tuple[str, str]:
+    """Truth/prediction pair for per-class figures: no hand = other; a pointing_any row takes the pointing class
+    predicted for it (it is right by definition)."""
+    p = "other" if pred == NO_HAND else pred
+    t = p if (truth == POINTING_ANY and p in POINTING) else truth
+    return t, p
+
+
+def score(truths: Sequence[str], preds: Sequence[str], scores: Sequence[float] | np.ndarray | None = None) -> dict:
+    """All figures for one evaluation: overall, per class, confusion matrix, and the confidence-floor table."""
+    if len(truths) != len(preds):
+        raise ValueError("truths and predictions differ in length")
+    n = len(truths)
+    sc = np.ones(n) if scores is None else np.asarray(scores, dtype=np.float64)
+    correct = np.array([is_correct(t, p) for t, p in zip(truths, preds, strict=True)], dtype=bool)
+    false_act = np.array([is_false_action(t, p) for t, p in zip(truths, preds, strict=True)], dtype=bool)
+    eff = [_effective(t, p) for t, p in zip(truths, preds, strict=True)]
+    per_class: dict[str, dict[str, float | int]] = {}
+    f1s: list[float] = []
+    for c in LABELS:
+        tp = sum(1 for t, p in eff if t == c and p == c)
+        support = sum(1 for t, _ in eff if t == c)
+        predicted = sum(1 for _, p in eff if p == c)
+        precision = tp / predicted if predicted else 0.0
+        recall = tp / support if support else 0.0
+        f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        per_class[c] = {"precision": round(precision, 4), "recall": round(recall, 4), "f1": round(f1, 4),
+                        "support": support, "predicted": predicted}
+        if support:
+            f1s.append(f1)
+    truth_names = [c for c in (*LABELS, POINTING_ANY) if c in set(truths)]
+    pred_names = [*LABELS, NO_HAND]
+    cm = np.zeros((len(truth_names), len(pred_names)), dtype=np.int64)
+    ti = {c: i for i, c in enumerate(truth_names)}
+    pi = {c: i for i, c in enumerate(pred_names)}
+    for t, p in zip(truths, preds, strict=True):
+        cm[ti[t], pi[p]] += 1
+    overall: dict[str, float | int | None] = {
+        "accuracy": round(float(correct.mean()), 4) if n else None,
+        "macro_f1": round(float(np.mean(f1s)), 4) if f1s else None,
+        "false_action_rate": round(float(false_act.mean()), 4) if n else None,
+        "n": n,
+        "no_hand": int(sum(p == NO_HAND for p in preds)),
+    }
+    cmd = np.array([t not in ("other",) for t in truths])
+    other = ~cmd
+    overall["commands_read_right"] = round(float(correct[cmd].mean()), 4) if cmd.any() else None
+    overall["other_read_as_command"] = round(float(false_act[other].mean()), 4) if other.any() else None
+    table = []
+    for floor in THRESHOLDS:
+        g = gate(preds, sc, floor)
+        c2 = np.array([is_correct(t, p) for t, p in zip(truths, g, strict=True)])
+        f2 = np.array([is_false_action(t, p) for t, p in zip(truths, g, strict=True)])
+        table.append({"min_score": floor, "accuracy": round(float(c2.mean()), 4) if n else None,
+                      "false_action_rate": round(float(f2.mean()), 4) if n else None,
+                      "commands_read_right": round(float(c2[cmd].mean()), 4) if cmd.any() else None})
+        if floor == CONF_FLOOR:
+            overall[f"accuracy_conf{CONF_FLOOR}"] = table[-1]["accuracy"]
+            overall[f"false_action_rate_conf{CONF_FLOOR}"] = table[-1]["false_action_rate"]
+    return {
+        "overall": overall,
+        "per_class": per_class,
+        "confusion": {"truth": truth_names, "pred": pred_names, "matrix": cm.tolist()},
+        "thresholds": table,
+        "calibration": calibration(correct, sc),
+    }
+
+
+def calibration(correct: np.ndarray, scores: np.ndarray, bins: int = 5) -> list[dict]:
+    """Accuracy per score bin: a calibrated score of 0.7 is right about 70 % of the time."""
+    out = []
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    for lo, hi in itertools.pairwise(edges):
+        sel = (scores >= lo) & ((scores < hi) if hi < 1.0 else (scores <= hi))
+        if sel.any():
+            out.append({"score": f"{lo:.1f}-{hi:.1f}", "n": int(sel.sum()),
+                        "mean_score": round(float(scores[sel].mean()), 3),
+                        "accuracy": round(float(correct[sel].mean()), 3)})
+    return out
+
+
+def _fmt(v: object) -> str:
+    if v is None:
+        return "nan"
+    if isinstance(v, float):
+        return f"{v:.4f}"
+    return str(v)
+
+
+def summary_line(report: dict, extra: dict[str, object] | None = None) -> str:
+    o = report["overall"]
+    keys = ["accuracy", "macro_f1", "false_action_rate", "n", f"accuracy_conf{CONF_FLOOR}",
+            f"false_action_rate_conf{CONF_FLOOR}", "no_hand"]
+    parts = [f"{k}={_fmt(o.get(k))}" for k in keys]
+    parts += [f"{k}={_fmt(v)}" for k, v in (extra or {}).items()]
+    return " ".join(parts)
+
+
+def format_table(report: dict) -> str:
+    lines = [f"{'class':<18}{'precision':>10}{'recall':>8}{'f1':>8}{'support':>9}"]
+    for name, s in report["per_class"].items():
+        if s["support"] or s["predicted"]:
+            lines.append(f"{name:<18}{s['precision']:>10.3f}{s['recall']:>8.3f}{s['f1']:>8.3f}{s['support']:>9d}")
+    cm = report["confusion"]
+    short = [p[:7] for p in cm["pred"]]
+    lines.append("confusion (rows truth, columns prediction):")
+    lines.append(f"{'':<18}" + "".join(f"{s:>8}" for s in short))
+    for t, row in zip(cm["truth"], cm["matrix"], strict=True):
+        lines.append(f"{t:<18}" + "".join(f"{v:>8d}" for v in row))
+    lines.append("min score  accuracy  false_action_rate  commands_read_right")
+    for r in report["thresholds"]:
+        lines.append(f"{r['min_score']:>9.1f}  {_fmt(r['accuracy']):>8}  {_fmt(r['false_action_rate']):>17}  "
+                     f"{_fmt(r['commands_read_right']):>19}")
+    return "\n".join(lines)
+
+
+def write_outputs(report: dict, json_path: Path | None, title: str) -> None:
+    if json_path is None:
+        return
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    plot_confusion(report["confusion"], json_path.with_suffix(".png"), title)
+
+
+def plot_confusion(cm: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = np.asarray(cm["matrix"], dtype=np.float64)
+    rows = m.sum(axis=1, keepdims=True)
+    frac = np.divide(m, rows, out=np.zeros_like(m), where=rows > 0)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(cm["pred"]), 1.2 + 0.6 * len(cm["truth"])))
+    ax.imshow(frac, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(len(cm["pred"])), cm["pred"], rotation=45, ha="right")
+    ax.set_yticks(range(len(cm["truth"])), cm["truth"])
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            if m[i, j]:
+                ax.text(j, i, f"{int(m[i, j])}", ha="center", va="center", fontsize=8,
+                        color="white" if frac[i, j] > 0.5 else "black")
+    ax.set_xlabel("prediction")
+    ax.set_ylabel("truth")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# -- model loading -----------------------------------------------------------------------------------------------
+
+
+def load_classifier(model: Path | None):  # type: ignore[no-untyped-def]
+    from services.vision_worker.classifier import GestureClassifier
+
+    return GestureClassifier(model)
+
+
+def open_pipeline(model: Path | None, task: Path | None, num_hands: int):  # type: ignore[no-untyped-def]
+    from services.vision_worker.pipeline import HandPipeline
+
+    return HandPipeline(task, load_classifier(model), num_hands=num_hands, roi_tracking=False)
+
+
+def model_info(clf) -> dict:  # type: ignore[no-untyped-def]
+    return {"path": str(clf.model_path), "model_hash": clf.model_hash}
+
+
+# -- landmarks ---------------------------------------------------------------------------------------------------
+
+
+def eval_landmarks(args: argparse.Namespace) -> dict:
+    rows = ds.read_landmarks_csv(args.csv)
+    if len(rows.target) == 0:
+        raise DataError(f"{args.csv} has no scorable rows (all unknown?)")
+    preds = np.empty(len(rows.target), dtype=object)
+    scores = np.zeros(len(rows.target))
+    models: list[dict] = []
+    if args.cv is not None:
+        # Each row is scored by the fold model that did not train on its group (person-disjoint).
+        folds = sorted(p for p in Path(args.cv).glob("fold*") if (p / "heldout_groups.json").is_file())
+        if not folds:
+            raise DataError(f"{args.cv} has no fold*/heldout_groups.json (write them with `skyhand train`)")
+        done = np.zeros(len(rows.target), dtype=bool)
+        for fdir in folds:
+            groups = json.loads((fdir / "heldout_groups.json").read_text())
+            sel = np.isin(rows.group, groups) & ~done
+            if not sel.any():
+                continue
+            clf = load_classifier(fdir / "gesture_classifier.onnx")
+            models.append({**model_info(clf), "heldout_groups": groups})
+            for (label, s), i in zip(clf.predict(rows.x[sel]), np.nonzero(sel)[0], strict=True):
+                preds[i], scores[i] = label, s
+            done |= sel
+        if not done.all():
+            missing = sorted(set(rows.group[~done].tolist()))
+            raise DataError(f"groups {missing} are held out by no fold model in {args.cv}")
+    else:
+        clf = load_classifier(args.model)
+        models.append(model_info(clf))
+        for i, (label, s) in enumerate(clf.predict(rows.x)):
+            preds[i], scores[i] = label, s
+    report = score(list(rows.target), list(preds), scores)
+    report.update({"command": "landmarks", "input": str(args.csv), "models": models, "skipped_rows": rows.skipped})
+    groups = sorted(set(rows.group.tolist()))
+    report["per_group_accuracy"] = {
+        g: round(float(np.mean([is_correct(t, p) for t, p in zip(rows.target[rows.group == g],
+                                                                  preds[rows.group == g], strict=True)])), 4)
+        for g in groups
+    }
+    return report
+
+
+# -- photos ------------------------------------------------------------------------------------------------------
+
+
+def classify_photo(pipeline, bgr: np.ndarray) -> tuple[str, float, int]:  # type: ignore[no-untyped-def]
+    """Run the pipeline on the prepared crop (dataset.PREP_CASCADE, first attempt that finds a hand)."""
+    for attempt, (hand_px, pad) in enumerate(ds.PREP_CASCADE):
+        r = pipeline.process_bgr(ds.prepare_crop(bgr, hand_px, pad))
+        if r.hands:
+            return r.gesture, r.score, attempt
+    return NO_HAND, 0.0, -1
+
+
+def training_photo_hashes(model_path: Path) -> set[str]:
+    from services.vision_worker.train import TRAIN_PHOTOS_FILE
+
+    f = model_path.with_name(TRAIN_PHOTOS_FILE)
+    if not f.is_file():
+        return set()
+    return {line.strip() for line in f.read_text().splitlines() if line.strip()}
+
+
+def eval_photos(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    photos = ds.list_photos(args.dir)
+    pipeline = open_pipeline(args.model, args.task, num_hands=1)
+    trained = set() if args.include_training else training_photo_hashes(pipeline.classifier.model_path)
+    kept: list[tuple[ds.Photo, bytes]] = []
+    excluded = 0
+    for ph in photos:
+        data = ph.path.read_bytes()
+        if ds.content_hash(data)[:12] in trained:
+            excluded += 1
+            continue
+        kept.append((ph, data))
+    if excluded:
+        print(f"left out {excluded} photos the model was trained on (--include-training scores them)", file=sys.stderr)
+    if args.limit_per_class:
+        rng = np.random.default_rng(args.seed)
+        by: dict[str, list[tuple[ds.Photo, bytes]]] = {}
+        for item in kept:
+            by.setdefault(item[0].hagrid_class, []).append(item)
+        kept = []
+        for c in sorted(by):
+            items = by[c]
+            take = sorted(rng.choice(len(items), min(args.limit_per_class, len(items)), replace=False))
+            kept += [items[i] for i in take]
+    if not kept:
+        raise DataError(f"no photos left to score in {args.dir}")
+    truths, preds, scores, attempts, classes = [], [], [], [], []
+    with pipeline:
+        for ph, data in tqdm(kept, desc="photos", unit="photo", file=sys.stderr, disable=args.quiet):
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            if img is None:
+                raise DataError(f"{ph.path} is not a readable image")
+            g, s, a = classify_photo(pipeline, img)
+            truths.append(ph.label)
+            preds.append(g)
+            scores.append(s)
+            attempts.append(a)
+            classes.append(ph.hagrid_class)
+    report = score(truths, preds, scores)
+    report.update({"command": "photos", "input": str(args.dir), "models": [model_info(pipeline.classifier)],
+                   "excluded_training_photos": excluded, "preparation": ds.PREP_KEY,
+                   "limit_per_class": args.limit_per_class, "seed": args.seed})
+    cls = np.array(classes)
+    report["per_hagrid_class"] = {
+        c: {"n": int((cls == c).sum()),
+            "accuracy": round(float(np.mean([is_correct(t, p) for t, p, k in zip(truths, preds, classes, strict=True)
+                                             if k == c])), 4),
+            "no_hand": int(sum(1 for p, k in zip(preds, classes, strict=True) if k == c and p == NO_HAND)),
+            "predictions": {p: int(sum(1 for q, k in zip(preds, classes, strict=True) if k == c and q == p))
+                            for p in sorted(set(preds))}}
+        for c in sorted(set(classes))
+    }
+    return report
+
+
+# -- range -------------------------------------------------------------------------------------------------------
+
+
+def real_height_m(hagrid_class: str) -> float:
+    return FIST_HEIGHT_M if hagrid_class == "fist" else HAND_HEIGHT_M
+
+
+def range_scale(box_h_px: float, hagrid_class: str, distance_m: float) -> float:
+    """Factor that gives the hand box the pixel height it would have at `distance_m` on the Tello camera."""
+    return (FOCAL_PX * real_height_m(hagrid_class) / distance_m) / box_h_px
+
+
+def range_frame(image: np.ndarray, box: tuple[float, float, float, float], scale: float) -> tuple[np.ndarray,
+                                                                                               tuple[float, float]]:
+    """The whole image scaled by `scale` in a black 1280×720 frame, and where the box centre lands in it.
+
+    Per axis: an image no larger than the frame is centred; a larger one is cropped to a window centred on the
+    hand box centre (parts of that window outside the image stay black).
+    """
+    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    h0, w0 = image.shape[:2]
+    w1, h1 = max(1, round(w0 * scale)), max(1, round(h0 * scale))
+    img = cv2.resize(image, (w1, h1), interpolation=interp)
+    bx, by = (box[0] + box[2] / 2) * w1 / w0, (box[1] + box[3] / 2) * h1 / h0
+    frame = np.zeros((FRAME_H, FRAME_W, 3), dtype=np.uint8)
+    # Offset of the image's origin in the frame, per axis.
+    ox = (FRAME_W - w1) // 2 if w1 <= FRAME_W else round(FRAME_W / 2 - bx)
+    oy = (FRAME_H - h1) // 2 if h1 <= FRAME_H else round(FRAME_H / 2 - by)
+    fx0, fy0 = max(0, ox), max(0, oy)
+    fx1, fy1 = min(FRAME_W, ox + w1), min(FRAME_H, oy + h1)
+    if fx1 > fx0 and fy1 > fy0:
+        frame[fy0:fy1, fx0:fx1] = img[fy0 - oy : fy1 - oy, fx0 - ox : fx1 - ox]
+    return frame, (bx + ox, by + oy)
+
+
+def nearest_hand(hands, centre: tuple[float, float], box_h: float) -> tuple[str, float]:  # type: ignore[no-untyped-def]
+    """Gesture of the hand whose box centre is nearest the labelled box centre; a hand farther than one box height
+    away is another hand, so then it is "none"."""
+    best: tuple[float, str, float] | None = None
+    for h in hands:
+        x, y, w, hh = h.box_px
+        d = math.hypot(x + w / 2 - centre[0], y + hh / 2 - centre[1])
+        if best is None or d < best[0]:
+            best = (d, h.gesture, h.score)
+    if best is None or best[0] > max(box_h, 8.0):
+        return NO_HAND, 0.0
+    return best[1], best[2]
+
+
+def eval_range(args: argparse.Namespace) -> dict:
+    from tqdm import tqdm
+
+    boxes = ds.read_scenes(args.dir)
+    distances = args.distances
+    pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands)
+    per_d: dict[float, dict[str, list]] = {d: {"t": [], "p": [], "s": []} for d in distances}
+    skipped = {d: 0 for d in distances}
+    cache: dict[Path, np.ndarray] = {}
+    with pipeline:
+        for sb in tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=args.quiet):
+            if sb.image not in cache:
+                img = cv2.imread(str(sb.image))
+                if img is None:
+                    raise DataError(f"{sb.image} is not a readable image")
+                cache = {sb.image: img}  # rows of one image are consecutive; keep one decoded image
+            img = cache[sb.image]
+            for d in distances:
+                s = range_scale(sb.box[3], sb.hagrid_class, d)
+                if s > MAX_UPSCALE:
+                    skipped[d] += 1
+                    continue
+                frame, centre = range_frame(img, sb.box, s)
+                ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+                if not ok:
+                    raise RuntimeError("JPEG encoding failed")
+                r = pipeline.process_jpeg(buf.tobytes())
+                g, sc = nearest_hand(r.hands, centre, sb.box[3] * s)
+                per_d[d]["t"].append(sb.label)
+                per_d[d]["p"].append(g)
+                per_d[d]["s"].append(sc)
+    t_all = [t for d in distances for t in per_d[d]["t"]]
+    p_all = [p for d in distances for p in per_d[d]["p"]]
+    s_all = [s for d in distances for s in per_d[d]["s"]]
+    if not t_all:
+        raise DataError("every distance needs more than 3× upscaling: nothing scored")
+    report = score(t_all, p_all, s_all)
+    report["per_distance"] = {}
+    for d in distances:
+        v = per_d[d]
+        rep = score(v["t"], v["p"], v["s"]) if v["t"] else None
+        report["per_distance"][_dist_key(d)] = {
+            "n": len(v["t"]),
+            "skipped_upscale": skipped[d],
+            "hand_px": round(FOCAL_PX * HAND_HEIGHT_M / d, 1),
+            "fist_px": round(FOCAL_PX * FIST_HEIGHT_M / d, 1),
+            "accuracy": rep["overall"]["accuracy"] if rep else None,
+            "false_action_rate": rep["overall"]["false_action_rate"] if rep else None,
+            "no_hand": rep["overall"]["no_hand"] if rep else 0,
+            "commands_read_right": rep["overall"]["commands_read_right"] if rep else None,
+        }
+    report.update({"command": "range", "input": str(args.dir), "models": [model_info(pipeline.classifier)],
+                   "protocol": {"frame": [FRAME_W, FRAME_H], "focal_px": round(FOCAL_PX, 3),
+                                "fist_height_m": FIST_HEIGHT_M, "hand_height_m": HAND_HEIGHT_M,
+                                "max_upscale": MAX_UPSCALE, "jpeg_quality": JPEG_QUALITY,
+                                "num_hands": args.num_hands, "roi_tracking": False}})
+    return report
+
+
+def _dist_key(d: float) -> str:
+    return f"{d:g}"
+
+
+def range_extra(report: dict) -> dict[str, object]:
+    return {f"acc@{k}": v["accuracy"] for k, v in report["per_distance"].items()}
+
+
+def format_range(report: dict) -> str:
+    lines = ["distance  hand_px  n     accuracy  false_action  no_hand  commands_right  skipped(>3x)"]
+    for k, v in report["per_distance"].items():
+        lines.append(f"{k + ' m':>8}  {v['hand_px']:>7}  {v['n']:<5} {_fmt(v['accuracy']):>8}  "
+                     f"{_fmt(v['false_action_rate']):>12}  {v['no_hand']:>7}  {_fmt(v['commands_read_right']):>14}  "
+                     f"{v['skipped_upscale']:>12}")
+    return "\n".join(lines)
+
+
+# -- command line -----------------------------------------------------------------------------------------------
+
+
+def _distances(text: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"distances must be numbers separated by commas: {text!r}") from exc
+    if not vals or any(v <= 0 or not math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"distances must be positive metres: {text!r}")
+    return vals
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="skyhand eval", description="Measure gesture recognition on real data.")
+    sub = parser.add_subparsers(dest="what", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--json", type=Path, default=None, help="write the full report here (and a .png beside it)")
+    common.add_argument("--model", type=Path, default=None, help="gesture ONNX (default: models/ of the project)")
+    common.add_argument("--quiet", action="store_true", help="no progress bar")
+    lm = sub.add_parser("landmarks", parents=[common], help="a landmarks_kz42 CSV")
+    lm.add_argument("csv", type=Path)
+    lm.add_argument("--cv", type=Path, default=None,
+                    help="fold models from `skyhand train` (build/cv_models): each row scored by the model that "
+                    "never saw its group")
+    ph = sub.add_parser("photos", parents=[common], help="DIR/<class>/*.jpg hand crops, HaGRID class names")
+    ph.add_argument("dir", type=Path)
+    ph.add_argument("--limit-per-class", type=int, default=0, metavar="N")
+    ph.add_argument("--seed", type=int, default=0, metavar="S")
+    ph.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
+    ph.add_argument("--include-training", action="store_true",
+                    help="also score photos the model was trained on (listed in models/gesture_train_photos.txt)")
+    rg = sub.add_parser("range", parents=[common], help="DIR/boxes.csv + DIR/images/ (scenes layout)")
+    rg.add_argument("dir", type=Path)
+    rg.add_argument("--distances", type=_distances, default=list(DEFAULT_DISTANCES), metavar="D1,D2,...")
+    rg.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
+    rg.add_argument("--num-hands", type=int, default=2, help="hands the landmarker looks for (default 2)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.what == "landmarks":
+            report = eval_landmarks(args)
+            table, extra = format_table(report), {}
+        elif args.what == "photos":
+            if args.limit_per_class < 0:
+                raise DataError("--limit-per-class must be 0 (all) or positive")
+            report = eval_photos(args)
+            table, extra = format_table(report), {}
+        else:
+            report = eval_range(args)
+            extra = range_extra(report)
+            table = format_table(report) + "\n" + format_range(report)
+    except (DataError, ModelError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    line = summary_line(report, extra)
+    report["summary"] = line
+    write_outputs(report, args.json, f"{args.what}: {getattr(args, 'csv', None) or args.dir}")
+    print(table)
+    print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
