@@ -106,9 +106,13 @@ def test_roi_tracking_maps_landmarks_back(whole: HandPipeline, tracked: HandPipe
     a = np.array(ref.hands[0].landmarks)[:, :2] * (FRAME_W, FRAME_H)
     b = np.array(second.hands[0].landmarks)[:, :2] * (FRAME_W, FRAME_H)
     assert np.abs(a - b).mean() < 6.0, "ROI landmarks do not land where the whole-frame ones do"
-    # The hand leaves: the crop finds nothing, the whole frame is searched, and the track is dropped.
-    empty = tracked.process_jpeg(jpeg(np.full((FRAME_H, FRAME_W, 3), 120, np.uint8)))
-    assert empty.gesture == "none" and not empty.roi_used and tracked.tracked_boxes == []
+    # The hand leaves: the window is searched again for track_grace_frames frames, then the track is dropped.
+    blank = jpeg(np.full((FRAME_H, FRAME_W, 3), 120, np.uint8))
+    for _ in range(tracked.track_grace_frames):
+        empty = tracked.process_jpeg(blank)
+        assert empty.gesture == "none" and not empty.roi_used and tracked.tracked_boxes != []
+    tracked.process_jpeg(blank)
+    assert tracked.tracked_boxes == []
 
 
 def test_roi_finds_a_small_hand_the_whole_frame_misses(whole: HandPipeline, tracked: HandPipeline) -> None:

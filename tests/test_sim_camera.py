@@ -26,7 +26,7 @@ from services.drone_agent.vehicle import Camera, FlightState, VehicleState
 
 F = 640.0 / math.tan(math.radians(41.3))
 HAND = (0.15, -0.25, 1.5)
-EXACT = SimCameraConfig(jitter_px=0.0, jitter_scale=0.0, feather_frac=0.0)
+EXACT = SimCameraConfig(jitter_px=0.0, jitter_scale=0.0, feather_frac=0.0, context_pad_frac=0.0)
 MAGENTA = (255, 0, 255)
 
 
@@ -258,3 +258,16 @@ def test_real_photos_are_scaled_to_the_range_model() -> None:
         assert t is not None and t.photo is not None and t.in_frame
         along = t.box_px[2] if gesture.startswith("point_") else t.box_px[3]
         assert along == pytest.approx(F * (0.10 if gesture == "fist" else 0.19) / t.distance_m, abs=1.0)
+
+
+def test_context_padding_surrounds_the_photo_but_not_the_hand_box(tmp_path: Path) -> None:
+    data = fake_photos(tmp_path, colour=MAGENTA)
+    state = state_at(2.0, 0.0, 1.5)
+    display = Display(gesture="open_palm", show_id=1, hand_m=HAND)
+    cams = [SimCamera(lambda: state, photos=PhotoLibrary(data, seed=0), seed=0,
+                      config=EXACT.model_copy(update={"context_pad_frac": pad})) for pad in (0.0, 0.5)]
+    frames = [cam.render(display=display).bgr for cam in cams]
+    assert cams[0].last_truth.box_px == cams[1].last_truth.box_px
+    # the photo's edge colour now reaches beyond the hand box, fading out
+    plain, padded = (int(colour_mask(f, MAGENTA, tol=120).sum()) for f in frames)
+    assert padded > 1.5 * plain

@@ -80,6 +80,7 @@ class HandPipeline:
         roi_scale: float = roi.DEFAULT_SCALE,
         roi_min_side: int = roi.DEFAULT_MIN_SIDE,
         search_tile_side: int = 384,
+        track_grace_frames: int = 2,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -108,6 +109,8 @@ class HandPipeline:
         self._landmarker = HandLandmarker.create_from_options(options)
         self._track: list[roi.Box] = []
         self.search_tile_side = search_tile_side
+        self.track_grace_frames = track_grace_frames
+        self._misses = 0
         self._search: roi.SearchSchedule | None = None
 
     # -- public API -----------------------------------------------------------------------------------------
@@ -183,19 +186,23 @@ class HandPipeline:
         found: list[_Found] = []
         roi_used = False
         if self.roi_tracking and self._track:
+            # One detector pass per frame: the window around the tracked hand. A miss keeps the window for a
+            # few frames (one missed frame rarely means the hand left); then the search takes over.
             window = roi.roi_window(
                 roi.union_box(self._track), (width, height), scale=self.roi_scale, min_side=self.roi_min_side
             )
             found = self._detect(window.crop(rgb), window)
             roi_used = bool(found)
-        if not found:
-            # Nothing tracked, or the hand left the window: search the whole frame or, on most frames, the next
-            # full-resolution tile, so a small hand is found within a cycle without doubling the per-frame cost.
+            self._misses = 0 if found else self._misses + 1
+            if self._misses > self.track_grace_frames:
+                self._track, self._misses = [], 0
+        else:
+            # Nothing tracked: the whole frame or, on most frames, the next full-resolution tile, so a small hand
+            # is found within a cycle without raising the per-frame cost.
             search = self._search_schedule(width, height).next() if self.roi_tracking else None
             found = self._detect(search.crop(rgb) if search else rgb, search)
-        else:
-            self._search = None
-        self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found] if self.roi_tracking else []
+        if found and self.roi_tracking:
+            self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found]
         t1 = time.perf_counter()
         hands = self._classify(found, (width, height))
         t2 = time.perf_counter()

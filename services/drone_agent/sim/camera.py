@@ -113,6 +113,7 @@ class SimCameraConfig(BaseModel):
     jitter_scale: float = Field(0.03, ge=0.0, lt=1.0)
     # Soft photo edges, as a fraction of the shorter side, so the paste has no hard seam.
     feather_frac: float = Field(0.06, ge=0.0, le=0.5)
+    context_pad_frac: float = Field(0.35, ge=0.0, le=2.0, description="photo edge extended around the hand")
     # Landmark noise (std) as a fraction of the hand's pixel size: base + per metre of distance, because a
     # far, small hand is located less precisely relative to its size.
     landmark_noise_frac: float = Field(0.006, ge=0.0)
@@ -297,7 +298,14 @@ class SimCamera:
                      cv2.ROTATE_90_CLOCKWISE: (x0 + 0.1 * w, y0 + h / 2.0),
                      cv2.ROTATE_90_COUNTERCLOCKWISE: (x0 + 0.9 * w, y0 + h / 2.0)}[turned]
             _draw_forearm(frame, cam, state, elbow, wrist, forearm_px)
-            _blend(frame, resized, round(x0), round(y0), cfg.feather_frac)
+            if cfg.context_pad_frac > 0:
+                # A tight crop ends at the hand; a real frame goes on around it. Extending the photo's own edge
+                # pixels and fading them out gives the detector that surround without inventing content.
+                pad = max(1, round(cfg.context_pad_frac * max(w, h)))
+                padded = cv2.copyMakeBorder(resized, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+                _blend(frame, padded, round(x0) - pad, round(y0) - pad, pad / max(padded.shape[:2]))
+            else:
+                _blend(frame, resized, round(x0), round(y0), cfg.feather_frac)
             points = None
         else:
             assert self._templates is not None
