@@ -35,6 +35,7 @@ def test_scenario_commands_are_executed_in_order(tmp_path):
     assert report["completed"]
     assert report["commands_intended"] == ["takeoff", "forward", "land"]
     assert report["commands_executed"] == report["commands_intended"], output[-4000:]
+    assert report["false_actions"] == []
     assert report["imagery"] in ("photos", "landmark-templates")
     assert report["path_deviation_cm"]["max"] < 100
     for stage in ("capture_to_publish", "transport", "decode", "landmarks", "classify", "decision", "command"):

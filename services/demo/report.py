@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -45,6 +46,26 @@ def intended_commands(steps: Sequence[str]) -> list[str]:
 
 def executed_commands(acks: Sequence[CommandAck]) -> list[str]:
     return collapse([a.name for a in sorted(acks, key=lambda a: a.received_ns) if a.accepted])
+
+
+def false_actions(acks: Sequence[CommandAck], telemetry: Sequence[Telemetry], intended_by_step: Sequence[str]
+                  ) -> list[dict]:
+    """Executed commands that were not what the operator was asking for at the time.
+
+    A command is judged against the scenario step that was running when the newest frame that voted for it
+    was captured (its ``stamp_ns``), so the slot's lag does not count against it.
+    """
+    stamps = [t.stamp_ns for t in telemetry]
+    out: list[dict] = []
+    for ack in acks:
+        if not ack.accepted or ack.name in IMPLICIT:
+            continue
+        i = max(0, bisect.bisect_right(stamps, ack.stamp_ns) - 1)
+        step = telemetry[i].scenario_step if telemetry else None
+        wanted = intended_by_step[step] if step is not None and step < len(intended_by_step) else None
+        if ack.name != wanted:
+            out.append({"command": ack.name, "step": step, "intended": wanted})
+    return out
 
 
 def distance_to_polyline(point: np.ndarray, polyline: np.ndarray) -> float:
@@ -108,6 +129,9 @@ def print_summary(report: dict) -> None:
     print(f"Commands intended: {' '.join(report['commands_intended'])}")
     print(f"Commands executed: {' '.join(report['commands_executed'])}"
           f"   [{'match' if report['commands_match'] else 'MISMATCH'}]")
+    wrong = report["false_actions"]
+    print(f"False actions (a command other than the one being shown): {len(wrong)}"
+          + (f" {wrong}" if wrong else ""))
     dev = report["path_deviation_cm"]
     print(f"Path deviation from plan: mean {dev['mean']} cm, max {dev['max']} cm over {dev['samples']} samples")
     print(f"Flight time {report['flight_time_s']:.1f} s; frames processed {report['frames_processed']}; "

@@ -13,6 +13,7 @@ from services.demo.plot import plot_trajectory
 from services.demo.report import (
     Recording,
     executed_commands,
+    false_actions,
     flight_trajectory,
     intended_commands,
     path_deviation_cm,
@@ -129,6 +130,7 @@ def build_report(scenario_name: str, rec: Recording, started_ns: int | None, end
         "commands_executed": executed,
         "commands_match": executed == intended,
         "commands_refused": sum(1 for a in rec.acks if not a.accepted),
+        "false_actions": false_actions(rec.acks, rec.telemetry, [s.command for s in scenario.steps]),
         "path_deviation_cm": path_deviation_cm(flight_trajectory(rec), planned),
         "planned_path_m": [list(p) for p in planned],
         "latency_ms": stage_latencies(rec),
@@ -164,6 +166,7 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"Report: {args.json}")
     lat = report["latency_ms"]
     print(f"completed={int(report['completed'])} commands_match={int(report['commands_match'])} "
+          f"false_actions={len(report['false_actions'])} "
           f"path_dev_mean_cm={report['path_deviation_cm']['mean']} "
           f"path_dev_max_cm={report['path_deviation_cm']['max']} "
           f"frame_to_gesture_p50_ms={lat['frame_to_gesture']['p50']} end_to_end_p50_ms={lat['end_to_end']['p50']}")

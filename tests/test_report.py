@@ -1,0 +1,38 @@
+from services.demo.report import collapse, false_actions, path_deviation_cm, percentiles
+from shared.messages import CommandAck, FlightState, Telemetry
+
+
+def tel(t_ns: int, step: int) -> Telemetry:
+    return Telemetry(drone="d", seq=0, stamp_ns=t_ns, flight_state=FlightState.FLYING, position_m=(0, 0, 1),
+                     velocity_mps=(0, 0, 0), yaw_rad=0.0, battery_pct=90, home_m=(0, 0, 0),
+                     distance_to_operator_m=1.0, active_action="", scenario_step=step)
+
+
+def ack(name: str, stamp_ns: int, accepted: bool = True) -> CommandAck:
+    return CommandAck(drone="d", seq=0, stamp_ns=stamp_ns, command_seq=0, command_sender="c", name=name,
+                      accepted=accepted, command_publish_ns=stamp_ns, received_ns=stamp_ns + 5)
+
+
+def test_collapse_ignores_pauses_and_repeats():
+    assert collapse(["takeoff", "hover", "forward", "forward", "hold", "hover", "forward", "land"]) == [
+        "takeoff", "forward", "land"]
+
+
+def test_false_actions_judge_each_command_by_the_step_being_shown():
+    telemetry = [tel(0, 0), tel(100, 1), tel(200, 2)]
+    steps = ["takeoff", "forward", "land"]
+    acks = [ack("takeoff", 50), ack("forward", 150), ack("forward", 199), ack("hover", 120), ack("up", 160),
+            ack("land", 250), ack("left", 260, accepted=False)]
+    assert false_actions(acks, telemetry, steps) == [{"command": "up", "step": 1, "intended": "forward"}]
+
+
+def test_path_deviation_measures_distance_to_the_planned_polyline():
+    planned = [(0, 0, 0), (0, 0, 1), (1, 0, 1)]
+    flown = [(0, 0, 0.5), (0.5, 0.1, 1.0), (1.0, 0.0, 1.2)]
+    dev = path_deviation_cm(flown, planned)
+    assert dev["max"] == 20.0 and dev["mean"] == 10.0 and dev["samples"] == 3
+
+
+def test_percentiles():
+    row = percentiles(list(range(1, 101)))
+    assert row["p50"] == 50.5 and 99 <= row["p99"] <= 100 and row["n"] == 100
