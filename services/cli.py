@@ -222,6 +222,8 @@ def parser() -> argparse.ArgumentParser:
             p.add_argument("--restart-gap", type=float, default=3.0, metavar="S",
                            help="how long the worker stays down")
     sub.add_parser("train", help="train the gesture classifier (see skyhand train --help)", add_help=False)
+    sub.add_parser("record", help="record landmark samples of your own gestures (see skyhand record --help)",
+                   add_help=False)
     sub.add_parser("eval", help="evaluate recognition: landmarks CSV, photos, range (see skyhand eval --help)",
                    add_help=False)
 
@@ -240,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["train"]:
         return cmd_train(argv[1:])
+    if argv[:1] == ["record"]:
+        from services.vision_worker.record import main as record_main
+        return record_main(argv[1:])
     if argv[:1] == ["eval"]:
         from services.vision_worker.evaluate import main as eval_main
         return eval_main(argv[1:])
