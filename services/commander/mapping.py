@@ -7,26 +7,18 @@ from pathlib import Path
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from shared.frames import DIRECTIONS
 from shared.messages import Action, FlightState
 
 DEFAULT_MAP = Path(__file__).with_name("gesture_map.yaml")
 
-# Operator frame: forward = away from the operator (+x), left = the operator's left (+y), up = +z.
-_DIRECTIONS: dict[str, tuple[float, float, float]] = {
-    "forward": (1.0, 0.0, 0.0),
-    "back": (-1.0, 0.0, 0.0),
-    "left": (0.0, 1.0, 0.0),
-    "right": (0.0, -1.0, 0.0),
-    "up": (0.0, 0.0, 1.0),
-    "down": (0.0, 0.0, -1.0),
-}
 _ONE_SHOT: dict[str, Action] = {
     "takeoff": Action.TAKEOFF,
     "land": Action.LAND,
     "hover": Action.HOVER,
     "return_home": Action.RETURN_HOME,
 }
-COMMAND_NAMES = frozenset(_DIRECTIONS) | frozenset(_ONE_SHOT)
+COMMAND_NAMES = frozenset(DIRECTIONS) | frozenset(_ONE_SHOT)
 
 
 class MapError(ValueError):
@@ -86,7 +78,7 @@ class GestureMap(BaseModel):
     def spec(self, name: str) -> CommandSpec:
         if name in _ONE_SHOT:
             return CommandSpec(name=name, action=_ONE_SHOT[name])
-        direction = _DIRECTIONS[name]
+        direction = DIRECTIONS[name]
         speed = self.vertical_speed_mps if direction[2] else self.speed_mps
         return CommandSpec(name=name, action=Action.MOVE,
                            velocity_mps=(direction[0] * speed, direction[1] * speed, direction[2] * speed))

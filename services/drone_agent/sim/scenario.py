@@ -27,18 +27,12 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from services.drone_agent.sim.imagery import GESTURES
+from shared.frames import DIRECTIONS
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "demo" / "scenarios"
 
 Command = Literal["takeoff", "land", "hover", "forward", "back", "left", "right", "up", "down"]
-MOVES: dict[str, tuple[float, float, float]] = {
-    "forward": (1.0, 0.0, 0.0),
-    "back": (-1.0, 0.0, 0.0),
-    "left": (0.0, 1.0, 0.0),
-    "right": (0.0, -1.0, 0.0),
-    "up": (0.0, 0.0, 1.0),
-    "down": (0.0, 0.0, -1.0),
-}
+MOVES = DIRECTIONS
 
 
 class ScenarioError(ValueError):
