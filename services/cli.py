@@ -211,6 +211,7 @@ def parser() -> argparse.ArgumentParser:
         p.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)")
         p.add_argument("--drone", default="sky1")
         p.add_argument("--fps", type=float, default=30.0)
+        p.add_argument("--seed", type=int, default=0, help="the simulator's seed (photos, wind)")
         p.add_argument("--log-level", default="INFO")
         p.set_defaults(func=func)
         if name == "demo":

@@ -41,7 +41,8 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
     for i in range(1, args.workers + 1):
         launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}"])
     launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1",
-                                   "--scenario", args.scenario, "--imagery", args.imagery, "--fps", str(args.fps)])
+                                   "--scenario", args.scenario, "--imagery", args.imagery, "--fps", str(args.fps),
+                                   "--set", f"seed={args.seed}"])
     return endpoint
 
 
