@@ -27,7 +27,8 @@ def fly(scenario: str, seed: int, imagery: str, out: Path) -> dict:
                           cwd=ROOT, capture_output=True, text=True, timeout=400)
     if not report.is_file():
         return {"scenario": scenario, "seed": seed, "completed": False, "commands_match": False,
-                "false_actions": [], "failure": f"no report (exit {proc.returncode})", "wall_s": 0.0}
+                "false_actions": [], "wall_s": 0.0,
+                "failure": f"no report (exit {proc.returncode}): {(proc.stdout + proc.stderr).strip()[-300:]}"}
     data = json.loads(report.read_text())
     data["seed"] = seed
     data["wall_s"] = time.monotonic() - started
@@ -50,7 +51,7 @@ def main() -> int:
           "failure / false actions")
     for r in rows:
         dev = r.get("path_deviation_cm", {}).get("max", float("nan"))
-        note = r.get("failure") or "" if not r["false_actions"] else json.dumps(r["false_actions"])
+        note = json.dumps(r["false_actions"]) if r["false_actions"] else (r.get("failure") or "")
         print(f"{r['scenario']:<12}{r['seed']:>5}{int(bool(r['completed'])):>6}{int(bool(r['commands_match'])):>7}"
               f"{len(r['false_actions']):>7}{r.get('flight_time_s', 0.0):>10.1f}{dev:>12}  {note}")
     completed = sum(bool(r["completed"]) for r in rows)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import threading
 import time
 from pathlib import Path
@@ -34,8 +35,10 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
     endpoint = f"tcp/127.0.0.1:{port}"
     common = ["--connect", endpoint, "--drone", args.drone, "--log-level", args.log_level]
     launcher.start("router", ["router", "--listen", endpoint, "--log-level", args.log_level])
-    if not wait_for_port("127.0.0.1", port, 15.0):
-        raise RuntimeError(f"the router did not open {endpoint} within 15 s")
+    if not wait_for_port("127.0.0.1", port, 30.0):
+        router = launcher.find("router")
+        log_hint = f"; see {router.log_path}" if router and router.log_path else ""
+        raise RuntimeError(f"the router did not open {endpoint} within 30 s{log_hint}")
     launcher.start("safety-monitor", ["run", "safety-monitor", *common, "--instance", "safety-1"])
     launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1"])
     for i in range(1, args.workers + 1):
@@ -148,7 +151,14 @@ def run_demo(args: argparse.Namespace) -> int:
     port = args.port or free_port()
     print(f"Skyhand demo: scenario {args.scenario!r} on a simulated drone; logs in {out / 'logs'}", flush=True)
     with Launcher(log_dir=out / "logs") as launcher:
-        endpoint = _start_stack(launcher, args, port)
+        try:
+            endpoint = _start_stack(launcher, args, port)
+        except RuntimeError as exc:
+            print(f"skyhand demo: error: {exc}", file=sys.stderr)
+            if args.json:
+                args.json.parent.mkdir(parents=True, exist_ok=True)
+                args.json.write_text(json.dumps({"scenario": args.scenario, "completed": False, "failure": str(exc)}))
+            return 2
         recorder = Recorder(endpoint, args.drone)
         try:
             _fly(launcher, recorder, args)
