@@ -30,6 +30,8 @@ def fly(scenario: str, seed: int, imagery: str, out: Path) -> dict:
                 "false_actions": [], "wall_s": 0.0,
                 "failure": f"no report (exit {proc.returncode}): {(proc.stdout + proc.stderr).strip()[-300:]}"}
     data = json.loads(report.read_text())
+    for key, default in (("completed", False), ("commands_match", False), ("false_actions", [])):
+        data.setdefault(key, default)
     data["seed"] = seed
     data["wall_s"] = time.monotonic() - started
     return data
