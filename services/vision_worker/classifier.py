@@ -1,6 +1,10 @@
-"""Gesture classifier: the trained MLP (ONNX) run by onnxruntime on kz42 features.
+"""Gesture classifier: the trained MLP (ONNX) run by onnxruntime on kz42 or kz42+z features.
 
 onnxruntime, not torch, so a running service stays small; torch is only ever imported by train.py.
+
+Two input widths are accepted (features.py): [N, 42] kz42 (older models) and [N, 64] kz42+z (kz42, the depth of the
+21 landmarks and a has-depth flag). Callers may pass either width to either model: kz42 rows given to a kz42+z model
+get "no depth" (flag 0), kz42+z rows given to a kz42 model lose their depth.
 """
 
 from __future__ import annotations
@@ -12,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from services.vision_worker.features import N_FEATURES
+from services.vision_worker.features import N_FEATURES, N_INPUT, pad_to_input
+
+INPUT_WIDTHS = (N_FEATURES, N_INPUT)
 
 MODEL_FILE = "gesture_classifier.onnx"
 LABELS_FILE = "gesture_labels.json"
@@ -81,13 +87,14 @@ class GestureClassifier:
                 f"{self.model_path}: expected one input named {INPUT_NAME!r}, got {[i.name for i in inputs]}"
             )
         shape = inputs[0].shape
-        if len(shape) != 2 or shape[1] != N_FEATURES:
-            raise ModelError(f"{self.model_path}: input must be [N, {N_FEATURES}], got {shape}")
+        if len(shape) != 2 or shape[1] not in INPUT_WIDTHS:
+            raise ModelError(f"{self.model_path}: input must be [N, {N_FEATURES}] or [N, {N_INPUT}], got {shape}")
+        self.input_width = int(shape[1])
         names = [o.name for o in outputs]
         if OUTPUT_NAME not in names:
             raise ModelError(f"{self.model_path}: no output named {OUTPUT_NAME!r} (outputs: {names})")
         # The output width may be symbolic in the graph, so run it once to learn it for sure.
-        probe = self._session.run([OUTPUT_NAME], {INPUT_NAME: np.zeros((2, N_FEATURES), dtype=np.float32)})[0]
+        probe = self._session.run([OUTPUT_NAME], {INPUT_NAME: np.zeros((2, self.input_width), dtype=np.float32)})[0]
         if probe.shape != (2, len(self.labels)):
             raise ModelError(
                 f"{self.model_path} outputs {probe.shape[1:]} classes but {self.labels_path} lists "
@@ -105,19 +112,25 @@ class GestureClassifier:
     def sha256(self) -> str:
         return self._sha256
 
+    @property
+    def uses_depth(self) -> bool:
+        """Whether the model takes the kz42+z input (and so can use MediaPipe's depth)."""
+        return self.input_width == N_INPUT
+
     def probabilities(self, features: np.ndarray) -> np.ndarray:
-        """Class probabilities (n, len(labels)) for features (n, 42); a single (42,) row is accepted too."""
+        """Class probabilities (n, len(labels)) for features (n, 42) or (n, 64); a single row is accepted too."""
         x = np.asarray(features, dtype=np.float32)
         if x.ndim == 1:
             x = x[None, :]
-        if x.ndim != 2 or x.shape[1] != N_FEATURES:
-            raise ValueError(f"features must have shape (n, {N_FEATURES}), got {x.shape}")
+        if x.ndim != 2 or x.shape[1] not in INPUT_WIDTHS:
+            raise ValueError(f"features must have shape (n, {N_FEATURES}) or (n, {N_INPUT}), got {x.shape}")
         if x.shape[0] == 0:
             return np.zeros((0, len(self.labels)), dtype=np.float32)
+        x = pad_to_input(x) if self.uses_depth else x[:, :N_FEATURES]
         return self._session.run([OUTPUT_NAME], {INPUT_NAME: np.ascontiguousarray(x)})[0]
 
     def predict(self, features: np.ndarray) -> list[tuple[str, float]]:
-        """Best label and its probability for each row of features (n, 42)."""
+        """Best label and its probability for each row of features (n, 42) or (n, 64)."""
         probs = self.probabilities(features)
         best = np.argmax(probs, axis=1)
         return [(self.labels[int(i)], float(probs[r, i])) for r, i in enumerate(best)]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,13 +61,67 @@ def hagrid_label(name: str) -> str:
     return HAGRID_TO_LABEL.get(name, "other")
 
 
-def csv_target_label(target: str) -> str | None:
-    """landmarks_kz42 `target` → the label it is scored as; None = skip the row (`unknown`)."""
+# A user's own class name (skyhand train --extra): lower-case letters, digits and underscores.
+NEW_LABEL_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")
+RESERVED_LABELS = frozenset({"none", "unknown", "unclear", POINTING_ANY})
+
+
+def csv_target_label(target: str, *, allow_new: bool = False) -> str | None:
+    """landmarks_kz42 `target` → the label it is scored as; None = skip the row (`unknown`).
+
+    With allow_new, a target that is not a project label is a user's new class (returned as is) if it is a valid
+    name (NEW_LABEL_RE, not reserved)."""
     if target == "unknown":
         return None
     if target in LABELS or target == POINTING_ANY:
         return target
-    raise ValueError(f"unexpected target {target!r}")
+    if allow_new and NEW_LABEL_RE.fullmatch(target) and target not in RESERVED_LABELS:
+        return target
+    hint = " (a new class name must match [a-z][a-z0-9_]{0,31})" if allow_new else ""
+    raise ValueError(f"unexpected target {target!r}{hint}")
+
+
+# -- label/geometry consistency ---------------------------------------------------------------------------------
+#
+# Some CSV rows contradict their label in plain 2-D geometry (e.g. g06's first "Right" rows are an open hand held
+# sideways; some "Pointer" rows have no finger out). The check is landmarks/README.md's own geometry rule applied to
+# each row instead of to class means: finger f (index, middle, ring, pinky) is extended when |tip - wrist| >
+# |pip - wrist| and > 1.25 |mcp - wrist|. A row is *inconsistent* when its target needs a finger pattern it does not
+# show: open_palm needs >= 3 fingers out; fist and thumbs_up/down <= 1; any pointing target the index out and <= 1
+# other finger; victory index and middle out and <= 1 of ring/pinky. `other` and user classes are never excluded.
+# The trainer leaves such rows out (490 of the 18,396 scorable rows of landmarks_kz42.csv); `skyhand eval
+# landmarks` scores every row unless given --exclude-inconsistent, so both figures can be reported.
+_FINGERS = ((8, 6, 5), (12, 10, 9), (16, 14, 13), (20, 18, 17))  # tip, pip, mcp
+
+
+def fingers_extended(kz42: np.ndarray) -> np.ndarray:
+    """(n, 42) kz42 rows → (n, 4) bool: index, middle, ring, pinky extended (the README's rule)."""
+    p = np.asarray(kz42, dtype=np.float64).reshape(len(kz42), -1)[:, :42].reshape(-1, 21, 2)
+    d = np.linalg.norm(p - p[:, :1], axis=2)
+    return np.stack([(d[:, t] > d[:, q]) & (d[:, t] > 1.25 * d[:, m]) for t, q, m in _FINGERS], axis=1)
+
+
+def geometry_consistent(kz42: np.ndarray, targets: Sequence[str]) -> np.ndarray:
+    """(n,) bool: False where the row's finger pattern contradicts its target (see above)."""
+    ext = fingers_extended(kz42)
+    n_out = ext.sum(axis=1)
+    others = ext[:, 1:].sum(axis=1)
+    pointing = ext[:, 0] & (others <= 1)
+    rule = {
+        "open_palm": n_out >= 3,
+        "fist": n_out <= 1,
+        "thumbs_up": n_out <= 1,
+        "thumbs_down": n_out <= 1,
+        "victory": ext[:, 0] & ext[:, 1] & (ext[:, 2:].sum(axis=1) <= 1),
+    }
+    for t in (*POINTING, POINTING_ANY):
+        rule[t] = pointing
+    tg = np.asarray(targets).astype(str)
+    ok = np.ones(len(tg), dtype=bool)
+    for t, good in rule.items():
+        sel = tg == t
+        ok[sel] = good[sel]
+    return ok
 
 
 # -- landmarks CSV ----------------------------------------------------------------------------------------------
@@ -85,11 +140,15 @@ class DataError(ValueError):
     """An input file or folder is missing or not in the layout it should be in."""
 
 
-def read_landmarks_csv(path: str | Path) -> LandmarkRows:
+def read_landmarks_csv(
+    path: str | Path, *, allow_new_labels: bool = False, exclude_inconsistent: bool = False
+) -> LandmarkRows:
     """Rows of a landmarks_kz42 CSV; `unknown` rows are counted in `skipped` and left out.
 
     A row with mirrored_frame=0 has its x negated, so every returned row is in the mirrored convention the
-    classifier expects (negative x = the user's own left).
+    classifier expects (negative x = the user's own left). allow_new_labels: targets that are not project labels
+    are user classes (csv_target_label). exclude_inconsistent: rows failing geometry_consistent are left out too
+    (counted in skipped["geometry_inconsistent"]).
     """
     p = Path(path)
     if not p.is_file():
@@ -106,7 +165,7 @@ def read_landmarks_csv(path: str | Path) -> LandmarkRows:
             raise DataError(f"{p} lacks columns {missing[:5]}: is it the landmarks_kz42 layout?")
         for line, row in enumerate(reader, start=2):
             try:
-                label = csv_target_label(row["target"])
+                label = csv_target_label(row["target"], allow_new=allow_new_labels)
             except ValueError as exc:
                 raise DataError(f"{p}:{line}: {exc}") from exc
             if label is None:
@@ -127,13 +186,19 @@ def read_landmarks_csv(path: str | Path) -> LandmarkRows:
             targets.append(label)
             groups.append(row.get("group") or "")
             raws.append(row.get("label_raw") or "")
-    return LandmarkRows(
+    rows = LandmarkRows(
         x=np.asarray(xs, dtype=np.float32).reshape(-1, 42),
         target=np.asarray(targets, dtype=object).astype(str),
         group=np.asarray(groups, dtype=object).astype(str),
         label_raw=np.asarray(raws, dtype=object).astype(str),
         skipped=skipped,
     )
+    if exclude_inconsistent and len(rows.target):
+        ok = geometry_consistent(rows.x, rows.target)
+        if not ok.all():
+            skipped["geometry_inconsistent"] = int((~ok).sum())
+            rows = LandmarkRows(rows.x[ok], rows.target[ok], rows.group[ok], rows.label_raw[ok], skipped)
+    return rows
 
 
 # -- photos ----------------------------------------------------------------------------------------------------

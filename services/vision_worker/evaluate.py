@@ -88,7 +88,10 @@ def score(truths: Sequence[str], preds: Sequence[str], scores: Sequence[float] |
     eff = [_effective(t, p) for t, p in zip(truths, preds, strict=True)]
     per_class: dict[str, dict[str, float | int]] = {}
     f1s: list[float] = []
-    for c in LABELS:
+    # User classes (skyhand train --extra) are classes too, after the project's own.
+    user = sorted({c for c in (*truths, *preds) if c not in LABELS and c not in (POINTING_ANY, NO_HAND)})
+    labels = (*LABELS, *user)
+    for c in labels:
         tp = sum(1 for t, p in eff if t == c and p == c)
         support = sum(1 for t, _ in eff if t == c)
         predicted = sum(1 for _, p in eff if p == c)
@@ -99,8 +102,8 @@ def score(truths: Sequence[str], preds: Sequence[str], scores: Sequence[float] |
                         "support": support, "predicted": predicted}
         if support:
             f1s.append(f1)
-    truth_names = [c for c in (*LABELS, POINTING_ANY) if c in set(truths)]
-    pred_names = [*LABELS, NO_HAND]
+    truth_names = [c for c in (*labels, POINTING_ANY) if c in set(truths)]
+    pred_names = [*labels, NO_HAND]
     cm = np.zeros((len(truth_names), len(pred_names)), dtype=np.int64)
     ti = {c: i for i, c in enumerate(truth_names)}
     pi = {c: i for i, c in enumerate(pred_names)}
@@ -242,7 +245,7 @@ def model_info(clf) -> dict:  # type: ignore[no-untyped-def]
 
 
 def eval_landmarks(args: argparse.Namespace) -> dict:
-    rows = ds.read_landmarks_csv(args.csv)
+    rows = ds.read_landmarks_csv(args.csv, allow_new_labels=True, exclude_inconsistent=args.exclude_inconsistent)
     if len(rows.target) == 0:
         raise DataError(f"{args.csv} has no scorable rows (all unknown?)")
     preds = np.empty(len(rows.target), dtype=object)
@@ -506,8 +509,13 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--json", type=Path, default=None, help="write the full report here (and a .png beside it)")
     common.add_argument("--model", type=Path, default=None, help="gesture ONNX (default: models/ of the project)")
     common.add_argument("--quiet", action="store_true", help="no progress bar")
+    common.add_argument("--card", type=Path, default=None,
+                        help="record the figures in this model card (gesture_model_card.json) under "
+                        "evaluation.results; refused unless the card describes the model scored (or --cv folds)")
     lm = sub.add_parser("landmarks", parents=[common], help="a landmarks_kz42 CSV")
     lm.add_argument("csv", type=Path)
+    lm.add_argument("--exclude-inconsistent", action="store_true",
+                    help="leave out rows whose geometry contradicts their label (dataset.geometry_consistent)")
     lm.add_argument("--cv", type=Path, default=None,
                     help="fold models from `skyhand train` (build/cv_models): each row scored by the model that "
                     "never saw its group")
@@ -524,6 +532,30 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
     rg.add_argument("--num-hands", type=int, default=2, help="hands the landmarker looks for (default 2)")
     return parser
+
+
+def record_in_card(card_path: Path, args: argparse.Namespace, report: dict) -> None:
+    """Write the overall figures (and, for range, per distance) into card["evaluation"]["results"][key]."""
+    card = json.loads(Path(card_path).read_text(encoding="utf-8"))
+    cv = getattr(args, "cv", None) is not None
+    if not cv and report["models"][0]["model_hash"] != card.get("model_hash"):
+        raise ValueError(f"{card_path} describes model {card.get('model_hash')}, not the scored "
+                         f"{report['models'][0]['model_hash']}")
+    src = Path(getattr(args, "csv", None) or args.dir)
+    key = f"{args.what}:{src.name}" + (":cv" if cv else "")
+    if getattr(args, "exclude_inconsistent", False):
+        key += ":consistent"
+    entry: dict = {"overall": report["overall"], "models": [m["model_hash"] for m in report["models"]],
+                   "summary": report["summary"]}
+    if "per_distance" in report:
+        entry["per_distance"] = report["per_distance"]
+    if "per_hagrid_class" in report:
+        entry["per_hagrid_class_accuracy"] = {c: v["accuracy"] for c, v in report["per_hagrid_class"].items()}
+    ev = card.setdefault("evaluation", {})
+    if not isinstance(ev, dict):
+        ev = card["evaluation"] = {"how": str(ev)}
+    ev.setdefault("results", {})[key] = entry
+    Path(card_path).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -547,6 +579,12 @@ def main(argv: list[str] | None = None) -> int:
     line = summary_line(report, extra)
     report["summary"] = line
     write_outputs(report, args.json, f"{args.what}: {getattr(args, 'csv', None) or args.dir}")
+    if args.card is not None:
+        try:
+            record_in_card(args.card, args, report)
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"error: --card: {exc}", file=sys.stderr)
+            return 2
     print(table)
     print(line)
     return 0

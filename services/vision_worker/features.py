@@ -11,6 +11,12 @@ import numpy as np
 
 N_LANDMARKS = 21
 N_FEATURES = 2 * N_LANDMARKS
+# The extended input ("kz42+z"): kz42, then the 21 landmarks' depth z minus the wrist's, divided by the same divisor
+# as x and y (MediaPipe's z is in the units of x), then a flag: 1 = the z values are real, 0 = no depth known (a CSV
+# row, a synthetic hand) and the z values are zeros. Depth tells the palm from the back of the hand (fingers curl
+# towards the palm side), which 2-D landmarks cannot without handedness.
+N_Z = N_LANDMARKS
+N_INPUT = N_FEATURES + N_Z + 1
 
 
 def kz42_features(points_px: np.ndarray | Sequence[Sequence[float]], *, mirrored: bool) -> np.ndarray:
@@ -63,6 +69,43 @@ def kz42_batch(hands_px: Sequence[np.ndarray | Sequence[Sequence[float]]], *, mi
     return np.stack([kz42_features(h, mirrored=mirrored) for h in hands_px])
 
 
+def hand_features(points_px: np.ndarray | Sequence[Sequence[float]], *, mirrored: bool) -> np.ndarray:
+    """21 landmarks (21, 3) in pixels, z scaled like x as MediaPipe gives it → the N_INPUT "kz42+z" vector (float32).
+
+    The first 42 values are exactly `kz42_features`; (21, 2) input has no depth: z zeros and flag 0. Mirroring
+    does not change depth, so `mirrored` only affects x (as in kz42_features).
+    """
+    pts = np.asarray(points_px, dtype=np.float64)
+    kz = kz42_features(pts, mirrored=mirrored)
+    out = np.zeros(N_INPUT, dtype=np.float32)
+    out[:N_FEATURES] = kz
+    if pts.shape[1] == 3:
+        rel = pts[:, :2] - pts[0, :2]
+        peak = float(np.max(np.abs(rel)))
+        z = pts[:, 2] - pts[0, 2]
+        if peak > 0.0 and np.all(np.isfinite(z)):
+            out[N_FEATURES : N_FEATURES + N_Z] = z / peak
+            out[-1] = 1.0
+    return out
+
+
+def hand_batch(hands_px: Sequence[np.ndarray | Sequence[Sequence[float]]], *, mirrored: bool) -> np.ndarray:
+    """hand_features for several hands at once: shape (n, N_INPUT), (0, N_INPUT) for no hands."""
+    if len(hands_px) == 0:
+        return np.zeros((0, N_INPUT), dtype=np.float32)
+    return np.stack([hand_features(h, mirrored=mirrored) for h in hands_px])
+
+
+def pad_to_input(features: np.ndarray) -> np.ndarray:
+    """(n, 42) kz42 rows → (n, N_INPUT) with no depth (z zeros, flag 0); (n, N_INPUT) passes through."""
+    f = np.asarray(features, dtype=np.float32)
+    if f.ndim != 2 or f.shape[1] not in (N_FEATURES, N_INPUT):
+        raise ValueError(f"features must have shape (n, {N_FEATURES}) or (n, {N_INPUT}), got {f.shape}")
+    if f.shape[1] == N_INPUT:
+        return f
+    return np.concatenate([f, np.zeros((len(f), N_Z + 1), dtype=np.float32)], axis=1)
+
+
 def normalize_kz42(features: np.ndarray) -> np.ndarray:
     """Re-apply the max-abs divisor to already wrist-relative vectors (n, 42): used after augmenting features."""
     f = np.asarray(features, dtype=np.float64)
@@ -97,6 +140,8 @@ SHAPES: tuple[str, ...] = ("palm", "fist", "thumb", "point", "victory", "other")
 TIPS: tuple[int, ...] = (4, 8, 12, 16, 20)
 TIP_PAIRS: tuple[tuple[int, int], ...] = tuple((a, b) for i, a in enumerate(TIPS) for b in TIPS[i + 1 :])
 N_SHAPE_FEATURES = 2 * N_LANDMARKS + len(TIP_PAIRS)
+# With depth: + 21 canonical z (z / the same scale, times the flag) + the flag.
+N_SHAPE_FEATURES_Z = N_SHAPE_FEATURES + N_Z + 1
 EPS = 1e-6
 
 # Direction rules (see above). Boundaries: pointing up vs sideways at 45°, sideways vs down at 135°; thumb up/down
@@ -118,10 +163,18 @@ def _unit(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def shape_features(kz42: np.ndarray) -> np.ndarray:
     """(n, 42) kz42 rows → (n, N_SHAPE_FEATURES) handedness-, rotation- and size-free shape features (float32).
+    (n, N_INPUT) "kz42+z" rows → (n, N_SHAPE_FEATURES_Z): the same, then 21 z on the same scale (zero when the
+    row's flag is 0) and the flag.
 
-    Layout: 21 canonical x, 21 canonical y, then the distances between the 5 finger tips (10).
+    Layout: 21 canonical x, 21 canonical y, then the distances between the 5 finger tips (10) [, 21 z, flag].
     """
-    p = np.asarray(kz42, dtype=np.float64).reshape(-1, N_LANDMARKS, 2)
+    arr = np.asarray(kz42, dtype=np.float64)
+    if arr.ndim == 2 and arr.shape[1] == N_INPUT:
+        flag = arr[:, -1:]
+        p = arr[:, :N_FEATURES].reshape(-1, N_LANDMARKS, 2)
+    else:
+        flag = None
+        p = arr.reshape(-1, N_LANDMARKS, 2)
     x, y = p[..., 0], p[..., 1]
     ax, ay = x[:, 9:10], y[:, 9:10]
     cx, cy = x[:, 5:6] - x[:, 17:18], y[:, 5:6] - y[:, 17:18]
@@ -135,7 +188,10 @@ def shape_features(kz42: np.ndarray) -> np.ndarray:
     i = [a for a, _ in TIP_PAIRS]
     j = [b for _, b in TIP_PAIRS]
     d = np.sqrt((xc[:, i] - xc[:, j]) ** 2 + (yc[:, i] - yc[:, j]) ** 2)
-    return np.concatenate([xc, yc, d], axis=1).astype(np.float32)
+    parts = [xc, yc, d]
+    if flag is not None:
+        parts += [arr[:, N_FEATURES : N_FEATURES + N_Z] / m * flag, flag]
+    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def _softmax(z: np.ndarray) -> np.ndarray:
@@ -149,8 +205,9 @@ def _sigmoid(z: np.ndarray) -> np.ndarray:
 
 
 def direction_gates(kz42: np.ndarray) -> dict[str, np.ndarray]:
-    """The direction rules' weights, each (n, 1), from the original kz42 points."""
-    p = np.asarray(kz42, dtype=np.float64).reshape(-1, N_LANDMARKS, 2)
+    """The direction rules' weights, each (n, 1), from the original kz42 points (of a kz42 or kz42+z row)."""
+    arr = np.asarray(kz42, dtype=np.float64)
+    p = arr.reshape(len(arr), -1)[:, :N_FEATURES].reshape(-1, N_LANDMARKS, 2)
     x, y = p[..., 0], p[..., 1]
     _, ay = _unit(x[:, 9:10], y[:, 9:10])
     palm_up = _sigmoid(GATE_K * (-ay - np.cos(np.radians(PALM_MAX_DEG))))
@@ -174,9 +231,10 @@ def direction_gates(kz42: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def combine_shapes(shape_probs: np.ndarray, kz42: np.ndarray) -> np.ndarray:
-    """Shape probabilities (n, 6, in SHAPES order) + direction rules → label probabilities (n, 9) in the order
-    open_palm, fist, thumbs_up, thumbs_down, pointing_up, victory, point_left_user, point_right_user, other.
-    Rows still sum to 1: whatever a rule takes from a command goes to other."""
+    """Shape probabilities (n, 6 + k, SHAPES order then k user classes) + direction rules → label probabilities
+    (n, 9 + k) in the order open_palm, fist, thumbs_up, thumbs_down, pointing_up, victory, point_left_user,
+    point_right_user, other, then the k user classes (from `skyhand train --extra`, no direction rule: passed
+    through). Rows still sum to 1: whatever a rule takes from a command goes to other."""
     s = np.asarray(shape_probs, dtype=np.float64)
     g = direction_gates(kz42)
     palm, fist, thumb, point, victory, other = (s[:, k : k + 1] for k in range(6))
@@ -190,5 +248,6 @@ def combine_shapes(shape_probs: np.ndarray, kz42: np.ndarray) -> np.ndarray:
         point * g["point_side"] * g["left"],
         point * g["point_side"] * (1.0 - g["left"]),
         other + (palm + victory) * (1.0 - g["palm_up"]) + thumb * g["thumb_side"] + point * g["point_down"],
+        s[:, len(SHAPES) :],
     ]
     return np.concatenate(out, axis=1).astype(np.float32)

@@ -15,7 +15,7 @@ from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions,
 
 from services.vision_worker import roi
 from services.vision_worker.classifier import GestureClassifier
-from services.vision_worker.features import N_LANDMARKS, kz42_batch
+from services.vision_worker.features import N_LANDMARKS, hand_batch
 
 NO_HAND = "none"
 TASK_FILE = "hand_landmarker.task"
@@ -53,6 +53,7 @@ class _Found:
     points_px: np.ndarray  # (21, 3) full-frame pixels (z scaled like x)
     handedness: str
     handedness_score: float
+    has_depth: bool = True  # False: z is a placeholder (landmarks given without depth), not MediaPipe's estimate
 
 
 def _ms(t0: float, t1: float) -> float:
@@ -146,9 +147,10 @@ class HandPipeline:
         pts = np.asarray(points_px, dtype=np.float64)
         if pts.shape not in ((N_LANDMARKS, 2), (N_LANDMARKS, 3)):
             raise ValueError(f"expected 21 (x, y) points, got shape {pts.shape}")
-        if pts.shape[1] == 2:
+        has_depth = pts.shape[1] == 3
+        if not has_depth:
             pts = np.concatenate([pts, np.zeros((N_LANDMARKS, 1))], axis=1)
-        found = [_Found(points_px=pts, handedness="unknown", handedness_score=0.0)]
+        found = [_Found(points_px=pts, handedness="unknown", handedness_score=0.0, has_depth=has_depth)]
         t0 = time.perf_counter()
         hands = self._classify(found, (width, height))
         t1 = time.perf_counter()
@@ -234,7 +236,9 @@ class HandPipeline:
         if not found:
             return []
         # The drone camera is not mirrored; the features flip x to the mirrored convention of the training data.
-        feats = kz42_batch([f.points_px[:, :2] for f in found], mirrored=False)
+        # kz42 + MediaPipe's depth (features.hand_features): depth tells the palm from the back of the hand. A
+        # classifier whose model takes kz42 only uses the first 42 values.
+        feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
         preds = self.classifier.predict(feats)
         hands: list[HandResult] = []
         for f, (label, score) in zip(found, preds, strict=True):

@@ -6,10 +6,22 @@ Data (see dataset.py for the honesty rules):
   run through MediaPipe exactly as `skyhand eval photos` does; cached under build/landmark_cache/).
 `photos_wide/`, `scenes/` and the held-out part of `photos/` never train the model.
 
-Model (features.py explains why): the ONNX graph takes kz42 rows [N, 42] and outputs softmax "probs" [N, 9] over
-the project labels, as before. Inside, a 52-128-64-6 MLP classifies the hand *shape* from handedness-, rotation- and
-size-free features, its logits divided by a temperature fitted on person-disjoint out-of-fold predictions (so a
-score of 0.6 means about 60 % right), and fixed direction rules turn shapes into commands.
+Model (features.py explains why): the ONNX graph takes kz42+z rows [N, 64] (kz42, the landmarks' depth, a has-depth
+flag; GestureClassifier pads 42-wide kz42 rows with "no depth") and outputs softmax "probs" [N, 9 (+ user classes)]
+over the project labels. Inside, a 74-128-64-6 MLP classifies the hand *shape* from handedness-, rotation- and
+size-free features plus depth, its logits divided by a temperature fitted on person-disjoint out-of-fold
+predictions (so a score of 0.6 means about 60 % right), and fixed direction rules turn shapes into commands.
+Training also uses synthetic `four` rows (synthetic_four) and leaves out CSV rows whose geometry contradicts their
+label (dataset.geometry_consistent; --keep-inconsistent keeps them).
+
+User samples (`--extra CSV`, repeatable; the landmarks_kz42 layout that `skyhand record` writes): the rows are added
+to the base data, mirrored_frame respected (0 = an ordinary camera: x is flipped into the mirrored convention). A
+`target` that is a project label adds samples to it (`pointing_any` = any pointing direction, `unknown` is skipped);
+any other name ([a-z][a-z0-9_]*) becomes a new class: it is a shape of its own with no direction rule, and the labels
+list grows: gesture_labels.json = the 9 project labels, then the new names in order of first appearance (so existing
+label indices never move). Their `group` column (prefixed "extra:") is one person for the validation folds. A new
+class makes the drone do nothing until it is mapped to a command in the commander's gesture map
+(services/commander/gesture_map.yaml or `--map`).
 
 Validation: group K-fold. The CSV's groups are dealt into K folds (person-disjoint); the train photos into K folds
 by hash. Fold k's model trains without CSV fold k and photo fold k and scores both. The fold models are written to
@@ -33,6 +45,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -98,6 +111,10 @@ class TrainConfig:
     noise_std: float = 0.012
     # Inverse-frequency class weights raised to this power: partial balancing.
     class_weight_power: float = 0.5
+    # Share of augmented copies of rows with depth whose depth is dropped (flag 0).
+    z_drop: float = 0.5
+    # Synthetic "four" (thumb folded into the palm, `other`) made from this share of the open palms trained on.
+    synth_four: float = 0.5
 
 
 def _log(msg: str) -> None:
@@ -120,37 +137,58 @@ def repo_root() -> Path:
 
 @dataclass
 class TrainSet:
-    kz42: np.ndarray  # (n, 42)
-    shape: np.ndarray  # (n,) int index into SHAPES
+    feat: np.ndarray  # (n, F.N_INPUT) kz42+z (CSV rows: no depth, flag 0)
+    shape: np.ndarray  # (n,) int index into the shapes (SHAPES, then the user classes)
     label: np.ndarray  # (n,) str: the label it is scored as (pointing_any kept)
-    source: np.ndarray  # (n,) "csv" | "photo"
+    source: np.ndarray  # (n,) "csv" | "extra" | "photo"
     group: np.ndarray  # (n,) CSV group, or "photo"
     fold: np.ndarray  # (n,) int
     photo_hash: np.ndarray  # (n,) str ("" for CSV rows)
+    # (n,) bool: the label can only be told from depth (HaGRID *_inverted: the back of the hand, shaped like the
+    # palm in 2-D), so augmentation never drops this row's depth.
+    needs_depth: np.ndarray
 
 
-def csv_part(rows: ds.LandmarkRows, folds: int) -> TrainSet:
-    sidx = {s: i for i, s in enumerate(SHAPES)}
-    shape = []
-    for t, g, raw in zip(rows.target, rows.group, rows.label_raw, strict=True):
-        shape.append(sidx["thumb"] if (g, raw) in SIDEWAYS_THUMB_ROWS else sidx[CSV_SHAPE[t]])
-    # Deal groups into folds, largest first, each to the fold with the fewest rows so far: balanced, deterministic.
-    sizes = {g: int((rows.group == g).sum()) for g in sorted(set(rows.group.tolist()))}
+def new_labels(targets: np.ndarray) -> list[str]:
+    """User classes among CSV targets (not project labels, not pointing_any), in order of first appearance."""
+    known = set(CLASSES) | {ds.POINTING_ANY}
+    return list(dict.fromkeys(t for t in targets.tolist() if t not in known))
+
+
+def deal_folds(groups: np.ndarray, folds: int) -> dict[str, int]:
+    """Deal groups into folds, largest first, each to the fold with the fewest rows so far: balanced, deterministic."""
+    sizes = {g: int((groups == g).sum()) for g in sorted(set(groups.tolist()))}
     load = [0] * folds
     fold_of: dict[str, int] = {}
     for g in sorted(sizes, key=lambda k: (-sizes[k], k)):
         k = int(np.argmin(load))
         fold_of[g] = k
         load[k] += sizes[g]
+    return fold_of
+
+
+def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES, source: np.ndarray | None = None,
+             fold_of: dict[str, int] | None = None) -> TrainSet:
+    """CSV rows (base and --extra) → a TrainSet; a target that is not a project label is its own (user) shape."""
+    sidx = {s: i for i, s in enumerate(shapes)}
+    shape = []
+    for t, g, raw in zip(rows.target, rows.group, rows.label_raw, strict=True):
+        if (g, raw) in SIDEWAYS_THUMB_ROWS:
+            shape.append(sidx["thumb"])
+        else:
+            shape.append(sidx[CSV_SHAPE.get(t, t)])
+    if fold_of is None:
+        fold_of = deal_folds(rows.group, folds)
     n = len(rows.target)
     return TrainSet(
-        kz42=rows.x,
+        feat=F.pad_to_input(rows.x),
         shape=np.array(shape, dtype=np.int64),
         label=rows.target,
-        source=np.full(n, "csv"),
+        source=np.full(n, "csv") if source is None else source,
         group=rows.group,
         fold=np.array([fold_of[g] for g in rows.group], dtype=np.int64),
         photo_hash=np.full(n, ""),
+        needs_depth=np.zeros(n, dtype=bool),
     )
 
 
@@ -160,17 +198,19 @@ def photo_part(extracted: dict[str, np.ndarray], folds: int) -> TrainSet:
     cls = extracted["cls"][keep]
     hashes = extracted["hash"][keep]
     sidx = {s: i for i, s in enumerate(SHAPES)}
-    # Photos are ordinary (unmirrored) camera pictures, like the drone's: the same x flip as the pipeline.
-    kz = F.kz42_batch([p[:, :2] for p in pts], mirrored=False)
+    # Photos are ordinary (unmirrored) camera pictures, like the drone's: the same x flip as the pipeline, and
+    # MediaPipe's depth, as the pipeline gives it.
+    feat = F.hand_batch(list(pts), mirrored=False)
     n = len(cls)
     return TrainSet(
-        kz42=kz,
+        feat=feat,
         shape=np.array([sidx[HAGRID_SHAPE.get(c, "other")] for c in cls], dtype=np.int64),
         label=np.array([ds.hagrid_label(c) for c in cls]),
         source=np.full(n, "photo"),
         group=np.full(n, "photo"),
         fold=np.array([int(h[8:16], 16) % folds for h in hashes], dtype=np.int64),
         photo_hash=hashes,
+        needs_depth=np.array([c.endswith("_inverted") for c in cls], dtype=bool),
     )
 
 
@@ -178,20 +218,80 @@ def concat(a: TrainSet, b: TrainSet) -> TrainSet:
     return TrainSet(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in TrainSet.__dataclass_fields__))
 
 
-def augment(kz42: np.ndarray, cfg: TrainConfig, rng: np.random.Generator) -> np.ndarray:
+def augment(feat: np.ndarray, cfg: TrainConfig, rng: np.random.Generator,
+            keep_depth: np.ndarray | None = None) -> np.ndarray:
     """Copies with per-axis scale jitter (a hand turned a little away from the camera looks narrower or shorter)
     and landmark noise (MediaPipe's estimates wobble); rotation and mirroring are not needed, the shape features
-    ignore them."""
-    pts = kz42.reshape(-1, 21, 2).astype(np.float64)
-    sc = 1 + rng.uniform(-cfg.scale_jitter, cfg.scale_jitter, (len(pts), 1, 2))
+    ignore them. Depth gets its own scale jitter and noise, and is dropped (flag 0) from a share cfg.z_drop of the
+    rows that have it, so the no-depth path (CSV rows, synthetic hands) learns from the photos too, except rows
+    marked keep_depth: a back of the hand without depth is a palm, and taught as `other` it would teach the no-depth
+    path that palms are sometimes no command."""
+    f = F.pad_to_input(feat).astype(np.float64)
+    n = len(f)
+    pts = f[:, : F.N_FEATURES].reshape(-1, 21, 2)
+    sc = 1 + rng.uniform(-cfg.scale_jitter, cfg.scale_jitter, (n, 1, 2))
     pts = pts * sc + rng.normal(0, cfg.noise_std, pts.shape)
     pts = pts - pts[:, :1, :]
-    return F.normalize_kz42(pts.reshape(-1, 42))
+    flag = f[:, -1:].copy()
+    z = f[:, F.N_FEATURES : F.N_FEATURES + F.N_Z]
+    z = z * (1 + rng.uniform(-cfg.scale_jitter, cfg.scale_jitter, (n, 1))) + rng.normal(0, cfg.noise_std, z.shape)
+    z = z - z[:, :1]
+    drop = rng.random((n, 1)) < cfg.z_drop
+    if keep_depth is not None:
+        drop &= ~np.asarray(keep_depth, dtype=bool)[:, None]
+    flag[drop] = 0.0
+    peak = np.abs(pts.reshape(n, -1)).max(axis=1, keepdims=True)
+    peak[peak == 0.0] = 1.0
+    out = np.concatenate([pts.reshape(n, -1) / peak, z / peak * flag, flag], axis=1)
+    return out.astype(np.float32)
 
 
-def class_weights(y: np.ndarray, power: float) -> np.ndarray:
-    counts = np.bincount(y, minlength=len(SHAPES)).astype(np.float64)
-    w = np.zeros(len(SHAPES))
+def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> TrainSet:
+    """`four` (thumb folded across the palm: no command) made from open palms of every recorder and photo.
+
+    Why: only one recorder (g12) shows `four`, so with that recorder held out nothing teaches the model that a palm
+    whose thumb tip lies *inside* the palm is not open_palm, and g12's fours are read as open palms (and other
+    recorders' palms drift towards `other`). In the palm frame (knuckle 5 -> 17 axis, t; its normal towards the
+    fingers, u, in palm widths), g12's fours have the thumb tip at t 0.29..0.81 (10-90 %), every recorder's open
+    palms at t < -0.3 (90 %). A synthetic four moves the thumb tip (4) to t ~ U(0.2, 0.85), u ~ U(-0.15, 0.45)
+    and the thumb's IP joint (3) to between its MCP (2) and the new tip; depth, where known, puts the tip just in
+    front of the palm. Each synthetic row keeps its source's group and fold (person-disjoint validation holds)."""
+    palm = np.nonzero(data.shape == SHAPES.index("palm"))[0]
+    take = palm[rng.random(len(palm)) < share]
+    if len(take) == 0:
+        return TrainSet(*(getattr(data, f)[:0] for f in TrainSet.__dataclass_fields__))
+    f = data.feat[take].astype(np.float64).copy()
+    p = f[:, : F.N_FEATURES].reshape(-1, 21, 2)
+    a, v = p[:, 5], p[:, 17] - p[:, 5]
+    width = np.linalg.norm(v, axis=1, keepdims=True) + F.EPS
+    nrm = np.stack([-v[:, 1], v[:, 0]], axis=1) / width
+    nrm *= np.sign((nrm * (p[:, 9] - p[:, 0])).sum(axis=1, keepdims=True) + F.EPS)
+    n = len(take)
+    tip = a + rng.uniform(0.2, 0.85, (n, 1)) * v + rng.uniform(-0.15, 0.45, (n, 1)) * nrm * width
+    p[:, 4] = tip
+    p[:, 3] = p[:, 2] + rng.uniform(0.45, 0.65, (n, 1)) * (tip - p[:, 2])
+    z = f[:, F.N_FEATURES : F.N_FEATURES + F.N_Z]
+    z[:, 4] = z[:, [5, 9, 13, 17]].mean(axis=1) - 0.05
+    z[:, 3] = (z[:, 2] + z[:, 4]) / 2
+    rel = p.reshape(n, -1)
+    peak = np.abs(rel).max(axis=1, keepdims=True)
+    flag = f[:, -1:]
+    feat = np.concatenate([rel / peak, z / peak * flag, flag], axis=1).astype(np.float32)
+    return TrainSet(
+        feat=feat,
+        shape=np.full(n, SHAPES.index("other"), dtype=np.int64),
+        label=np.full(n, "other"),
+        source=np.full(n, "synthetic"),
+        group=data.group[take],
+        fold=data.fold[take],
+        photo_hash=np.full(n, ""),
+        needs_depth=data.needs_depth[take],
+    )
+
+
+def class_weights(y: np.ndarray, power: float, n_shapes: int = len(SHAPES)) -> np.ndarray:
+    counts = np.bincount(y, minlength=n_shapes).astype(np.float64)
+    w = np.zeros(n_shapes)
     present = counts > 0
     w[present] = (counts[present].sum() / (present.sum() * counts[present])) ** power
     w *= counts.sum() / float((w * counts).sum())
@@ -201,29 +301,34 @@ def class_weights(y: np.ndarray, power: float) -> np.ndarray:
 class _Trainer:
     """Holds the torch pieces; created only inside `main`, so importing this module does not import torch."""
 
-    def __init__(self, cfg: TrainConfig) -> None:
+    def __init__(self, cfg: TrainConfig, n_shapes: int = len(SHAPES)) -> None:
         import torch
 
         self.torch = torch
         self.cfg = cfg
-        torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+        self.n_shapes = n_shapes
+        # One thread: a 74-input MLP on 512-row batches gains little from more, and on a busy machine a second
+        # OpenMP thread waiting for a core slows every step down several times.
+        torch.set_num_threads(1)
         torch.use_deterministic_algorithms(True)
 
     def build(self) -> torch.nn.Module:
         nn = self.torch.nn
         layers: list[nn.Module] = []
-        width = F.N_SHAPE_FEATURES
+        width = F.N_SHAPE_FEATURES_Z
         for h in self.cfg.hidden:
             layers += [nn.Linear(width, h), nn.ReLU(), nn.Dropout(self.cfg.dropout)]
             width = h
-        layers.append(nn.Linear(width, len(SHAPES)))
+        layers.append(nn.Linear(width, self.n_shapes))
         return nn.Sequential(*layers)
 
-    def fit(self, kz42: np.ndarray, y: np.ndarray, seed: int, progress: object | None = None) -> torch.nn.Module:
+    def fit(self, feat: np.ndarray, y: np.ndarray, seed: int, progress: object | None = None,
+            keep_depth: np.ndarray | None = None) -> torch.nn.Module:
         torch = self.torch
         cfg = self.cfg
         rng = np.random.default_rng(seed)
-        xs = [F.shape_features(kz42)] + [F.shape_features(augment(kz42, cfg, rng)) for _ in range(cfg.aug_copies)]
+        xs = [F.shape_features(feat)] + [F.shape_features(augment(feat, cfg, rng, keep_depth))
+                                         for _ in range(cfg.aug_copies)]
         x = np.concatenate(xs)
         yy = np.tile(y, cfg.aug_copies + 1)
         torch.manual_seed(seed)
@@ -231,7 +336,8 @@ class _Trainer:
         model = self.build()
         xt = torch.from_numpy(x)
         yt = torch.from_numpy(yy)
-        loss_fn = torch.nn.CrossEntropyLoss(weight=torch.from_numpy(class_weights(yy, cfg.class_weight_power)))
+        weights = class_weights(yy, cfg.class_weight_power, self.n_shapes)
+        loss_fn = torch.nn.CrossEntropyLoss(weight=torch.from_numpy(weights))
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         steps = max(1, math.ceil(len(x) / cfg.batch_size))
         sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps, pct_start=0.15)
@@ -250,9 +356,10 @@ class _Trainer:
         model.eval()
         return model
 
-    def logits(self, model: torch.nn.Module, kz42: np.ndarray) -> np.ndarray:
+    def logits(self, model: torch.nn.Module, feat: np.ndarray) -> np.ndarray:
         with self.torch.no_grad():
-            return model(self.torch.from_numpy(F.shape_features(kz42))).numpy().astype(np.float64)
+            x = self.torch.from_numpy(F.shape_features(F.pad_to_input(feat)))
+            return model(x).numpy().astype(np.float64)
 
 
 def fit_temperature(logits: np.ndarray, y: np.ndarray) -> float:
@@ -268,17 +375,17 @@ def fit_temperature(logits: np.ndarray, y: np.ndarray) -> float:
     return float(grid[int(np.argmin([nll(t) for t in grid]))])
 
 
-def label_probs(logits: np.ndarray, kz42: np.ndarray, temperature: float) -> np.ndarray:
+def label_probs(logits: np.ndarray, feat: np.ndarray, temperature: float) -> np.ndarray:
     z = logits / temperature
     z = z - z.max(axis=1, keepdims=True)
     p = np.exp(z)
-    return F.combine_shapes(p / p.sum(axis=1, keepdims=True), kz42)
+    return F.combine_shapes(p / p.sum(axis=1, keepdims=True), feat)
 
 
 # -- ONNX export -----------------------------------------------------------------------------------------------
 
 
-def export_onnx(model: object, temperature: float, path: Path) -> bytes:
+def export_onnx(model: object, temperature: float, path: Path, n_classes: int = len(CLASSES)) -> bytes:
     """Write preprocessing + MLP + temperature + direction rules as one plain ONNX graph (opset 17).
 
     Built node by node with onnx.helper: it mirrors features.shape_features / combine_shapes line by line (main()
@@ -314,7 +421,13 @@ def export_onnx(model: object, temperature: float, path: Path) -> bytes:
     def sigmoid_of(t: str, k: float) -> str:
         return op("Sigmoid", op("Mul", t, const(k)))
 
-    pts = op("Reshape", "features", const([-1, 21, 2], np.int64))
+    def cols(t: str, lo: int, hi: int) -> str:
+        return op("Slice", t, const([lo], np.int64), const([hi], np.int64), const([1], np.int64))
+
+    kz = cols("features", 0, F.N_FEATURES)
+    zin = cols("features", F.N_FEATURES, F.N_FEATURES + F.N_Z)
+    zflag = cols("features", F.N_INPUT - 1, F.N_INPUT)
+    pts = op("Reshape", kz, const([-1, 21, 2], np.int64))
     x = op("Squeeze", op("Gather", pts, const([0], np.int64), axis=2), const([2], np.int64))
     y = op("Squeeze", op("Gather", pts, const([1], np.int64), axis=2), const([2], np.int64))
     # Shape features (features.shape_features).
@@ -334,7 +447,8 @@ def export_onnx(model: object, temperature: float, path: Path) -> bytes:
     ddx = op("Sub", col(xc, i), col(xc, j))
     ddy = op("Sub", col(yc, i), col(yc, j))
     d = op("Sqrt", op("Add", op("Mul", ddx, ddx), op("Mul", ddy, ddy)))
-    h = op("Concat", xc, yc, d, axis=1)
+    zc = op("Mul", op("Div", zin, m), zflag)
+    h = op("Concat", xc, yc, d, zc, zflag, axis=1)
     # MLP, then temperature and softmax over shapes.
     linears = [mod for mod in model if isinstance(mod, torch.nn.Linear)]  # type: ignore[attr-defined]
     for k, lin in enumerate(linears):
@@ -379,19 +493,22 @@ def export_onnx(model: object, temperature: float, path: Path) -> bytes:
             op("Add", op("Mul", th, col(thumb, 1)), op("Mul", pt, col(point, 2))),
         ),
     ]
+    # User classes (skyhand train --extra): their shape probability as it is.
+    if n_classes > len(CLASSES):
+        outs.append(cols(shape_p, len(SHAPES), len(SHAPES) + n_classes - len(CLASSES)))
     nodes.append(helper.make_node("Concat", outs, ["probs"], axis=1))
     graph = helper.make_graph(
         nodes,
         "skyhand_gesture_shape_mlp",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", 42])],
-        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, ["N", len(CLASSES)])],
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", F.N_INPUT])],
+        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, ["N", n_classes])],
         initializer=inits,
     )
     onnx_model = helper.make_model(
         graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="skyhand-train", ir_version=8
     )
     onnx_model.doc_string = (
-        "kz42 hand landmarks -> invariant shape features -> MLP (temperature-scaled) -> direction rules -> "
+        "kz42+z hand landmarks -> invariant shape features -> MLP (temperature-scaled) -> direction rules -> "
         "label probabilities; labels in gesture_labels.json, details in gesture_model_card.json"
     )
     onnx.checker.check_model(onnx_model, full_check=True)
@@ -409,12 +526,81 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_model(out_dir: Path, model: object, temperature: float) -> Path:
+def write_model(out_dir: Path, model: object, temperature: float, classes: Sequence[str] = CLASSES) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
-    export_onnx(model, temperature, onnx_path)
-    (out_dir / LABELS_FILE).write_text(json.dumps(list(CLASSES), indent=2) + "\n", encoding="utf-8")
+    export_onnx(model, temperature, onnx_path, len(classes))
+    (out_dir / LABELS_FILE).write_text(json.dumps(list(classes), indent=2) + "\n", encoding="utf-8")
     return onnx_path
+
+
+OPERATING_POINT = {
+    "confidence_floor": 0.6,
+    "where": "services/commander/main.py (confidence_floor): a prediction scoring under it is no action; figures "
+    "named *_conf0.6 are after that floor, the others raw (every prediction taken)",
+    "choice": "kept at 0.6 (chosen on the out-of-fold validation predictions, validation.*.floors, never on test "
+    "data): a higher floor trades correct commands for fewer false actions; on the validation rows no floor up to "
+    "0.95 brings the CSV's false-action rate to 0.5 % (0.95: 0.8 % at 78 % accuracy), on the photo rows 0.9 does "
+    "(0.4 %) at 1.8 points of accuracy. The commander's voting over frames (min_share, min_votes) cuts per-frame "
+    "false actions further; no extra rejection threshold is built into the model",
+}
+
+
+KNOWN_LIMITS = [
+    "Person-disjoint CSV validation is far below the 98 % target: shapes that only one recorder shows are unseen "
+    "when that recorder is held out (g08 pinch is read as fist; g12 four is helped by the synthetic fours, not "
+    "solved); g01 (a quarter of the rows) has palms and fists at every angle that the model reads as `other`; "
+    "pointers aimed at the floor or the camera (pointing_any) are `other` by the direction rule.",
+    "CSV rows have no depth: on them the model cannot tell the back of the hand from the palm; in the pipeline "
+    "MediaPipe's depth is used (HaGRID stop_inverted is then `other`). peace_inverted (back-of-hand victory) is still "
+    "read as victory: no training photo shows it.",
+    "Photos where MediaPipe finds no hand count as wrong for a command: about 4.5 % of held-out photos.",
+    "Range: past about 2 m MediaPipe's whole-frame detector finds almost no hand (a detection limit, not the "
+    "classifier's).",
+    "Handedness is not used (see method.handedness).",
+]
+
+
+def read_extra(paths: Sequence[Path]) -> ds.LandmarkRows | None:
+    """User-recorded rows (--extra, landmarks_kz42 layout): mirrored_frame respected, new target names allowed,
+    rows whose geometry contradicts a project label left out. Groups are prefixed "extra:" (an empty group: the
+    file name) so they never merge with a base recorder; they are dealt into the validation folds like any other."""
+    parts = []
+    for path in paths:
+        r = ds.read_landmarks_csv(path, allow_new_labels=True, exclude_inconsistent=True)
+        groups = np.array([f"extra:{g or Path(path).stem}" for g in r.group.tolist()]).astype(str)
+        parts.append(ds.LandmarkRows(r.x, r.target, groups, r.label_raw, r.skipped))
+    if not parts:
+        return None
+    skipped: dict[str, int] = {}
+    for r in parts:
+        for k, v in r.skipped.items():
+            skipped[k] = skipped.get(k, 0) + v
+    return ds.LandmarkRows(
+        np.concatenate([r.x for r in parts]).reshape(-1, 42),
+        np.concatenate([r.target for r in parts]).astype(str),
+        np.concatenate([r.group for r in parts]).astype(str),
+        np.concatenate([r.label_raw for r in parts]).astype(str),
+        skipped,
+    )
+
+
+def floor_table(probs: np.ndarray, truths: Sequence[str], classes: Sequence[str]) -> list[dict]:
+    """Accuracy / false-action rate of out-of-fold predictions for candidate confidence floors (validation only)."""
+    from services.vision_worker import evaluate as ev
+
+    pred = [classes[i] for i in probs.argmax(axis=1)]
+    score = probs.max(axis=1)
+    out = []
+    for floor in (0.0, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95):
+        g = ev.gate(pred, score, floor)
+        out.append({
+            "floor": floor,
+            "accuracy": round(float(np.mean([ev.is_correct(t, q) for t, q in zip(truths, g, strict=True)])), 4),
+            "false_action_rate": round(float(np.mean([ev.is_false_action(t, q)
+                                                      for t, q in zip(truths, g, strict=True)])), 4),
+        })
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -425,6 +611,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None, help="landmark cache (default: build/landmark_cache/)")
     parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
+    parser.add_argument(
+        "--extra", type=Path, action="append", default=[], metavar="CSV",
+        help="user-recorded rows in the landmarks_kz42 layout, added to the base data (repeatable); a target that is "
+        "not a project label becomes a new class, appended to the labels")
+    parser.add_argument("--keep-inconsistent", action="store_true",
+                        help="also train on CSV rows whose geometry contradicts their label (dataset.py)")
     parser.add_argument("--no-photos", action="store_true", help="train on the landmark CSV only")
     parser.add_argument("--no-cv", action="store_true", help="skip the validation folds (temperature stays 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -451,15 +643,45 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
 
     rows = ds.read_landmarks_csv(csv_path)
-    data = csv_part(rows, cfg.folds)
-    _log(f"landmark CSV: {len(rows.target)} rows from {len(set(rows.group.tolist()))} groups (skipped {rows.skipped})")
+    try:
+        extra = read_extra(args.extra)
+    except ds.DataError as exc:
+        _log(f"error: --extra: {exc}")
+        return 2
+    added = new_labels(extra.target) if extra is not None else []
+    classes = (*CLASSES, *added)
+    shapes = (*SHAPES, *added)
+    all_groups = rows.group if extra is None else np.concatenate([rows.group, extra.group])
+    fold_of = deal_folds(all_groups, cfg.folds)
+    data = csv_part(rows, cfg.folds, shapes, fold_of=fold_of)
+    consistent = ds.geometry_consistent(rows.x, rows.target)
+    use = consistent.copy() if not args.keep_inconsistent else np.ones(len(rows.target), dtype=bool)
+    _log(f"landmark CSV: {len(rows.target)} rows from {len(set(rows.group.tolist()))} groups (skipped {rows.skipped}); "
+         f"{int((~consistent).sum())} rows contradict their label's geometry"
+         + (" (kept)" if args.keep_inconsistent else " (not trained on)"))
+    extra_info: dict | None = None
+    if extra is not None:
+        part = csv_part(extra, cfg.folds, shapes, source=np.full(len(extra.target), "extra"), fold_of=fold_of)
+        data = concat(data, part)
+        use = np.concatenate([use, np.ones(len(extra.target), dtype=bool)])
+        extra_info = {
+            "files": [p.name for p in args.extra],
+            "rows": len(extra.target),
+            "skipped": extra.skipped,
+            "groups": sorted(set(extra.group.tolist())),
+            "new_labels": added,
+            "by_target": {t: int((extra.target == t).sum()) for t in sorted(set(extra.target.tolist()))},
+        }
+        _log(f"extra: {len(extra.target)} rows from {len(args.extra)} file(s), new labels {added or 'none'}")
     photo_info: dict = {"used": False}
     if not args.no_photos:
         photos_dir = data_dir / PHOTOS_REL
         photos = ds.list_photos(photos_dir)
         ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=not args.quiet)
         part = photo_part(ext, cfg.folds)
+        part.shape = np.array([shapes.index(SHAPES[k]) for k in part.shape], dtype=np.int64)
         data = concat(data, part)
+        use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
         is_train = ext["split"] == "train"
         photo_info = {
             "used": True,
@@ -471,58 +693,87 @@ def main(argv: list[str] | None = None) -> int:
             "held_out_part": int((~is_train).sum()),
             "train_with_a_hand_found": len(part.label),
             "preparation": ds.PREP_KEY,
+            "depth": "MediaPipe z of every landmark (kz42+z input, flag 1)",
             "train_by_class": {c: int(((ext["cls"] == c) & is_train & ext["found"]).sum())
                                for c in sorted(set(ext["cls"].tolist()))},
         }
         _log(f"photos: {len(part.label)} train photos with a hand found")
 
-    trainer = _Trainer(cfg)
+    n_real = len(data.label)
+    synth = synthetic_four(TrainSet(*(getattr(data, f)[use] for f in TrainSet.__dataclass_fields__)),
+                           np.random.default_rng(cfg.seed), cfg.synth_four)
+    data = concat(data, synth)
+    use = np.concatenate([use, np.ones(len(synth.label), dtype=bool)])
+    _log(f"synthetic four (thumb folded into the palm, other): {len(synth.label)} rows")
+
+    trainer = _Trainer(cfg, len(shapes))
     folds = [] if args.no_cv else list(range(cfg.folds))
     bar = tqdm(total=cfg.epochs * (len(folds) + 1), desc="training", unit="epoch", disable=args.quiet)
-    oof_logits = np.zeros((len(data.label), len(SHAPES)))
+    oof_logits = np.zeros((len(data.label), len(shapes)))
     fold_models = []
     for k in folds:
         bar.set_postfix_str(f"fold {k + 1}/{cfg.folds}")
         held = data.fold == k
-        model = trainer.fit(data.kz42[~held], data.shape[~held], seed=cfg.seed + 1 + k, progress=bar)
-        oof_logits[held] = trainer.logits(model, data.kz42[held])
+        fit = use & ~held
+        model = trainer.fit(data.feat[fit], data.shape[fit], seed=cfg.seed + 1 + k, progress=bar,
+                            keep_depth=data.needs_depth[fit])
+        oof_logits[held] = trainer.logits(model, data.feat[held])
         fold_models.append(model)
     bar.set_postfix_str("final model")
-    final = trainer.fit(data.kz42, data.shape, seed=cfg.seed, progress=bar)
+    final = trainer.fit(data.feat[use], data.shape[use], seed=cfg.seed, progress=bar,
+                        keep_depth=data.needs_depth[use])
     bar.close()
 
-    temperature = fit_temperature(oof_logits, data.shape) if folds else 1.0
+    real = use & (data.source != "synthetic")
+    temperature = fit_temperature(oof_logits[real], data.shape[real]) if folds else 1.0
     _log(f"temperature (fitted on out-of-fold shape logits): {temperature:.3f}")
 
     from services.vision_worker import evaluate as ev
 
     validation: dict | None = None
     if folds:
-        probs = label_probs(oof_logits, data.kz42, temperature)
-        pred = [CLASSES[i] for i in probs.argmax(axis=1)]
+        probs = label_probs(oof_logits, data.feat, temperature)
+        pred = [classes[i] for i in probs.argmax(axis=1)]
         score = probs.max(axis=1)
         validation = {"protocol": (
-            f"group {cfg.folds}-fold: CSV groups dealt into folds (person-disjoint), train photos into folds by "
-            "hash; each row scored by the fold model trained without its fold; held-out rows not augmented. "
-            "Photo rows here are only those where MediaPipe found a hand (landmark-level), unlike `eval photos`."
+            f"group {cfg.folds}-fold: CSV groups (and --extra groups) dealt into folds (person-disjoint), train "
+            "photos into folds by hash; each row scored by the fold model trained without its fold; held-out rows "
+            "not augmented. Photo rows here are only those where MediaPipe found a hand (landmark-level), unlike "
+            "`eval photos`. landmarks_csv scores every scorable CSV row (the evaluation contract), "
+            "landmarks_csv_consistent only the rows whose geometry agrees with their label (the rows trained on)."
         ), "temperature": temperature}
-        for name, sel in (("landmarks_csv", data.source == "csv"), ("train_photos_landmarks", data.source == "photo")):
+        n_csv = len(rows.target)
+        is_csv = data.source == "csv"
+        sets = (
+            ("landmarks_csv", is_csv),
+            ("landmarks_csv_consistent", is_csv & np.concatenate([consistent, np.ones(len(data.label) - n_csv,
+                                                                                        dtype=bool)])),
+            ("extra_csv", data.source == "extra"),
+            ("train_photos_landmarks", data.source == "photo"),
+        )
+        for name, sel in sets:
             if not sel.any():
                 continue
-            rep = ev.score(list(data.label[sel]), [pred[i] for i in np.nonzero(sel)[0]], score[sel])
+            idx = np.nonzero(sel)[0]
+            rep = ev.score(list(data.label[sel]), [pred[i] for i in idx], score[sel])
+            rep["floors"] = floor_table(probs[sel], list(data.label[sel]), classes)
             validation[name] = rep
             _log(f"out-of-fold, {name}:\n" + ev.format_table(rep) + "\n" + ev.summary_line(rep))
         for k, model in enumerate(fold_models):
             fdir = cv_dir / f"fold{k}"
-            write_model(fdir, model, temperature)
-            groups = sorted(set(data.group[(data.fold == k) & (data.source == "csv")].tolist()))
+            write_model(fdir, model, temperature, classes)
+            groups = sorted(set(data.group[(data.fold == k) & (data.source != "photo")].tolist()))
             (fdir / "heldout_groups.json").write_text(json.dumps(groups) + "\n", encoding="utf-8")
         validation["cv_models"] = "written to build/cv_models/fold*/ (not committed)"
+        np.savez_compressed(cv_dir / "oof.npz", logits=oof_logits[:n_real], feat=data.feat[:n_real],
+                            label=data.label[:n_real], source=data.source[:n_real], group=data.group[:n_real],
+                            fold=data.fold[:n_real], use=use[:n_real], temperature=temperature,
+                            classes=np.array(classes))
 
-    onnx_path = write_model(out_dir, final, temperature)
+    onnx_path = write_model(out_dir, final, temperature, classes)
     # The exported graph must agree with the numpy reference, or the figures above would describe another model.
     sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    probe = data.kz42[:: max(1, len(data.kz42) // 2000)]
+    probe = data.feat[:: max(1, len(data.feat) // 2000)]
     got = sess.run(["probs"], {"features": probe})[0]
     want = label_probs(trainer.logits(final, probe), probe, temperature)
     if not np.allclose(got, want, atol=1e-4):
@@ -540,16 +791,22 @@ def main(argv: list[str] | None = None) -> int:
         "model_hash": onnx_sha[:12],
         "size_bytes": onnx_path.stat().st_size,
         "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
-        "labels": list(CLASSES),
-        "input": {"name": "features", "shape": ["N", 42], "layout": "kz42 (see features.py)"},
-        "output": {"name": "probs", "shape": ["N", len(CLASSES)], "kind": "softmax (rows sum to 1)"},
+        "labels": list(classes),
+        "input": {"name": "features", "shape": ["N", F.N_INPUT], "layout": (
+            "kz42+z (features.hand_features): 42 kz42 values, 21 landmark depths (MediaPipe z minus the wrist's, "
+            "divided by the kz42 divisor), 1 has-depth flag; GestureClassifier pads a 42-wide kz42 row with "
+            "'no depth' (flag 0)")},
+        "output": {"name": "probs", "shape": ["N", len(classes)], "kind": "softmax (rows sum to 1)"},
         "feature_convention": "mirrored (selfie) frame: negative x = the user's own left; "
-        "unmirrored cameras negate x (kz42_features(mirrored=False))",
+        "unmirrored cameras negate x (kz42_features(mirrored=False)); depth is not changed by mirroring",
         "method": {
-            "shapes": list(SHAPES),
+            "shapes": list(shapes),
             "shape_features": "hand mirrored to one handedness (sign of the 2-D cross product of wrist->middle "
             "knuckle and pinky->index knuckle), rotated so wrist->middle knuckle points up, scaled so the farthest "
-            "landmark is at 1; 21 x, 21 y and the 10 finger-tip distances",
+            "landmark is at 1; 21 x, 21 y and the 10 finger-tip distances; then the 21 depths on the same scale "
+            "(zero without depth) and the has-depth flag. Depth is what tells the palm from the back of the hand "
+            "(HaGRID stop_inverted, peace_inverted are `other`): fingers curl towards the palm side. Only the photo "
+            "rows have depth; half of their augmented copies drop it, so the model also works without (CSV rows).",
             "direction_rules": {
                 "pointing": "index 5->8: within 45° of up -> pointing_up; 45-135° -> point_left_user (x<0, the "
                 "user's own left in the mirrored convention) / point_right_user; pointing down -> other",
@@ -558,20 +815,32 @@ def main(argv: list[str] | None = None) -> int:
                 "palm_and_victory": f"wrist->middle knuckle within {F.PALM_MAX_DEG}° of up, else other "
                 "(fingers down)",
                 "softness": f"logistic in the cosines, sharpness {F.GATE_K}",
+                "user_classes": "no rule: the shape probability is the label probability",
             },
             "temperature": temperature,
-            "architecture": f"MLP {F.N_SHAPE_FEATURES}-" + "-".join(str(h) for h in cfg.hidden) + f"-{len(SHAPES)}",
+            "architecture": f"MLP {F.N_SHAPE_FEATURES_Z}-" + "-".join(str(h) for h in cfg.hidden)
+            + f"-{len(shapes)}",
+            "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "
+            "palm from back on the photos",
         },
         "data": {
             "landmarks_csv": {
                 "file": f"$SKYHAND_DATA/{CSV_REL.as_posix()}",
                 "sha256": file_sha256(csv_path),
-                "rows_used": len(rows.target),
+                "rows_scorable": len(rows.target),
+                "rows_trained_on": int(use[: len(rows.target)].sum()),
                 "skipped": rows.skipped,
+                "geometry_inconsistent_not_trained_on": 0 if args.keep_inconsistent else int((~consistent).sum()),
+                "geometry_rule": "dataset.geometry_consistent: finger f extended when |tip-wrist| > |pip-wrist| and "
+                "> 1.25 |mcp-wrist| (landmarks/README.md's rule, per row); open_palm needs >= 3 of index..pinky out, "
+                "fist and thumbs_up/down <= 1, pointing the index and <= 1 other, victory index+middle and <= 1 of "
+                "ring/pinky; other is never excluded. These rows are still scored in validation.landmarks_csv.",
+                "inconsistent_by_group_label": _inconsistent_counts(rows, consistent),
                 "groups": sorted(set(rows.group.tolist())),
                 "shape_mapping": CSV_SHAPE,
                 "sideways_thumb_rows_as_thumb_shape": sorted(f"{g}:{r}" for g, r in SIDEWAYS_THUMB_ROWS),
             },
+            "extra": extra_info,
             "photos": photo_info,
             "hagrid_shape_mapping": HAGRID_SHAPE,
             "never_trained_on": ["photos/ held-out part", "photos_wide/", "scenes/", "the sealed holdout"],
@@ -583,13 +852,26 @@ def main(argv: list[str] | None = None) -> int:
             "seconds": round(time.perf_counter() - t_start, 1),
         },
         "validation": validation,
-        "evaluation": "run `python -m services.vision_worker.evaluate {landmarks,photos,range} ...`; figures of "
-        "the shipped model on held-out data are in the project's report for issue 3",
+        "operating_point": OPERATING_POINT,
+        "known_limits": KNOWN_LIMITS,
+        "evaluation": {
+            "how": "`python -m services.vision_worker.evaluate {landmarks,photos,range} ... --card "
+            "models/gesture_model_card.json` scores the shipped model on held-out data and records its figures "
+            "here under `results` (only while the card's sha256 is the model's)",
+            "results": {},
+        },
     }
     (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     _log(f"wrote {onnx_path.name} ({card['size_bytes']} bytes, sha256 {onnx_sha[:12]}), {LABELS_FILE}, {CARD_FILE}")
     _log(f"done in {time.perf_counter() - t_start:.1f} s")
     return 0
+
+
+def _inconsistent_counts(rows: ds.LandmarkRows, consistent: np.ndarray) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for g, r in zip(rows.group[~consistent].tolist(), rows.label_raw[~consistent].tolist(), strict=True):
+        out[f"{g}:{r}"] = out.get(f"{g}:{r}", 0) + 1
+    return dict(sorted(out.items()))
 
 
 if __name__ == "__main__":

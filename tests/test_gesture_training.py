@@ -1,0 +1,252 @@
+"""Depth input (kz42+z), the label/geometry consistency rule, user classes from `skyhand train --extra`, and
+`skyhand eval --card`: small, fast fixtures (the training test runs 1 epoch on a few hundred synthetic rows)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.vision_worker import dataset as ds
+from services.vision_worker import evaluate as ev
+from services.vision_worker import features as F
+from services.vision_worker.classifier import GestureClassifier
+from shared.config import REPO_ROOT
+
+OPEN_PALM_ROW = (
+    "0.0000,0.0000,0.2008,-0.0512,0.3661,-0.1811,0.4843,-0.3071,0.5945,-0.3819,0.2638,-0.4606,0.3425,-0.6575,"
+    "0.3937,-0.7835,0.4291,-0.9016,0.1496,-0.5000,0.1969,-0.7244,0.2323,-0.8740,0.2559,-1.0000,0.0354,-0.4882,"
+    "0.0315,-0.7047,0.0354,-0.8504,0.0394,-0.9764,-0.0748,-0.4291,-0.1457,-0.5787,-0.1850,-0.6850,-0.2205,-0.7874"
+)
+POINT_LEFT_ROW = (
+    "0.0000,0.0000,-0.1186,-0.2213,-0.3043,-0.2885,-0.4545,-0.2806,-0.5494,-0.2213,-0.4545,-0.3241,-0.7233,"
+    "-0.3399,-0.8775,-0.3399,-1.0000,-0.3399,-0.4941,-0.1937,-0.6245,-0.1937,-0.5534,-0.1897,-0.4664,-0.1897,"
+    "-0.4862,-0.0672,-0.5613,-0.0909,-0.4980,-0.0909,-0.4308,-0.0830,-0.4585,0.0514,-0.4941,0.0079,-0.4348,"
+    "0.0040,-0.3715,0.0079"
+)
+HEADER = ["source", "group", "label_raw", "target", "mirrored_frame", *ds.KZ42_COLUMNS]
+MODELS = REPO_ROOT / "models"
+
+
+def row(text: str) -> np.ndarray:
+    return np.array([float(v) for v in text.split(",")], dtype=np.float32)
+
+
+def palm_px(z_tips: float) -> np.ndarray:
+    """The open-palm row as (21, 3) pixels with a depth profile: finger tips z_tips (× hand size) from the wrist."""
+    xy = row(OPEN_PALM_ROW).reshape(21, 2).astype(np.float64) * 150 + (400, 300)
+    z = np.zeros(21)
+    z[[4, 8, 12, 16, 20]] = z_tips * 150
+    z[[3, 7, 11, 15, 19]] = z_tips * 100
+    return np.column_stack([xy, z])
+
+
+# -- features --------------------------------------------------------------------------------------------------
+
+
+def test_hand_features_layout() -> None:
+    pts = palm_px(-0.2)
+    f = F.hand_features(pts, mirrored=False)
+    assert f.shape == (F.N_INPUT,) and f.dtype == np.float32
+    np.testing.assert_array_equal(f[: F.N_FEATURES], F.kz42_features(pts, mirrored=False))
+    peak = np.abs(pts[:, :2] - pts[0, :2]).max()
+    np.testing.assert_allclose(f[F.N_FEATURES : F.N_FEATURES + F.N_Z], (pts[:, 2] - pts[0, 2]) / peak, atol=1e-6)
+    assert f[-1] == 1.0
+    # Mirroring changes x only, never depth.
+    g = F.hand_features(pts, mirrored=True)
+    np.testing.assert_array_equal(g[F.N_FEATURES :], f[F.N_FEATURES :])
+    # No depth given: zeros and flag 0, same as padding the kz42 row.
+    h = F.hand_features(pts[:, :2], mirrored=False)
+    assert h[-1] == 0.0 and not h[F.N_FEATURES :].any()
+    np.testing.assert_array_equal(F.pad_to_input(f[None, : F.N_FEATURES])[0], h)
+    assert F.hand_batch([], mirrored=False).shape == (0, F.N_INPUT)
+    with pytest.raises(ValueError):
+        F.pad_to_input(np.zeros((2, 50)))
+
+
+def test_shape_features_with_depth() -> None:
+    f = F.hand_features(palm_px(-0.2), mirrored=False)[None]
+    s = F.shape_features(f)
+    assert s.shape == (1, F.N_SHAPE_FEATURES_Z)
+    np.testing.assert_allclose(s[0, : F.N_SHAPE_FEATURES], F.shape_features(f[:, : F.N_FEATURES])[0], atol=1e-6)
+    assert s[0, -1] == 1.0 and s[0, F.N_SHAPE_FEATURES + 8] < 0  # index tip nearer the camera than the wrist
+    flat = f.copy()
+    flat[0, -1] = 0.0
+    assert not F.shape_features(flat)[0, F.N_SHAPE_FEATURES :].any()  # flag 0: depth ignored
+
+
+# -- the consistency rule --------------------------------------------------------------------------------------
+
+
+def test_geometry_consistency_rule() -> None:
+    palm, point = row(OPEN_PALM_ROW), row(POINT_LEFT_ROW)
+    x = np.stack([palm, palm, palm, point, point, point, palm])
+    targets = ["open_palm", "fist", "pointing_any", "point_left_user", "open_palm", "victory", "other"]
+    assert ds.geometry_consistent(x, targets).tolist() == [True, False, False, True, False, False, True]
+    assert ds.fingers_extended(palm[None]).tolist() == [[True, True, True, True]]
+
+
+def write_rows(path: Path, rows: list[tuple[str, str, str, str]]) -> None:
+    """rows: (group, target, mirrored_frame, 42 comma-separated values)."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(HEADER)
+        for g, t, m, values in rows:
+            w.writerow(["test", g, t, t, m, *values.split(",")])
+
+
+def test_reader_new_labels_and_exclusion(tmp_path: Path) -> None:
+    path = tmp_path / "u.csv"
+    write_rows(path, [("u1", "wave", "1", OPEN_PALM_ROW), ("u1", "fist", "1", OPEN_PALM_ROW),
+                      ("u1", "open_palm", "0", OPEN_PALM_ROW)])
+    with pytest.raises(ds.DataError, match="unexpected target 'wave'"):
+        ds.read_landmarks_csv(path)
+    r = ds.read_landmarks_csv(path, allow_new_labels=True, exclude_inconsistent=True)
+    assert r.target.tolist() == ["wave", "open_palm"] and r.skipped == {"geometry_inconsistent": 1}
+    # mirrored_frame=0: x negated into the mirrored convention.
+    np.testing.assert_allclose(r.x[1, 0::2], -row(OPEN_PALM_ROW)[0::2], atol=1e-6)
+    for bad in ("Wave", "none", "two words"):
+        write_rows(path, [("u1", bad, "1", OPEN_PALM_ROW)])
+        with pytest.raises(ds.DataError):
+            ds.read_landmarks_csv(path, allow_new_labels=True)
+
+
+# -- the committed model uses depth ------------------------------------------------------------------------------
+
+
+def test_committed_model_takes_depth_and_kz42() -> None:
+    clf = GestureClassifier(MODELS / "gesture_classifier.onnx")
+    assert clf.uses_depth
+    palm = F.hand_features(palm_px(-0.25), mirrored=False)
+    back = F.hand_features(palm_px(+0.25), mirrored=False)
+    p_palm, p_back = clf.probabilities(np.stack([palm, back]))
+    other = clf.labels.index("other")
+    assert clf.labels[int(np.argmax(p_palm))] == "open_palm"
+    assert p_back[other] > p_palm[other] + 0.2, (p_palm, p_back)  # fingers curling away: the back of the hand
+    # A 42-wide kz42 row means "no depth" (flag 0).
+    np.testing.assert_allclose(clf.probabilities(palm[: F.N_FEATURES]),
+                               clf.probabilities(F.pad_to_input(palm[None, : F.N_FEATURES])), atol=1e-6)
+
+
+# -- skyhand train --extra ---------------------------------------------------------------------------------------
+
+
+def test_train_extra_adds_a_user_class(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from services.vision_worker import train
+
+    rng = np.random.default_rng(0)
+
+    def jitter(text: str) -> str:
+        v = row(text).reshape(21, 2) * (1 + rng.uniform(-0.05, 0.05, 2)) + rng.normal(0, 0.01, (21, 2))
+        v -= v[0]
+        return ",".join(f"{a:.4f}" for a in F.normalize_kz42(v.reshape(1, 42))[0])
+
+    data = tmp_path / "data"
+    (data / "landmarks").mkdir(parents=True)
+    base = [(f"g{k}", "open_palm", "1", jitter(OPEN_PALM_ROW)) for k in range(5) for _ in range(30)]
+    base += [(f"g{k}", "point_left_user", "1", jitter(POINT_LEFT_ROW)) for k in range(5) for _ in range(30)]
+    write_rows(data / "landmarks" / "landmarks_kz42.csv", base)
+    # The user's "wave": a pointing hand logged unmirrored (so x negated), under a new name.
+    mirrored_point = ",".join(f"{-v if i % 2 == 0 else v:.4f}" for i, v in enumerate(row(POINT_LEFT_ROW)))
+    user = [("me", "wave", "0", jitter(mirrored_point)) for _ in range(40)]
+    extra = tmp_path / "mine.csv"
+    write_rows(extra, user)
+    out = tmp_path / "models"
+    rc = train.main(["--data", str(data), "--no-photos", "--epochs", "1", "--quiet", "--extra", str(extra),
+                     "--out", str(out), "--cv-out", str(tmp_path / "cv")])
+    assert rc == 0
+    labels = json.loads((out / "gesture_labels.json").read_text())
+    assert labels == [*ds.LABELS, "wave"]
+    card = json.loads((out / "gesture_model_card.json").read_text())
+    assert card["labels"] == labels and card["data"]["extra"]["new_labels"] == ["wave"]
+    assert card["data"]["extra"]["groups"] == ["extra:me"]
+    clf = GestureClassifier(out / "gesture_classifier.onnx")
+    p = clf.probabilities(row(POINT_LEFT_ROW))
+    assert p.shape == (1, len(ds.LABELS) + 1)
+    np.testing.assert_allclose(p.sum(), 1.0, atol=1e-5)
+    # Fold models carry the grown labels too, and list the extra group as held out by one of them.
+    held = [json.loads((d / "heldout_groups.json").read_text()) for d in sorted((tmp_path / "cv").glob("fold*"))]
+    assert sum("extra:me" in h for h in held) == 1
+    assert json.loads(next((tmp_path / "cv").glob("fold*/gesture_labels.json")).read_text()) == labels
+
+
+def test_eval_card_refuses_another_model(tmp_path: Path, capsys) -> None:
+    csv_path = tmp_path / "l.csv"
+    write_rows(csv_path, [("g1", "open_palm", "1", OPEN_PALM_ROW)])
+    card = tmp_path / "card.json"
+    card.write_text(json.dumps({"model_hash": "000000000000"}))
+    assert ev.main(["landmarks", str(csv_path), "--card", str(card)]) == 2
+    assert "describes model" in capsys.readouterr().err
+    clf = GestureClassifier(MODELS / "gesture_classifier.onnx")
+    card.write_text(json.dumps({"model_hash": clf.model_hash, "evaluation": {"results": {}}}))
+    assert ev.main(["landmarks", str(csv_path), "--card", str(card)]) == 0
+    res = json.loads(card.read_text())["evaluation"]["results"]
+    assert res["landmarks:l.csv"]["overall"]["n"] == 1
+
+
+def test_augment_keeps_depth_where_the_label_needs_it() -> None:
+    pytest.importorskip("torch")
+    from services.vision_worker import train
+
+    f = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * 4)
+    cfg = train.TrainConfig(z_drop=1.0)
+    out = train.augment(f, cfg, np.random.default_rng(0), keep_depth=np.array([True, False, True, False]))
+    assert out.shape == f.shape
+    assert out[:, -1].tolist() == [1.0, 0.0, 1.0, 0.0]
+    assert not out[[1, 3], F.N_FEATURES :].any()
+    assert np.abs(out[:, : F.N_FEATURES]).max(axis=1) == pytest.approx(np.ones(4))  # still kz42-normalised
+
+
+def test_synthetic_four_puts_the_thumb_inside_the_palm() -> None:
+    pytest.importorskip("torch")
+    from services.vision_worker import train
+
+    n = 20
+    feat = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * n)
+    data = train.TrainSet(feat=feat, shape=np.full(n, F.SHAPES.index("palm")), label=np.full(n, "open_palm"),
+                          source=np.full(n, "photo"), group=np.full(n, "photo"), fold=np.arange(n) % 5,
+                          photo_hash=np.full(n, ""), needs_depth=np.zeros(n, dtype=bool))
+    four = train.synthetic_four(data, np.random.default_rng(0), share=1.0)
+    assert len(four.label) == n and set(four.label.tolist()) == {"other"}
+    assert (four.shape == F.SHAPES.index("other")).all() and (four.fold == data.fold).all()
+    p = four.feat[:, : F.N_FEATURES].reshape(-1, 21, 2)
+    v = p[:, 17] - p[:, 5]
+    t = ((p[:, 4] - p[:, 5]) * v).sum(axis=1) / (v * v).sum(axis=1)
+    assert ((t > 0.15) & (t < 0.9)).all(), t
+    # The other fingers are untouched (up to the new normalisation).
+    q = feat[:, : F.N_FEATURES].reshape(-1, 21, 2)
+    ratio = p[:, 12, 1] / q[:, 12, 1]
+    np.testing.assert_allclose(p[:, 5:], q[:, 5:] * ratio[:, None, None], atol=1e-5)
+
+
+def test_pipeline_gives_the_classifier_depth_only_when_it_has_it() -> None:
+    task = MODELS / "hand_landmarker.task"
+    if not task.is_file():
+        pytest.skip("models/hand_landmarker.task missing")
+    from services.vision_worker.pipeline import HandPipeline
+
+    class Capture:
+        model_hash = sha256 = "0" * 12
+
+        def __init__(self) -> None:
+            self.labels = list(ds.LABELS)
+            self.seen: list[np.ndarray] = []
+
+        def predict(self, feats: np.ndarray) -> list[tuple[str, float]]:
+            self.seen.append(feats)
+            return [("other", 1.0)] * len(feats)
+
+    cap = Capture()
+    pts = palm_px(-0.2)
+    with HandPipeline(task, cap, roi_tracking=False) as p:  # type: ignore[arg-type]
+        p.process_landmarks(pts[:, :2], (1280, 720))
+        p.process_landmarks(pts, (1280, 720))
+    no_depth, depth = cap.seen
+    assert no_depth.shape == depth.shape == (1, F.N_INPUT)
+    assert no_depth[0, -1] == 0.0 and depth[0, -1] == 1.0
+    np.testing.assert_allclose(depth[0], F.hand_features(pts, mirrored=False), atol=1e-6)
