@@ -1,0 +1,11 @@
+"""The paper's comparative study: hand classifiers compared on the same MediaPipe detections.
+
+`base` holds the interface (`HandMethod.classify(frame_rgb, hand) -> (label, score)`), `render` the pure image
+helpers (skeleton drawing, hand crop, skin segmentation), `compared` the five methods, `nets` the torch networks
+(training extra only), `data` the shared samples (photos, range frames). `bench/compare_methods.py` trains and
+scores them; docs/comparison.md reports the result.
+"""
+
+from services.vision_worker.methods.base import TRAIN_LABELS, Hand, HandMethod, HandSample, make_sample
+
+__all__ = ["TRAIN_LABELS", "Hand", "HandMethod", "HandSample", "make_sample"]
