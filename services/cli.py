@@ -92,7 +92,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
         _assign(raw, key, value)
     settings = _settings_model(args.service).model_validate(raw)
     stop = stop_on_signals()
@@ -253,7 +253,12 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     try:
         return args.func(args)
-    except (ValidationError, KeyGrammarError, FileNotFoundError, ValueError) as exc:  # ModelError is a ValueError
+    except ValidationError as exc:
+        for error in exc.errors():
+            where = ".".join(str(p) for p in error["loc"]) or "settings"
+            print(f"skyhand {args.command}: error: setting {where}: {error['msg']}", file=sys.stderr)
+        return 2
+    except (KeyGrammarError, FileNotFoundError, ValueError) as exc:  # ModelError is a ValueError
         print(f"skyhand {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
