@@ -250,3 +250,31 @@ def test_pipeline_gives_the_classifier_depth_only_when_it_has_it() -> None:
     assert no_depth.shape == depth.shape == (1, F.N_INPUT)
     assert no_depth[0, -1] == 0.0 and depth[0, -1] == 1.0
     np.testing.assert_allclose(depth[0], F.hand_features(pts, mirrored=False), atol=1e-6)
+
+
+def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    import onnxruntime as ort
+
+    from services.vision_worker import train
+
+    trainer = train._Trainer(train.TrainConfig(ensemble=3))
+    torch.manual_seed(0)
+    members = [trainer.build().eval() for _ in range(3)]
+    path = tmp_path / "m.onnx"
+    train.export_onnx(members, 1.3, path)
+    feat = np.stack([F.hand_features(palm_px(z), mirrored=False) for z in (-0.3, -0.1, 0.0, 0.2)])
+    feat[1, F.N_FEATURES :] = 0.0  # a row without depth
+    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(["probs"], {"features": feat})[0]
+    logits = trainer.logits(members, feat)
+    with torch.no_grad():
+        x = torch.from_numpy(F.shape_features(feat))
+        mean = np.mean([m(x).numpy() for m in members], axis=0)
+    np.testing.assert_allclose(logits, mean, atol=1e-5)
+    np.testing.assert_allclose(trainer.logits(members[0], feat), trainer.logits(members[:1], feat))
+    np.testing.assert_allclose(got, train.label_probs(logits, feat, 1.3), atol=1e-5)
+    # One member is the plain MLP: exported from a list of one or from the module itself, the same bytes.
+    assert train.export_onnx(members[:1], 1.3, tmp_path / "a.onnx") == train.export_onnx(members[0], 1.3,
+                                                                                          tmp_path / "b.onnx")
+

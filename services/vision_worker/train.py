@@ -106,8 +106,10 @@ class TrainConfig:
     hidden: tuple[int, ...] = (128, 64)
     dropout: float = 0.1
     folds: int = 5
-    aug_copies: int = 2
-    scale_jitter: float = 0.15
+    # 3 copies at +-25 % per-axis scale (hands turned away from the camera): chosen on the person-disjoint folds
+    # (2 copies at 15 % before; 35 % was worse).
+    aug_copies: int = 3
+    scale_jitter: float = 0.25
     noise_std: float = 0.012
     # Inverse-frequency class weights raised to this power: partial balancing.
     class_weight_power: float = 0.5
@@ -115,6 +117,8 @@ class TrainConfig:
     z_drop: float = 0.5
     # Synthetic "four" (thumb folded into the palm, `other`) made from this share of the open palms trained on.
     synth_four: float = 0.5
+    # Members per model: each an MLP from its own seed, their shape logits averaged (in the ONNX graph too).
+    ensemble: int = 1
 
 
 def _log(msg: str) -> None:
@@ -323,7 +327,13 @@ class _Trainer:
         return nn.Sequential(*layers)
 
     def fit(self, feat: np.ndarray, y: np.ndarray, seed: int, progress: object | None = None,
-            keep_depth: np.ndarray | None = None) -> torch.nn.Module:
+            keep_depth: np.ndarray | None = None) -> list[torch.nn.Module]:
+        """cfg.ensemble members, member m trained from seed + 1000 m (its own augmentation, init and order)."""
+        return [self.fit_one(feat, y, seed + 1000 * m, progress if m == self.cfg.ensemble - 1 else None, keep_depth)
+                for m in range(self.cfg.ensemble)]
+
+    def fit_one(self, feat: np.ndarray, y: np.ndarray, seed: int, progress: object | None = None,
+                keep_depth: np.ndarray | None = None) -> torch.nn.Module:
         torch = self.torch
         cfg = self.cfg
         rng = np.random.default_rng(seed)
@@ -356,10 +366,12 @@ class _Trainer:
         model.eval()
         return model
 
-    def logits(self, model: torch.nn.Module, feat: np.ndarray) -> np.ndarray:
+    def logits(self, model: torch.nn.Module | Sequence[torch.nn.Module], feat: np.ndarray) -> np.ndarray:
+        """Shape logits of one MLP, or averaged over an ensemble's members (a list, as fit returns)."""
+        members = [model] if isinstance(model, self.torch.nn.Module) else list(model)
         with self.torch.no_grad():
             x = self.torch.from_numpy(F.shape_features(F.pad_to_input(feat)))
-            return model(x).numpy().astype(np.float64)
+            return np.mean([m(x).numpy().astype(np.float64) for m in members], axis=0)
 
 
 def fit_temperature(logits: np.ndarray, y: np.ndarray) -> float:
@@ -450,13 +462,20 @@ def export_onnx(model: object, temperature: float, path: Path, n_classes: int = 
     zc = op("Mul", op("Div", zin, m), zflag)
     h = op("Concat", xc, yc, d, zc, zflag, axis=1)
     # MLP, then temperature and softmax over shapes.
-    linears = [mod for mod in model if isinstance(mod, torch.nn.Linear)]  # type: ignore[attr-defined]
-    for k, lin in enumerate(linears):
-        w = const(lin.weight.detach().numpy())
-        b = const(lin.bias.detach().numpy())
-        h = op("Gemm", h, w, b, transB=1)
-        if k < len(linears) - 1:
-            h = op("Relu", h)
+    members = list(model) if not isinstance(model, torch.nn.Module) else [model]  # type: ignore[call-overload]
+    feats, member_logits = h, []
+    for member in members:
+        h = feats
+        linears = [mod for mod in member if isinstance(mod, torch.nn.Linear)]
+        for k, lin in enumerate(linears):
+            w = const(lin.weight.detach().numpy())
+            b = const(lin.bias.detach().numpy())
+            h = op("Gemm", h, w, b, transB=1)
+            if k < len(linears) - 1:
+                h = op("Relu", h)
+        member_logits.append(h)
+    if len(member_logits) > 1:  # the members' mean logit (as _Trainer.logits)
+        h = op("Div", op("Sum", *member_logits), const(float(len(member_logits))))
     shape_p = op("Softmax", op("Div", h, const(temperature)), axis=1)
     # Direction rules (features.direction_gates / combine_shapes).
     _, pay = unit(col(x, 9), col(y, 9))
@@ -539,10 +558,11 @@ OPERATING_POINT = {
     "where": "services/commander/main.py (confidence_floor): a prediction scoring under it is no action; figures "
     "named *_conf0.6 are after that floor, the others raw (every prediction taken)",
     "choice": "kept at 0.6 (chosen on the out-of-fold validation predictions, validation.*.floors, never on test "
-    "data): a higher floor trades correct commands for fewer false actions; on the validation rows no floor up to "
-    "0.95 brings the CSV's false-action rate to 0.5 % (0.95: 0.8 % at 78 % accuracy), on the photo rows 0.9 does "
-    "(0.4 %) at 1.8 points of accuracy. The commander's voting over frames (min_share, min_votes) cuts per-frame "
-    "false actions further; no extra rejection threshold is built into the model",
+    "data): a higher floor trades correct commands for fewer false actions (see validation.*.floors); no floor up "
+    "to 0.95 brings the CSV's out-of-fold false-action rate to 0.5 %. No extra rejection is built into the model: "
+    "per-class score thresholds and a bias towards `other`, each chosen on 4 folds and applied to the 5th, moved "
+    "along the same accuracy / false-action curve as the floor does and were not better than it. The commander's "
+    "voting over frames (min_share, min_votes) cuts per-frame false actions further",
 }
 
 
@@ -558,6 +578,9 @@ KNOWN_LIMITS = [
     "Range: past about 2 m MediaPipe's whole-frame detector finds almost no hand (a detection limit, not the "
     "classifier's).",
     "Handedness is not used (see method.handedness).",
+    "Tried and not kept (person-disjoint folds): an ensemble of 3 MLPs (training.config.ensemble) gave no gain at 3x "
+    "the training time; a synthetic pinch (thumb on the index tip in front of a fist) did not stop g08's pinches "
+    "being read as fists and made the rest worse.",
 ]
 
 
@@ -611,6 +634,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None, help="landmark cache (default: build/landmark_cache/)")
     parser.add_argument("--epochs", type=int, default=TrainConfig.epochs)
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
+    parser.add_argument("--ensemble", type=int, default=None, metavar="N",
+                        help=f"MLPs per model, their logits averaged (default {TrainConfig.ensemble})")
     parser.add_argument(
         "--extra", type=Path, action="append", default=[], metavar="CSV",
         help="user-recorded rows in the landmarks_kz42 layout, added to the base data (repeatable); a target that is "
@@ -639,7 +664,8 @@ def main(argv: list[str] | None = None) -> int:
     out_dir = args.out if args.out is not None else root / "models"
     cv_dir = args.cv_out if args.cv_out is not None else root / "build" / "cv_models"
     cache_dir = args.cache if args.cache is not None else root / "build" / "landmark_cache"
-    cfg = TrainConfig(seed=args.seed, epochs=args.epochs)
+    cfg = TrainConfig(seed=args.seed, epochs=args.epochs,
+                      ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble)
     t_start = time.perf_counter()
 
     rows = ds.read_landmarks_csv(csv_path)
@@ -818,8 +844,9 @@ def main(argv: list[str] | None = None) -> int:
                 "user_classes": "no rule: the shape probability is the label probability",
             },
             "temperature": temperature,
-            "architecture": f"MLP {F.N_SHAPE_FEATURES_Z}-" + "-".join(str(h) for h in cfg.hidden)
-            + f"-{len(shapes)}",
+            "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {F.N_SHAPE_FEATURES_Z}-"
+            + "-".join(str(h) for h in cfg.hidden) + f"-{len(shapes)}"
+            + (" (mean of the members' shape logits)" if cfg.ensemble > 1 else ""),
             "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "
             "palm from back on the photos",
         },
