@@ -80,7 +80,7 @@ class HandPipeline:
         roi_tracking: bool = True,
         roi_scale: float = roi.DEFAULT_SCALE,
         roi_min_side: int = roi.DEFAULT_MIN_SIDE,
-        search_tile_side: int = 384,
+        search_tile_side: int = 256,
         track_grace_frames: int = 2,
     ) -> None:
         if num_hands < 1:

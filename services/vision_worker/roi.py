@@ -154,7 +154,7 @@ class SearchSchedule:
     """What to search on a frame when nothing is tracked: the whole frame every ``whole_every`` frames, else
     the next tile in rotation. Pure and deterministic; ``reset`` starts over (e.g. after a track is found)."""
 
-    def __init__(self, image_size: tuple[int, int], tile_side: int = 384, whole_every: int = 3) -> None:
+    def __init__(self, image_size: tuple[int, int], tile_side: int = 256, whole_every: int = 3) -> None:
         if whole_every < 1:
             raise ValueError("whole_every must be >= 1")
         self.image_size = (int(image_size[0]), int(image_size[1]))
