@@ -171,7 +171,6 @@ class ModelStatus(Message):
     model_hash: str
 
 
-AnyMessage = Frame | Telemetry | Gesture | Command | CommandAck | Safety | ModelUpdate | ModelStatus
 KINDS: dict[str, type[Message]] = {
     "frame": Frame,
     "telemetry": Telemetry,

@@ -28,10 +28,6 @@ class Geofence(BaseModel):
     max_altitude_m: float = Field(10.0, gt=0)
     min_altitude_m: float = Field(0.3, ge=0)
 
-    def contains(self, point: tuple[float, float, float], home: tuple[float, float, float]) -> bool:
-        horizontal = math.hypot(point[0] - home[0], point[1] - home[1])
-        return horizontal <= self.radius_m and point[2] <= self.max_altitude_m
-
     def violation(self, point: tuple[float, float, float], home: tuple[float, float, float]) -> str | None:
         horizontal = math.hypot(point[0] - home[0], point[1] - home[1])
         if horizontal > self.radius_m:
