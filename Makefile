@@ -3,6 +3,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+TRAIN_STAMP := $(VENV)/.installed-train
 MODELS := models/hand_landmarker.task
 
 .PHONY: install models demo test lint bench clean train
@@ -16,6 +17,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The training extra (torch 2.13.0 CPU, onnx): the tests of training and of the compared methods need it;
+# no service imports it.
+$(TRAIN_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[train]'
+	@touch $@
+
 $(MODELS): $(STAMP) scripts/fetch_models.py
 	$(PY) scripts/fetch_models.py --out models
 
@@ -24,7 +31,7 @@ models: $(MODELS)
 demo: install models
 	$(VENV)/bin/skyhand demo --json build/demo/report.json
 
-test: install models
+test: install models $(TRAIN_STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
@@ -35,8 +42,7 @@ bench: install models
 	$(PY) bench/vision_latency.py
 	$(PY) bench/transport.py
 
-train: install
-	$(PY) -m pip install --quiet -e '.[train]'
+train: $(TRAIN_STAMP) models
 	$(VENV)/bin/skyhand train
 
 clean:
