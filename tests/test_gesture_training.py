@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 
 from services.vision_worker import dataset as ds
 from services.vision_worker import evaluate as ev
@@ -16,17 +17,6 @@ from services.vision_worker import features as F
 from services.vision_worker.classifier import GestureClassifier
 from shared.config import REPO_ROOT
 
-OPEN_PALM_ROW = (
-    "0.0000,0.0000,0.2008,-0.0512,0.3661,-0.1811,0.4843,-0.3071,0.5945,-0.3819,0.2638,-0.4606,0.3425,-0.6575,"
-    "0.3937,-0.7835,0.4291,-0.9016,0.1496,-0.5000,0.1969,-0.7244,0.2323,-0.8740,0.2559,-1.0000,0.0354,-0.4882,"
-    "0.0315,-0.7047,0.0354,-0.8504,0.0394,-0.9764,-0.0748,-0.4291,-0.1457,-0.5787,-0.1850,-0.6850,-0.2205,-0.7874"
-)
-POINT_LEFT_ROW = (
-    "0.0000,0.0000,-0.1186,-0.2213,-0.3043,-0.2885,-0.4545,-0.2806,-0.5494,-0.2213,-0.4545,-0.3241,-0.7233,"
-    "-0.3399,-0.8775,-0.3399,-1.0000,-0.3399,-0.4941,-0.1937,-0.6245,-0.1937,-0.5534,-0.1897,-0.4664,-0.1897,"
-    "-0.4862,-0.0672,-0.5613,-0.0909,-0.4980,-0.0909,-0.4308,-0.0830,-0.4585,0.0514,-0.4941,0.0079,-0.4348,"
-    "0.0040,-0.3715,0.0079"
-)
 HEADER = ["source", "group", "label_raw", "target", "mirrored_frame", *ds.KZ42_COLUMNS]
 MODELS = REPO_ROOT / "models"
 
