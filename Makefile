@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 TRAIN_STAMP := $(VENV)/.installed-train
-MODELS := models/hand_landmarker.task
+MODELS := models/hand_landmarker.task models/pose_landmarker_full.task
 
 .PHONY: install models demo test lint bench clean train
 

@@ -96,3 +96,52 @@ def test_box_union_and_normalisation() -> None:
         box_from_points(np.zeros((0, 2)))
     norm = frame_px_to_norm(np.array([[640.0, 360.0, 128.0]]), SIZE)
     np.testing.assert_allclose(norm, [[0.5, 0.5, 0.1]])
+
+
+def _pose(left_wrist, right_wrist, shoulder_w=100.0):
+    import numpy as np
+
+    pts = np.zeros((33, 2))
+    pts[11] = (700, 300)
+    pts[12] = (700 - shoulder_w, 300)
+    pts[13], pts[14] = (720, 400), (580, 400)  # elbows
+    for wrist, base in ((15, left_wrist), (16, right_wrist)):
+        pts[wrist] = base
+        pts[wrist + 2] = (base[0] + 5, base[1] - 20)  # pinky
+        pts[wrist + 4] = (base[0] - 5, base[1] - 20)  # index
+        pts[wrist + 6] = (base[0] - 10, base[1] - 10)  # thumb
+    return pts
+
+
+def test_hand_boxes_from_pose_put_the_raised_hand_first_and_size_by_shoulders():
+    import numpy as np
+
+    from services.vision_worker.roi import hand_boxes_from_pose
+
+    pts = _pose(left_wrist=(730, 480), right_wrist=(570, 250))  # right wrist above its elbow
+    boxes = hand_boxes_from_pose(pts)
+    assert len(boxes) == 2
+    raised = boxes[0]
+    assert raised.cx < 600 and raised.cy < 250  # beyond the wrist, towards the fingers
+    assert raised.w == raised.h == 50.0  # half the shoulder width
+    vis = np.ones(33)
+    vis[15] = 0.1  # left wrist not seen
+    assert len(hand_boxes_from_pose(pts, vis)) == 1
+    with pytest.raises(ValueError):
+        hand_boxes_from_pose(np.zeros((21, 2)))
+
+
+def test_upscale_window_keeps_its_side_at_the_edge_and_crop_pads_black():
+    import numpy as np
+
+    from services.vision_worker.roi import crop_padded, upscale_window
+
+    w = upscale_window(Box(1270, 5, 10, 10), SIZE, scale=6.0, min_side=64)
+    assert (w.w, w.h) == (64, 64) and w.x + w.w > 1280 and w.y < 0
+    image = np.full((720, 1280, 3), 200, dtype=np.uint8)
+    crop = crop_padded(image, w)
+    assert crop.shape == (64, 64, 3)
+    inside = crop[-w.y :, : 1280 - w.x]
+    assert (inside == 200).all()
+    assert (crop[: -w.y] == 0).all() and (crop[:, 1280 - w.x :] == 0).all()
+    assert upscale_window(Box(600, 300, 40, 40), SIZE, scale=6.0, min_side=64).w == 240

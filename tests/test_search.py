@@ -30,3 +30,19 @@ def test_schedule_alternates_whole_frame_and_every_tile():
     assert len({(w.x, w.y) for w in plan if w is not None}) == 8
     off = SearchSchedule((1280, 720), tile_side=0)
     assert all(off.next() is None for _ in range(5))
+
+
+def test_person_first_schedule_alternates_pose_and_hand_tiles():
+    schedule = SearchSchedule((1280, 720), tile_side=256, whole_every=3, pose_tile_side=320)
+    steps = [schedule.next_step() for _ in range(9)]
+    assert [(s.kind, s.window is None) for s in steps[:3]] == [("hand", True), ("pose", False), ("hand", False)]
+    assert [s.kind for s in steps] == ["hand", "pose", "hand"] * 3
+    pose_windows = [s.window for s in steps if s.kind == "pose"]
+    assert all(w is not None and w.w == w.h == 320 for w in pose_windows)
+    # the pose tiles rotate, centre first
+    assert len({(w.x, w.y) for w in pose_windows}) == 3
+    first = pose_windows[0]
+    assert first.x <= 640 <= first.x + first.w and first.y <= 360 <= first.y + first.h
+    # next() still gives only hand passes
+    hand_only = SearchSchedule((1280, 720), tile_side=256, pose_tile_side=320)
+    assert all(w is None or w.w == 256 for w in (hand_only.next() for _ in range(12)))

@@ -33,6 +33,7 @@ import numpy as np
 from services.vision_worker import dataset as ds
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
+from services.vision_worker.pipeline_config import PIPELINES
 
 NO_HAND = "none"
 CONF_FLOOR = 0.6
@@ -231,10 +232,12 @@ def load_classifier(model: Path | None):  # type: ignore[no-untyped-def]
     return GestureClassifier(model)
 
 
-def open_pipeline(model: Path | None, task: Path | None, num_hands: int):  # type: ignore[no-untyped-def]
+def open_pipeline(model: Path | None, task: Path | None, num_hands: int,  # type: ignore[no-untyped-def]
+                  pipeline: str = "whole-frame"):
     from services.vision_worker.pipeline import HandPipeline
+    from services.vision_worker.pipeline_config import pipeline_options
 
-    return HandPipeline(task, load_classifier(model), num_hands=num_hands, roi_tracking=False)
+    return HandPipeline(task, load_classifier(model), num_hands=num_hands, **pipeline_options(pipeline))
 
 
 def model_info(clf) -> dict:  # type: ignore[no-untyped-def]
@@ -418,7 +421,7 @@ def eval_range(args: argparse.Namespace) -> dict:
 
     boxes = ds.read_scenes(args.dir)
     distances = args.distances
-    pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands)
+    pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands, pipeline=args.pipeline)
     per_d: dict[float, dict[str, list]] = {d: {"t": [], "p": [], "s": []} for d in distances}
     skipped = {d: 0 for d in distances}
     cache: dict[Path, np.ndarray] = {}
@@ -439,7 +442,12 @@ def eval_range(args: argparse.Namespace) -> dict:
                 ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
                 if not ok:
                     raise RuntimeError("JPEG encoding failed")
-                r = pipeline.process_jpeg(buf.tobytes())
+                # A still stream of `frames` copies (a hovering drone watching a held gesture): the tracking
+                # pipelines search over several frames; the last frame is scored. frames=1 is one frame alone.
+                pipeline.reset()
+                jpeg = buf.tobytes()
+                for _ in range(args.frames):
+                    r = pipeline.process_jpeg(jpeg)
                 g, sc = nearest_hand(r.hands, centre, sb.box[3] * s)
                 per_d[d]["t"].append(sb.label)
                 per_d[d]["p"].append(g)
@@ -468,7 +476,8 @@ def eval_range(args: argparse.Namespace) -> dict:
                    "protocol": {"frame": [FRAME_W, FRAME_H], "focal_px": round(FOCAL_PX, 3),
                                 "fist_height_m": FIST_HEIGHT_M, "hand_height_m": HAND_HEIGHT_M,
                                 "max_upscale": MAX_UPSCALE, "jpeg_quality": JPEG_QUALITY,
-                                "num_hands": args.num_hands, "roi_tracking": False}})
+                                "num_hands": args.num_hands, "pipeline": args.pipeline,
+                                "frames_per_scene": args.frames}})
     return report
 
 
@@ -490,6 +499,16 @@ def format_range(report: dict) -> str:
 
 
 # -- command line -----------------------------------------------------------------------------------------------
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number of at least 1: {text!r}")
+    return value
 
 
 def _distances(text: str) -> list[float]:
@@ -531,6 +550,11 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--distances", type=_distances, default=list(DEFAULT_DISTANCES), metavar="D1,D2,...")
     rg.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
     rg.add_argument("--num-hands", type=int, default=2, help="hands the landmarker looks for (default 2)")
+    rg.add_argument("--pipeline", choices=list(PIPELINES), default="whole-frame",
+                    help="recognition pipeline (default whole-frame: one frame, one pass, as the protocol reads)")
+    rg.add_argument("--frames", type=_positive_int, default=1, metavar="N",
+                    help="show each scaled scene as a still stream of N frames and score the last (default 1); "
+                    "30 = one decision slot at 30 fps, what a hovering drone sees")
     return parser
 
 

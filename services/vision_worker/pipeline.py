@@ -20,7 +20,6 @@ from services.vision_worker.features import N_LANDMARKS, hand_batch
 NO_HAND = "none"
 TASK_FILE = "hand_landmarker.task"
 
-
 class FrameDecodeError(ValueError):
     """The bytes handed to process_jpeg are not a decodable image."""
 
@@ -82,6 +81,11 @@ class HandPipeline:
         roi_min_side: int = roi.DEFAULT_MIN_SIDE,
         search_tile_side: int = 256,
         track_grace_frames: int = 2,
+        person_search: bool = False,
+        pose_task_path: str | Path | None = None,
+        pose_tile_side: int = 320,
+        person_window_min_side: int = 160,
+        hand_window_min_side: int = 64,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -113,6 +117,19 @@ class HandPipeline:
         self.track_grace_frames = track_grace_frames
         self._misses = 0
         self._search: roi.SearchSchedule | None = None
+        # Person-first search (long range): a pose pass finds the body, the hand is then searched in an upscaled
+        # window around the raised wrist. Only with ROI tracking, since it is a tracker too.
+        self.person_search = person_search and roi_tracking
+        self.pose_tile_side = pose_tile_side
+        self.person_window_min_side = person_window_min_side
+        self.hand_window_min_side = hand_window_min_side
+        self._pose = None
+        if self.person_search:
+            from services.vision_worker.person import PoseLocator
+
+            self._pose = PoseLocator(pose_task_path)
+        self._person: roi.Box | None = None
+        self._person_misses = 0
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -157,8 +174,10 @@ class HandPipeline:
         return self._result(hands, {"decode": 0.0, "landmarks": 0.0, "classify": _ms(t0, t1)}, roi_used=False)
 
     def reset(self) -> None:
-        """Forget the tracked hands (e.g. when the stream restarts or the camera changes)."""
-        self._track = []
+        """Forget the tracked hands and person and restart the search (the stream restarts or the camera changes)."""
+        self._track, self._misses = [], 0
+        self._person, self._person_misses = None, 0
+        self._search = None
 
     def track_hint(self, boxes_px: Sequence[tuple[float, float, float, float]]) -> None:
         """Search around these boxes (x, y, w, h in pixels) first on the next frame, e.g. from a person detector.
@@ -173,6 +192,8 @@ class HandPipeline:
 
     def close(self) -> None:
         self._landmarker.close()
+        if self._pose is not None:
+            self._pose.close()
 
     def __enter__(self) -> HandPipeline:
         return self
@@ -198,11 +219,20 @@ class HandPipeline:
             self._misses = 0 if found else self._misses + 1
             if self._misses > self.track_grace_frames:
                 self._track, self._misses = [], 0
+        elif self._person is not None:
+            found = self._follow_person(rgb)
+            roi_used = bool(found)
         else:
             # Nothing tracked: the whole frame or, on most frames, the next full-resolution tile, so a small hand
-            # is found within a cycle without raising the per-frame cost.
-            search = self._search_schedule(width, height).next() if self.roi_tracking else None
-            found = self._detect(search.crop(rgb) if search else rgb, search)
+            # (or, with person search, a small person) is found within a cycle without raising the per-frame cost.
+            step = self._search_schedule(width, height).next_step() if self.roi_tracking else None
+            if step is not None and step.kind == "pose":
+                assert self._pose is not None
+                person = self._pose.locate(rgb, step.window)
+                self._person, self._person_misses = (person.box if person else None), 0
+            else:
+                window = step.window if step is not None else None
+                found = self._detect(window.crop(rgb) if window else rgb, window)
         if found and self.roi_tracking:
             self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found]
         t1 = time.perf_counter()
@@ -213,8 +243,27 @@ class HandPipeline:
 
     def _search_schedule(self, width: int, height: int) -> roi.SearchSchedule:
         if self._search is None or self._search.image_size != (width, height):
-            self._search = roi.SearchSchedule((width, height), self.search_tile_side)
+            self._search = roi.SearchSchedule((width, height), self.search_tile_side,
+                                              pose_tile_side=self.pose_tile_side if self.person_search else 0)
         return self._search
+
+    def _follow_person(self, rgb: np.ndarray) -> list[_Found]:
+        """Pose on a window around the tracked person, then the hand in an upscaled window at the raised wrist."""
+        assert self._pose is not None and self._person is not None
+        height, width = rgb.shape[:2]
+        window = roi.upscale_window(self._person, (width, height), scale=1.5, min_side=self.person_window_min_side)
+        person = self._pose.locate(rgb, window)
+        if person is None:
+            self._person_misses += 1
+            if self._person_misses > self.track_grace_frames:
+                self._person, self._person_misses = None, 0
+            return []
+        self._person, self._person_misses = person.box, 0
+        found: list[_Found] = []
+        for box in person.hand_boxes[: self.num_hands]:
+            hand_window = roi.upscale_window(box, (width, height), scale=6.0, min_side=self.hand_window_min_side)
+            found += self._detect(roi.crop_padded(rgb, hand_window), hand_window)
+        return found
 
     def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:
         """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels."""

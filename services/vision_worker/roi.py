@@ -150,27 +150,114 @@ def search_tiles(image_size: tuple[int, int], side: int) -> list[Window]:
     return sorted(tiles, key=lambda t: (t.x + side / 2 - centre[0]) ** 2 + (t.y + side / 2 - centre[1]) ** 2)
 
 
-class SearchSchedule:
-    """What to search on a frame when nothing is tracked: the whole frame every ``whole_every`` frames, else
-    the next tile in rotation. Pure and deterministic; ``reset`` starts over (e.g. after a track is found)."""
+@dataclass(frozen=True, slots=True)
+class SearchStep:
+    """One detector pass of the search: which model ("hand" or "pose") on which window (None: the whole frame)."""
 
-    def __init__(self, image_size: tuple[int, int], tile_side: int = 256, whole_every: int = 3) -> None:
+    kind: str
+    window: Window | None
+
+
+class SearchSchedule:
+    """What to search on a frame when nothing is tracked: the whole frame every ``whole_every`` frames, else the
+    next tile in rotation — hand tiles, alternating with pose tiles when ``pose_tile_side`` is set (person-first
+    search). Pure and deterministic; ``reset`` starts over (e.g. after a track is found)."""
+
+    def __init__(self, image_size: tuple[int, int], tile_side: int = 256, whole_every: int = 3,
+                 pose_tile_side: int = 0) -> None:
         if whole_every < 1:
             raise ValueError("whole_every must be >= 1")
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.tiles = search_tiles(image_size, tile_side) if tile_side > 0 else []
+        self.pose_tiles = search_tiles(image_size, pose_tile_side) if pose_tile_side > 0 else []
         self.whole_every = whole_every
         self._frame = 0
         self._next_tile = 0
+        self._next_pose = 0
 
     def next(self) -> Window | None:
-        """The window to search on this frame, or None for the whole frame."""
+        """The window of the next hand pass (None: the whole frame); pose steps are skipped."""
+        step = self.next_step()
+        while step.kind != "hand":
+            step = self.next_step()
+        return step.window
+
+    def next_step(self) -> SearchStep:
         frame, self._frame = self._frame, self._frame + 1
-        if not self.tiles or frame % self.whole_every == 0:
-            return None
+        if frame % self.whole_every == 0 or not (self.tiles or self.pose_tiles):
+            return SearchStep("hand", None)
+        use_pose = bool(self.pose_tiles) and (not self.tiles or (frame - frame // self.whole_every) % 2 == 1)
+        if use_pose:
+            tile = self.pose_tiles[self._next_pose % len(self.pose_tiles)]
+            self._next_pose += 1
+            return SearchStep("pose", tile)
         tile = self.tiles[self._next_tile % len(self.tiles)]
         self._next_tile += 1
-        return tile
+        return SearchStep("hand", tile)
 
     def reset(self) -> None:
         self._frame = 0
+
+
+# -- person-first search ------------------------------------------------------------------------------------------
+# MediaPipe pose landmark indices (BlazePose 33-point topology).
+SHOULDERS = (11, 12)
+# (wrist, pinky, index, thumb, elbow) per side.
+ARMS = ((15, 17, 19, 21, 13), (16, 18, 20, 22, 14))
+# An adult hand (wrist to finger tips, 0.19 m) is about half the shoulder width (0.36-0.40 m).
+HAND_PER_SHOULDER = 0.5
+
+
+def hand_boxes_from_pose(points_px: np.ndarray, visibility: np.ndarray | None = None,
+                         min_visibility: float = 0.3) -> list[Box]:
+    """Where the hands should be, from 33 pose landmarks in frame pixels: one square box per visible wrist.
+
+    Why: a person stays large long after the hands get small, and pose landmarks place the wrist and the hand's
+    knuckles even when the hand is too small for the palm detector. The box is centred between the wrist and the
+    pose's finger points, sized from the shoulder width (hand length ≈ half of it) or, if larger, from the
+    wrist-to-finger distance. Raised hands come first (a wrist above its elbow is more likely the one gesturing).
+    """
+    pts = np.asarray(points_px, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] < 33 or pts.shape[1] < 2:
+        raise ValueError(f"expected 33 pose points (33, 2+), got {pts.shape}")
+    vis = np.ones(len(pts)) if visibility is None else np.asarray(visibility, dtype=np.float64)
+    shoulder = float(np.hypot(*(pts[SHOULDERS[0], :2] - pts[SHOULDERS[1], :2])))
+    boxes: list[tuple[float, Box]] = []
+    for wrist, pinky, index, thumb, elbow in ARMS:
+        if vis[wrist] < min_visibility:
+            continue
+        fingers = pts[[pinky, index, thumb], :2].mean(axis=0)
+        reach = float(np.hypot(*(fingers - pts[wrist, :2])))
+        side = max(HAND_PER_SHOULDER * shoulder, 2.0 * reach, 4.0)
+        centre = (pts[wrist, :2] + fingers) / 2.0 + (fingers - pts[wrist, :2]) * 0.25
+        raised = pts[wrist, 1] - pts[elbow, 1]  # negative: wrist above the elbow
+        boxes.append((raised, Box(float(centre[0] - side / 2), float(centre[1] - side / 2), side, side)))
+    return [b for _, b in sorted(boxes, key=lambda rb: rb[0])]
+
+
+def person_box_from_pose(points_px: np.ndarray, visibility: np.ndarray | None = None,
+                         min_visibility: float = 0.3) -> Box:
+    """Tight box of the visible pose landmarks (all of them if none is visible enough)."""
+    pts = np.asarray(points_px, dtype=np.float64)[:, :2]
+    vis = np.ones(len(pts)) if visibility is None else np.asarray(visibility, dtype=np.float64)
+    keep = pts[vis >= min_visibility]
+    return box_from_points(keep if len(keep) else pts)
+
+
+def upscale_window(box: Box, image_size: tuple[int, int], *, scale: float, min_side: int) -> Window:
+    """Like roi_window but never cut to the image: a small box near an edge keeps its full context side
+    (the part outside the image is read as black by `crop_padded`)."""
+    side = round(max(scale * max(box.w, box.h), float(min_side)))
+    side = min(side, int(min(image_size)))
+    return Window(round(box.cx - side / 2.0), round(box.cy - side / 2.0), side, side)
+
+
+def crop_padded(image: np.ndarray, window: Window) -> np.ndarray:
+    """image[window], with the part of the window outside the image filled black (a window may overhang)."""
+    h, w = image.shape[:2]
+    out = np.zeros((window.h, window.w, *image.shape[2:]), dtype=image.dtype)
+    x0, y0 = max(window.x, 0), max(window.y, 0)
+    x1, y1 = min(window.x + window.w, w), min(window.y + window.h, h)
+    if x1 > x0 and y1 > y0:
+        out[y0 - window.y : y1 - window.y, x0 - window.x : x1 - window.x] = image[y0:y1, x0:x1]
+    return out

@@ -1,0 +1,22 @@
+"""The recognition pipelines by name (no MediaPipe import, so command lines and settings can list them)."""
+
+from __future__ import annotations
+
+# The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
+# --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
+PIPELINES: dict[str, dict[str, object]] = {
+    # The palm detector on the whole (downscaled) frame, every frame: the common MediaPipe set-up.
+    "whole-frame": {"roi_tracking": False},
+    # + a window around the tracked hand at full resolution, and 256 px search tiles while nothing is tracked.
+    "tracking": {"roi_tracking": True},
+    # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
+    "long-range": {"roi_tracking": True, "person_search": True, "roi_scale": 5.0, "roi_min_side": 96},
+}
+DEFAULT_PIPELINE = "tracking"
+
+
+def pipeline_options(name: str) -> dict[str, object]:
+    try:
+        return dict(PIPELINES[name])
+    except KeyError:
+        raise ValueError(f"unknown pipeline {name!r}; choose one of {', '.join(PIPELINES)}") from None
