@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Per-frame vision latency on 1280×720 JPEG frames, with and without ROI tracking.
+"""Per-frame vision latency on 1280×720 JPEG frames, for each recognition pipeline (whole-frame, tracking, long-range).
 
 Frames are composed from the shared hand photos (photos/<class>/*.jpg): each crop is padded with its own edge
 pixels (a tight crop pasted bare gives the palm detector no wrist or background to go on, and it then misses
@@ -7,7 +7,11 @@ most fists), scaled so the hand is about --hand-px tall and pasted on a plain gr
 positions; one frame in --no-hand-every has no hand. Frames come in short "clips" (the same hand held at one
 place for --clip frames), as a camera would deliver them, so ROI tracking has something to track.
 
-Usage: .venv/bin/python bench/vision_latency.py [--frames N]
+A second stream, "scenes", shows whole people: the shared scenes rescaled by the range protocol to the distances
+of --distances (clips of --clip frames each), the case the long-range pipeline is for (pose passes, small hands).
+--one-core pins the process to one CPU, as the long-range budget (p50 ≤ 25 ms, p99 ≤ 50 ms) is stated for one core.
+
+Usage: .venv/bin/python bench/vision_latency.py [--frames N] [--one-core]
 The last line printed is key=value pairs for machines to read.
 """
 
@@ -23,8 +27,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from services.vision_worker import dataset as ds
 from services.vision_worker.classifier import GestureClassifier
+from services.vision_worker.evaluate import range_frame, range_scale
 from services.vision_worker.pipeline import HandPipeline
+from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import data_dir, models_dir
 
 FRAME_W, FRAME_H = 1280, 720
@@ -129,6 +136,24 @@ def build_shots(frames: list[tuple[str, bytes]], n: int, clip: int, no_hand_ever
     return shots
 
 
+def scene_shots(scenes: Path, n: int, clip: int, distances: list[float], quality: int) -> list[Shot]:
+    """Clips of whole people at range: each scene at each distance, held for `clip` frames."""
+    shots: list[Shot] = []
+    boxes = ds.read_scenes(scenes)
+    k = 0
+    while len(shots) < n and boxes:
+        sb = boxes[(k // len(distances)) % len(boxes)]
+        d = distances[k % len(distances)]
+        k += 1
+        image = cv2.imread(str(sb.image))
+        scale = range_scale(sb.box[3], sb.hagrid_class, d)
+        if image is None or scale > 3.0:
+            continue
+        jpeg = encode(range_frame(image, sb.box, scale)[0], quality)
+        shots += [Shot(jpeg, sb.hagrid_class)] * min(clip, n - len(shots))
+    return shots
+
+
 def run(pipe: HandPipeline, shots: list[Shot], warmup: int) -> dict[str, np.ndarray | float]:
     pipe.reset()
     for s in shots[:warmup]:
@@ -166,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-hand-every", type=int, default=10, help="every Nth frame has no hand (0: never)")
     parser.add_argument("--quality", type=int, default=80, help="JPEG quality of the frames")
     parser.add_argument("--per-class", type=int, default=4, help="photos per class")
+    parser.add_argument("--distances", default="1,3,5,10", help="scene stream distances in metres")
+    parser.add_argument("--one-core", action="store_true", help="pin the process to one CPU")
     args = parser.parse_args(argv)
     if args.frames < 100:
         parser.error("--frames must be at least 100 for a meaningful p99")
@@ -179,28 +206,40 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {task} missing: run `make models`", file=sys.stderr)
         return 2
     classifier = GestureClassifier()
+    if args.one_core:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    distances = [float(v) for v in args.distances.split(",")]
 
-    with HandPipeline(task, classifier, roi_tracking=False) as plain, HandPipeline(task, classifier) as tracked:
-        frames, screening = pick_frames(data / "photos", plain, args.per_class, args.hand_px, args.quality)
+    pipes = {name: HandPipeline(task, classifier, **opts) for name, opts in PIPELINES.items()}
+    try:
+        frames, screening = pick_frames(data / "photos", pipes["whole-frame"], args.per_class, args.hand_px,
+                                        args.quality)
         if not frames:
             print("error: the detector found no hand in any composed frame", file=sys.stderr)
             return 1
-        shots = build_shots(frames, args.frames, args.clip, args.no_hand_every, args.quality)
-        results = {"whole frame": run(plain, shots, args.warmup), "ROI tracking": run(tracked, shots, args.warmup)}
+        streams = {"photos": build_shots(frames, args.frames, args.clip, args.no_hand_every, args.quality),
+                   "scenes": scene_shots(data / "scenes", args.frames, args.clip * 3, distances, args.quality)}
+        results = {(src, name): run(pipe, shots, args.warmup)
+                   for src, shots in streams.items() for name, pipe in pipes.items()}
+    finally:
+        for pipe in pipes.values():
+            pipe.close()
 
+    shots = streams["photos"]
     kb = np.mean([len(s.jpeg) for s in shots]) / 1000.0
+    cpus = len(os.sched_getaffinity(0))
     print(
-        f"vision latency: {len(shots)} frames of {FRAME_W}×{FRAME_H}, JPEG q{args.quality} (~{kb:.0f} kB), "
-        f"hand ≈{args.hand_px} px, {len(frames)} distinct hand frames (found/screened: {screening}), "
-        f"{os.cpu_count()} CPUs, model {classifier.model_hash}"
+        f"vision latency: {len(shots)} frames per stream of {FRAME_W}×{FRAME_H}, JPEG q{args.quality} (~{kb:.0f} kB); "
+        f"photos: hand ≈{args.hand_px} px, {len(frames)} distinct hand frames (found/screened: {screening}); "
+        f"scenes: whole people at {args.distances} m; {cpus} CPU(s) used, model {classifier.model_hash}"
     )
-    header = f"{'mode':<14}" + "".join(f"{s + ' p50':>15}{s + ' p99':>15}" for s in STAGES)
+    header = f"{'stream':<8}{'pipeline':<13}" + "".join(f"{s + ' p50':>15}{s + ' p99':>15}" for s in STAGES)
     print(header + f"{'hands found':>13}{'ROI used':>10}")
-    for mode, r in results.items():
+    for (src, mode), r in results.items():
         cells = "".join(f"{pct(r[s], 50):>12.2f} ms{pct(r[s], 99):>12.2f} ms" for s in STAGES)
-        print(f"{mode:<14}{cells}{r['found_pct']:>12.0f}%{r['roi_pct']:>9.0f}%")
+        print(f"{src:<8}{mode:<13}{cells}{r['found_pct']:>12.0f}%{r['roi_pct']:>9.0f}%")
 
-    w, t = results["whole frame"], results["ROI tracking"]
+    w, t = results[("photos", "whole-frame")], results[("photos", "tracking")]
     nh = w["no_hand"]
     if nh.any() and (~nh).any():
         hand_w, hand_t = pct(w["total"][~nh], 50), pct(t["total"][~nh], 50)
@@ -209,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
             f"total p50 by frame kind: hand frames {hand_w:.2f} ms (ROI {hand_t:.2f}), "
             f"no-hand frames {none_w:.2f} ms (ROI {none_t:.2f}: the crop, then the whole frame)"
         )
+    lr, lr_scenes = results[("photos", "long-range")], results[("scenes", "long-range")]
     kv = {
         "vision_p50_ms": pct(w["total"], 50),
         "vision_p99_ms": pct(w["total"], 99),
@@ -218,12 +258,17 @@ def main(argv: list[str] | None = None) -> int:
         "roi_vision_p50_ms": pct(t["total"], 50),
         "roi_vision_p99_ms": pct(t["total"], 99),
         "roi_landmarks_p50_ms": pct(t["landmarks"], 50),
+        "lr_vision_p50_ms": pct(lr["total"], 50),
+        "lr_vision_p99_ms": pct(lr["total"], 99),
+        "lr_scenes_p50_ms": pct(lr_scenes["total"], 50),
+        "lr_scenes_p99_ms": pct(lr_scenes["total"], 99),
         "hands_found_pct": w["found_pct"],
         "roi_hands_found_pct": t["found_pct"],
         "roi_used_pct": t["roi_pct"],
     }
     print(
-        " ".join(f"{k}={v:.2f}" if "pct" not in k else f"{k}={v:.0f}" for k, v in kv.items()) + f" frames={len(shots)}"
+        " ".join(f"{k}={v:.2f}" if "pct" not in k else f"{k}={v:.0f}" for k, v in kv.items())
+        + f" frames={len(shots)} cpus={cpus}"
     )
     return 0
 

@@ -53,7 +53,8 @@ def test_a_frame_votes_once_even_from_two_workers():
 def test_default_map_vocabulary():
     m = load_map()
     assert m.command_for("thumbs_up", LANDED).action is Action.TAKEOFF
-    assert m.command_for("thumbs_up", FLYING).name == "up"
+    assert m.command_for("thumbs_up", FLYING).name == "back"
+    assert m.command_for("thumbs_up", FLYING).velocity_mps == (-0.5, 0.0, 0.0)
     assert m.command_for("fist", FLYING).action is Action.LAND
     assert m.command_for("open_palm", FLYING).action is Action.HOVER
     forward = m.command_for("victory", FLYING)
@@ -92,7 +93,7 @@ def test_policy_takeoff_is_latched_until_released():
     assert policy.on_slot(decision("thumbs_up"), FlightState.TAKING_OFF) is None
     assert policy.on_slot(decision("thumbs_up"), FLYING) is None
     assert policy.on_slot(decision("none"), FLYING) is None
-    assert policy.on_slot(decision("thumbs_up"), FLYING).spec.name == "up"
+    assert policy.on_slot(decision("thumbs_up"), FLYING).spec.name == "back"
 
 
 def test_policy_moves_repeat_and_stop_with_hold():

@@ -212,30 +212,27 @@ def test_operator_fails_when_the_drone_lands_on_its_own_or_drifts() -> None:
 
 
 # ---------------------------------------------------------------------- closed loop
-# Operator-frame velocities (x away from the operator, y to their left), as the commander would send.
-VELOCITY = {"victory": (0.5, 0.0, 0.0), "point_left_user": (0.0, 0.5, 0.0),
-            "point_right_user": (0.0, -0.5, 0.0), "pointing_up": (0.0, 0.0, 0.4),
-            "thumbs_down": (0.0, 0.0, -0.4)}
-
-
 @pytest.mark.parametrize("name", ["short-hop", "square"])
 def test_an_ideal_pilot_completes_the_bundled_scenarios(tmp_path, name: str) -> None:
     """The operator, vehicle and world together, with a stand-in for vision + commander + agent that sees
-    the displayed gesture 0.2 s late and flies it in the operator's frame."""
+    the displayed gesture 0.2 s late and flies the default gesture map's command in the operator's frame."""
+    from services.commander.mapping import load_map
+    from shared.messages import Action
+
+    gesture_map = load_map()
     world = SimWorld.from_scenario(name, data_dir=tmp_path, seed=3)
     seen: deque[str | None] = deque([None] * 4)
     for _ in range(2400):  # at most 120 s of simulated time
         seen.append(world.step(0.05).gesture)
         gesture, v = seen.popleft(), world.vehicle
         s = v.state()
-        if gesture == "thumbs_up" and s.flight_state is FlightState.LANDED:
+        spec = gesture_map.command_for(gesture, s.flight_state) if gesture else None
+        if spec is not None and spec.action is Action.TAKEOFF:
             v.takeoff()
-        elif gesture == "thumbs_up":
-            v.set_body_velocity(0.0, 0.0, 0.4)
-        elif gesture == "fist":
+        elif spec is not None and spec.action is Action.LAND:
             v.land()
-        elif gesture in VELOCITY:
-            vx, vy, vz = VELOCITY[gesture]
+        elif spec is not None and spec.action is Action.MOVE:
+            vx, vy, vz = spec.velocity_mps
             v.set_body_velocity(*world_to_body(vx, vy, s.yaw_rad), vz)
         else:
             v.hover()

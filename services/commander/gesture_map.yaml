@@ -7,7 +7,7 @@ vertical_speed_mps: 0.4   # speed of up / down
 commands:
   open_palm: hover
   fist: land
-  thumbs_up: {landed: takeoff, flying: up}
+  thumbs_up: {landed: takeoff, flying: back}   # in flight: "come back to me"
   thumbs_down: down
   pointing_up: up
   point_left_user: left

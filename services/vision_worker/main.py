@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.model_swap import load_offered
 from services.vision_worker.pipeline import FrameDecodeError
+from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, pipeline_options
 from services.vision_worker.sharding import ShardPlan
 from shared.bus import Bus, QoS
 from shared.config import models_dir
@@ -29,7 +30,9 @@ class WorkerSettings(BaseModel):
     hand_task: Path | None = None
     classifier: Path | None = None
     num_hands: int = Field(1, ge=1, le=4)
-    roi_tracking: bool = True
+    pipeline: Literal["whole-frame", "tracking", "long-range"] = Field(
+        DEFAULT_PIPELINE, description="recognition pipeline (services/vision_worker/pipeline_config.py)")
+    roi_tracking: bool | None = Field(None, description="override the pipeline's ROI tracking (false: whole frame)")
     shard: Literal["auto", "all"] = "auto"
     max_frame_age_s: float = Field(0.5, gt=0)
     model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
@@ -44,7 +47,10 @@ def build_pipeline(settings: WorkerSettings):
     if not task.is_file():
         raise FileNotFoundError(f"hand landmarker bundle not found: {task} (run `make models`)")
     classifier = GestureClassifier(settings.classifier or models / "gesture_classifier.onnx")
-    return HandPipeline(task, classifier, num_hands=settings.num_hands, roi_tracking=settings.roi_tracking)
+    options = pipeline_options(settings.pipeline)
+    if settings.roi_tracking is not None:
+        options["roi_tracking"] = settings.roi_tracking
+    return HandPipeline(task, classifier, num_hands=settings.num_hands, **options)
 
 
 def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:

@@ -130,6 +130,7 @@ class HandPipeline:
             self._pose = PoseLocator(pose_task_path)
         self._person: roi.Box | None = None
         self._person_misses = 0
+        self._hand_guesses: list[roi.Box] = []  # from the last pose pass, searched on the next frame
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -177,6 +178,7 @@ class HandPipeline:
         """Forget the tracked hands and person and restart the search (the stream restarts or the camera changes)."""
         self._track, self._misses = [], 0
         self._person, self._person_misses = None, 0
+        self._hand_guesses = []
         self._search = None
 
     def track_hint(self, boxes_px: Sequence[tuple[float, float, float, float]]) -> None:
@@ -248,21 +250,28 @@ class HandPipeline:
         return self._search
 
     def _follow_person(self, rgb: np.ndarray) -> list[_Found]:
-        """Pose on a window around the tracked person, then the hand in an upscaled window at the raised wrist."""
+        """One pass per frame, alternating: pose on a window around the tracked person (which updates where its
+        hands should be), then the hand detector in an upscaled window at the raised wrist. A pose pass and a
+        hand pass together would cost about 35 ms, past the per-frame budget."""
         assert self._pose is not None and self._person is not None
         height, width = rgb.shape[:2]
-        window = roi.upscale_window(self._person, (width, height), scale=1.5, min_side=self.person_window_min_side)
-        person = self._pose.locate(rgb, window)
-        if person is None:
-            self._person_misses += 1
-            if self._person_misses > self.track_grace_frames:
-                self._person, self._person_misses = None, 0
+        if not self._hand_guesses:
+            window = roi.upscale_window(self._person, (width, height), scale=1.5,
+                                        min_side=self.person_window_min_side)
+            person = self._pose.locate(rgb, window)
+            if person is None:
+                self._person_misses += 1
+                if self._person_misses > self.track_grace_frames:
+                    self._person, self._person_misses = None, 0
+                return []
+            self._person, self._person_misses = person.box, 0
+            self._hand_guesses = person.hand_boxes[: self.num_hands]
             return []
-        self._person, self._person_misses = person.box, 0
         found: list[_Found] = []
-        for box in person.hand_boxes[: self.num_hands]:
+        for box in self._hand_guesses:
             hand_window = roi.upscale_window(box, (width, height), scale=6.0, min_side=self.hand_window_min_side)
             found += self._detect(roi.crop_padded(rgb, hand_window), hand_window)
+        self._hand_guesses = []
         return found
 
     def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:

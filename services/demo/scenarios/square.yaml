@@ -1,8 +1,8 @@
 name: square
 description: >-
-  The default demo, using every default gesture: take off, forward, left, up, hover, right, down, up, land.
-  There is no "back" gesture, so the drone ends 0.6 m farther out than it started, about 2.1 m from the
-  operator (2.3 m at most), where a fist is still large enough to be recognised.
+  The default demo, using every default gesture: take off, forward, left, up, hover, right, down, back, land
+  (thumbs up means take off on the ground and "come back" in flight). The drone ends where it took off,
+  1.5 m from the operator.
 start: {distance_m: 1.5}
 steps:
   - {gesture: thumbs_up, command: takeoff}
@@ -12,5 +12,5 @@ steps:
   - {gesture: open_palm, command: hover, hold_s: 2.0}
   - {gesture: point_right_user, command: right, distance_m: 0.6}
   - {gesture: thumbs_down, command: down, distance_m: 0.7}
-  - {gesture: thumbs_up, command: up, distance_m: 0.3}
+  - {gesture: thumbs_up, command: back, distance_m: 0.6}
   - {gesture: fist, command: land}

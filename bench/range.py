@@ -1,0 +1,139 @@
+#!/usr/bin/env python3
+"""Accuracy and hand-detection rate against distance, old pipeline against new, on the range protocol.
+
+Runs `skyhand eval range` (services/vision_worker/evaluate.py: the shared scenes rescaled for a 1280×720, 82.6°
+Tello camera, JPEG q70, scored on the hand nearest the labelled box) for:
+- whole-frame, 1 frame: the palm detector on the whole frame, each frame on its own (the common set-up and the
+  protocol read literally);
+- tracking and long-range, N frames: each scaled scene shown as a still stream of --frames frames, the last one
+  scored — what a hovering drone sees while the operator holds a gesture (15 frames = half a 1 s decision slot at
+  30 fps); the tracking pipelines search over several frames, one detector pass each.
+Detection rate = share of labelled hands for which a hand was reported at the box.
+
+Usage: .venv/bin/python bench/range.py [--frames 15] [--distances 1,2,3,...] [--out build/range] [--quick]
+Writes OUT/range.json and OUT/range.png; a full run also copies the plot to docs/img/range.png. The last line is
+key=value pairs for machines to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from services.vision_worker import evaluate as ev
+from shared.config import REPO_ROOT, data_dir
+
+DOC_PNG = REPO_ROOT / "docs" / "img" / "range.png"
+# (label, pipeline, frames or None for --frames)
+RUNS = (("whole-frame ×1", "whole-frame", 1), ("tracking ×N", "tracking", None), ("long-range ×N", "long-range", None))
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run_one(scenes: Path, pipeline: str, frames: int, distances: list[float], quiet: bool) -> dict:
+    args = argparse.Namespace(dir=scenes, distances=distances, model=None, task=None, num_hands=2,
+                              pipeline=pipeline, frames=frames, quiet=quiet)
+    return ev.eval_range(args)
+
+
+def detection_rate(per_d: dict) -> float | None:
+    return round(1.0 - per_d["no_hand"] / per_d["n"], 4) if per_d["n"] else None
+
+
+def plot(results: dict[str, dict], path: Path, frames: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_acc, ax_det) = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    for label, rep in results.items():
+        ds = sorted(rep["per_distance"], key=float)
+        x = [float(d) for d in ds]
+        name = label.replace("×N", f"×{frames}")
+        ax_acc.plot(x, [rep["per_distance"][d]["accuracy"] for d in ds], marker="o", label=name)
+        ax_det.plot(x, [detection_rate(rep["per_distance"][d]) for d in ds], marker="o", label=name)
+    for ax, title in ((ax_acc, "accuracy (rejections of non-commands count as right)"),
+                      (ax_det, "hand found at the labelled box")):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("distance (m), 720p Tello camera")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+    ax_acc.legend(fontsize=8)
+    fig.suptitle("Skyhand range: shared scenes on the range protocol", fontsize=11)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=15, help="frames per scaled scene for the tracking pipelines")
+    parser.add_argument("--distances", type=ev._distances, default=list(ev.DEFAULT_DISTANCES))
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "build" / "range")
+    parser.add_argument("--scenes", type=Path, default=None, help="scenes folder (default: shared data scenes/)")
+    parser.add_argument("--quick", action="store_true", help="distances 2,5,10 and 5 frames (a smoke run)")
+    parser.add_argument("--no-docs", action="store_true", help="do not copy the plot into docs/img/")
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error("--frames must be at least 1")
+    if args.quick:
+        args.distances, args.frames = [2.0, 5.0, 10.0], 5
+    scenes = args.scenes
+    if scenes is None:
+        data = data_dir()
+        if data is None or not (data / "scenes").is_dir():
+            log("error: shared data not found: set SKYHAND_DATA (default ../shared/data)")
+            return 2
+        scenes = data / "scenes"
+
+    results: dict[str, dict] = {}
+    for label, pipeline, frames in RUNS:
+        n_frames = frames if frames is not None else args.frames
+        log(f"[range] {label.replace('×N', f'×{n_frames}')}: pipeline {pipeline}, {n_frames} frame(s) per scene ...")
+        t0 = time.perf_counter()
+        results[label] = run_one(scenes, pipeline, n_frames, args.distances, quiet=False)
+        log(f"[range] done in {time.perf_counter() - t0:.0f} s")
+
+    labels = list(results)
+    head = f"{'distance':>8} {'hand px':>7} " + " ".join(f"{lab.replace('×N', f'×{args.frames}'):>28}"
+                                                       for lab in labels)
+    print(f"range protocol on {scenes.name}/ ({results[labels[0]]['overall']['n']} samples per pipeline); "
+          f"cells: accuracy / false-action rate / hand found")
+    print(head)
+    kv: dict[str, object] = {}
+    short = {"whole-frame ×1": "old", "tracking ×N": "tracking", "long-range ×N": "new"}
+    for d in results[labels[0]]["per_distance"]:
+        cells = []
+        for lab in labels:
+            v = results[lab]["per_distance"][d]
+            det = detection_rate(v)
+            cells.append(f"{ev._fmt(v['accuracy'])} / {ev._fmt(v['false_action_rate'])} / {ev._fmt(det)}")
+            kv[f"{short[lab]}_acc@{d}m"] = v["accuracy"]
+            kv[f"{short[lab]}_det@{d}m"] = det
+            kv[f"{short[lab]}_far@{d}m"] = v["false_action_rate"]
+        hand_px = results[labels[0]]["per_distance"][d]["hand_px"]
+        print(f"{d + ' m':>8} {hand_px:>7} " + " ".join(f"{c:>28}" for c in cells))
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "range.json").write_text(json.dumps({"frames": args.frames, "results": results}, indent=1))
+    png = args.out / "range.png"
+    plot(results, png, args.frames)
+    if not args.quick and not args.no_docs:
+        DOC_PNG.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(png, DOC_PNG)
+        log(f"[range] plot copied to {DOC_PNG.relative_to(REPO_ROOT)}")
+    log(f"[range] wrote {args.out / 'range.json'} and {png}")
+    print(" ".join(f"{k}={v}" for k, v in kv.items()) + f" frames={args.frames}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
