@@ -10,7 +10,7 @@ PIPELINES: dict[str, dict[str, object]] = {
     # + a window around the tracked hand at full resolution, and 256 px search tiles while nothing is tracked.
     "tracking": {"roi_tracking": True},
     # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
-    "long-range": {"roi_tracking": True, "person_search": True, "roi_scale": 5.0, "roi_min_side": 96},
+    "long-range": {"roi_tracking": True, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160},
 }
 DEFAULT_PIPELINE = "tracking"
 

@@ -1,0 +1,64 @@
+"""The long-range pipeline (person-first search) on the shared scenes rescaled to 8 m by the range protocol."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import pytest
+
+from shared.config import REPO_ROOT, data_dir
+
+DATA = data_dir()
+SCENES = DATA / "scenes" if DATA else None
+TASKS = [REPO_ROOT / "models" / name for name in ("hand_landmarker.task", "pose_landmarker_full.task")]
+
+if SCENES is None or not (SCENES / "boxes.csv").is_file():
+    pytest.skip("shared data not found (set SKYHAND_DATA): scenes/", allow_module_level=True)
+if not all(t.is_file() for t in TASKS):
+    pytest.skip("models missing: run `make models`", allow_module_level=True)
+
+from services.vision_worker import dataset as ds  # noqa: E402
+from services.vision_worker.evaluate import range_frame, range_scale  # noqa: E402
+from services.vision_worker.pipeline import HandPipeline  # noqa: E402
+from services.vision_worker.pipeline_config import pipeline_options  # noqa: E402
+
+DISTANCE_M = 8.0
+FRAMES = 12  # well under half a decision slot at 30 fps
+
+
+def found_at_box(pipe: HandPipeline, jpeg: bytes, centre: tuple[float, float], box_h: float) -> bool:
+    pipe.reset()
+    for _ in range(FRAMES):
+        result = pipe.process_jpeg(jpeg)
+    return any(math.hypot(h.box_px[0] + h.box_px[2] / 2 - centre[0], h.box_px[1] + h.box_px[3] / 2 - centre[1])
+               < max(box_h, 8.0) for h in result.hands)
+
+
+def test_person_first_search_finds_more_small_hands_than_tiles_alone() -> None:
+    scenes = ds.read_scenes(SCENES)[::7][:24]
+    frames = []
+    for sb in scenes:
+        image = cv2.imread(str(sb.image))
+        assert image is not None
+        scale = range_scale(sb.box[3], sb.hagrid_class, DISTANCE_M)
+        frame, centre = range_frame(image, sb.box, scale)
+        ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 70])
+        assert ok
+        frames.append((buf.tobytes(), centre, sb.box[3] * scale))
+    counts = {}
+    for name in ("tracking", "long-range"):
+        with HandPipeline(num_hands=2, **pipeline_options(name)) as pipe:
+            counts[name] = sum(found_at_box(pipe, *f) for f in frames)
+    assert counts["long-range"] >= 4, counts
+    assert counts["long-range"] > counts["tracking"], counts
+
+
+def test_long_range_needs_the_pose_model(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="pose landmarker"):
+        HandPipeline(person_search=True, pose_task_path=tmp_path / "missing.task")
+
+
+def test_unknown_pipeline_name_is_refused() -> None:
+    with pytest.raises(ValueError, match="long-range"):
+        pipeline_options("far-far-away")
