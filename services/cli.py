@@ -11,6 +11,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import DEFAULT_ENDPOINT, load_profile
 from shared.keys import KeyGrammarError, check_id
 from shared.service import ServiceContext, setup_logging, stop_on_signals
@@ -208,6 +209,8 @@ def parser() -> argparse.ArgumentParser:
         p.add_argument("--vehicle", default="sim", choices=["sim"])
         p.add_argument("--imagery", default="auto", choices=["auto", "photos", "landmark-templates"])
         p.add_argument("--workers", type=int, default=1, help="vision workers to start")
+        p.add_argument("--pipeline", choices=list(PIPELINES), default=None,
+                       help="vision workers' recognition pipeline (default: the workers' own, tracking)")
         p.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)")
         p.add_argument("--drone", default="sky1")
         p.add_argument("--fps", type=float, default=30.0)

@@ -42,7 +42,8 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
     launcher.start("safety-monitor", ["run", "safety-monitor", *common, "--instance", "safety-1"])
     launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1"])
     for i in range(1, args.workers + 1):
-        launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}"])
+        pipeline = ["--set", f"pipeline={args.pipeline}"] if getattr(args, "pipeline", None) else []
+        launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}", *pipeline])
     launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1",
                                    "--scenario", args.scenario, "--imagery", args.imagery, "--fps", str(args.fps),
                                    "--set", f"seed={args.seed}"])
@@ -212,6 +213,8 @@ def _fly(launcher: Launcher, recorder: Recorder, args: argparse.Namespace) -> No
                 launcher.stop(worker)
                 time.sleep(args.restart_gap)
                 launcher.start("vision-worker-1b", ["run", "vision-worker", "--connect", recorder.endpoint,
-                                                    "--drone", args.drone, "--instance", "worker-1b"])
+                                                    "--drone", args.drone, "--instance", "worker-1b",
+                                                    *(["--set", f"pipeline={args.pipeline}"] if args.pipeline
+                                                      else [])])
                 print("  vision worker started again", flush=True)
     time.sleep(0.5)  # let the last acks and telemetry arrive

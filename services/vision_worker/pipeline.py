@@ -13,7 +13,7 @@ from mediapipe import Image, ImageFormat
 from mediapipe.tasks.python.core.base_options import BaseOptions
 from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions, RunningMode
 
-from services.vision_worker import roi
+from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier
 from services.vision_worker.features import N_LANDMARKS, hand_batch
 
@@ -86,6 +86,10 @@ class HandPipeline:
         pose_tile_side: int = 320,
         person_window_min_side: int = 160,
         hand_window_min_side: int = 64,
+        appearance: bool | str | Path = False,
+        appearance_below_px: float = 16.0,
+        landmarks_only_px: float = 48.0,
+        appearance_floor: float = 0.7,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -131,6 +135,16 @@ class HandPipeline:
         self._person: roi.Box | None = None
         self._person_misses = 0
         self._hand_guesses: list[roi.Box] = []  # from the last pose pass, searched on the next frame
+        # Small hands: the appearance classifier on the hand's pixels, fused with the landmark one by hand size
+        # (services/vision_worker/fusion.py). True loads models/appearance_classifier.onnx; a path, that file.
+        self.appearance = None
+        if appearance:
+            from services.vision_worker.appearance import AppearanceClassifier
+
+            self.appearance = AppearanceClassifier(None if appearance is True else appearance)
+        self.appearance_below_px = appearance_below_px
+        self.landmarks_only_px = landmarks_only_px
+        self.appearance_floor = appearance_floor
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -209,6 +223,7 @@ class HandPipeline:
         height, width = rgb.shape[:2]
         t0 = time.perf_counter()
         found: list[_Found] = []
+        guesses: list[roi.Box] = []  # hands placed by the pose only (no landmarks): read by appearance alone
         roi_used = False
         if self.roi_tracking and self._track:
             # One detector pass per frame: the window around the tracked hand. A miss keeps the window for a
@@ -222,7 +237,7 @@ class HandPipeline:
             if self._misses > self.track_grace_frames:
                 self._track, self._misses = [], 0
         elif self._person is not None:
-            found = self._follow_person(rgb)
+            found, guesses = self._follow_person(rgb)
             roi_used = bool(found)
         else:
             # Nothing tracked: the whole frame or, on most frames, the next full-resolution tile, so a small hand
@@ -238,7 +253,9 @@ class HandPipeline:
         if found and self.roi_tracking:
             self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found]
         t1 = time.perf_counter()
-        hands = self._classify(found, (width, height))
+        hands = self._classify(found, (width, height), rgb)
+        if guesses and not hands and self.appearance is not None:
+            hands = self._classify_by_appearance(guesses, rgb)
         t2 = time.perf_counter()
         timings = {"decode": decode_ms, "landmarks": _ms(t0, t1), "classify": _ms(t1, t2)}
         return self._result(hands, timings, roi_used=roi_used)
@@ -249,10 +266,11 @@ class HandPipeline:
                                               pose_tile_side=self.pose_tile_side if self.person_search else 0)
         return self._search
 
-    def _follow_person(self, rgb: np.ndarray) -> list[_Found]:
+    def _follow_person(self, rgb: np.ndarray) -> tuple[list[_Found], list[roi.Box]]:
         """One pass per frame, alternating: pose on a window around the tracked person (which updates where its
         hands should be), then the hand detector in an upscaled window at the raised wrist. A pose pass and a
-        hand pass together would cost about 35 ms, past the per-frame budget."""
+        hand pass together would cost about 35 ms, past the per-frame budget. Returns the hands found with
+        landmarks and the pose's guesses of where hands are (for the appearance classifier)."""
         assert self._pose is not None and self._person is not None
         height, width = rgb.shape[:2]
         if not self._hand_guesses:
@@ -263,16 +281,16 @@ class HandPipeline:
                 self._person_misses += 1
                 if self._person_misses > self.track_grace_frames:
                     self._person, self._person_misses = None, 0
-                return []
+                return [], []
             self._person, self._person_misses = person.box, 0
             self._hand_guesses = person.hand_boxes[: self.num_hands]
-            return []
+            return [], list(self._hand_guesses)
         found: list[_Found] = []
-        for box in self._hand_guesses:
+        guesses, self._hand_guesses = self._hand_guesses, []
+        for box in guesses:
             hand_window = roi.upscale_window(box, (width, height), scale=6.0, min_side=self.hand_window_min_side)
             found += self._detect(roi.crop_padded(rgb, hand_window), hand_window)
-        self._hand_guesses = []
-        return found
+        return found, guesses
 
     def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:
         """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels."""
@@ -290,7 +308,8 @@ class HandPipeline:
             out.append(_Found(points_px=pts, handedness=label or "unknown", handedness_score=score))
         return out
 
-    def _classify(self, found: list[_Found], image_size: tuple[int, int]) -> list[HandResult]:
+    def _classify(self, found: list[_Found], image_size: tuple[int, int],
+                  rgb: np.ndarray | None = None) -> list[HandResult]:
         if not found:
             return []
         # The drone camera is not mirrored; the features flip x to the mirrored convention of the training data.
@@ -298,10 +317,12 @@ class HandPipeline:
         # classifier whose model takes kz42 only uses the first 42 values.
         feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
         preds = self.classifier.predict(feats)
+        boxes = [roi.box_from_points(f.points_px[:, :2]) for f in found]
+        if self.appearance is not None and rgb is not None:
+            preds = self._fuse_small(preds, feats, boxes, rgb)
         hands: list[HandResult] = []
-        for f, (label, score) in zip(found, preds, strict=True):
+        for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             norm = roi.frame_px_to_norm(f.points_px, image_size)
-            box = roi.box_from_points(f.points_px[:, :2])
             hands.append(
                 HandResult(
                     landmarks=[(float(x), float(y), float(z)) for x, y, z in norm],
@@ -314,6 +335,37 @@ class HandPipeline:
             )
         # The largest hand first: with several in view, the nearest one is most likely the operator's.
         hands.sort(key=lambda h: h.box_px[2] * h.box_px[3], reverse=True)
+        return hands
+
+    def _fuse_small(self, preds: list[tuple[str, float]], feats: np.ndarray, boxes: list[roi.Box],
+                    rgb: np.ndarray) -> list[tuple[str, float]]:
+        """Hands under landmarks_only_px: landmark and appearance probabilities pooled by size, then the floor."""
+        assert self.appearance is not None
+        small = [i for i, b in enumerate(boxes) if max(b.w, b.h) < self.landmarks_only_px]
+        if not small:
+            return preds
+        p_lm = self.classifier.probabilities(feats[small])
+        crops = np.stack([self.appearance.crop(rgb, boxes[i].as_tuple()) for i in small])
+        p_app = self.appearance.probabilities(crops)
+        out = list(preds)
+        labels = self.classifier.labels
+        for row, i in enumerate(small):
+            w = fusion.landmark_weight(max(boxes[i].w, boxes[i].h), self.appearance_below_px,
+                                       self.landmarks_only_px)
+            pooled = fusion.fuse(p_lm[row], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
+            out[i] = fusion.decide(pooled, labels, self.appearance_floor)
+        return out
+
+    def _classify_by_appearance(self, boxes: list[roi.Box], rgb: np.ndarray) -> list[HandResult]:
+        """Hands the pose placed but the hand detector did not find: the appearance classifier alone, floored."""
+        assert self.appearance is not None
+        crops = np.stack([self.appearance.crop(rgb, b.as_tuple()) for b in boxes])
+        probs = self.appearance.probabilities(crops)
+        hands = []
+        for box, p in zip(boxes, probs, strict=True):
+            label, score = fusion.decide(p, self.appearance.labels, self.appearance_floor)
+            hands.append(HandResult(landmarks=[], handedness="unknown", handedness_score=0.0, box_px=box.as_tuple(),
+                                    gesture=label, score=score))
         return hands
 
     @staticmethod
