@@ -55,6 +55,14 @@ class _Found:
     has_depth: bool = True  # False: z is a placeholder (landmarks given without depth), not MediaPipe's estimate
 
 
+LANDMARK_BOX_GROWTH = 1.2
+
+
+def _grown(box: roi.Box, factor: float) -> tuple[float, float, float, float]:
+    w, h = box.w * factor, box.h * factor
+    return (box.cx - w / 2.0, box.cy - h / 2.0, w, h)
+
+
 def _ms(t0: float, t1: float) -> float:
     return (t1 - t0) * 1000.0
 
@@ -89,7 +97,7 @@ class HandPipeline:
         appearance: bool | str | Path = False,
         appearance_below_px: float = 16.0,
         landmarks_only_px: float = 48.0,
-        appearance_floor: float = 0.7,
+        appearance_floor: float = 0.9,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -345,7 +353,9 @@ class HandPipeline:
         if not small:
             return preds
         p_lm = self.classifier.probabilities(feats[small])
-        crops = np.stack([self.appearance.crop(rgb, boxes[i].as_tuple()) for i in small])
+        # The landmarks' bounding box runs through the finger tips' centres; the appearance model was trained on
+        # photo boxes drawn around the whole hand, a little larger.
+        crops = np.stack([self.appearance.crop(rgb, _grown(boxes[i], LANDMARK_BOX_GROWTH)) for i in small])
         p_app = self.appearance.probabilities(crops)
         out = list(preds)
         labels = self.classifier.labels
@@ -353,7 +363,8 @@ class HandPipeline:
             w = fusion.landmark_weight(max(boxes[i].w, boxes[i].h), self.appearance_below_px,
                                        self.landmarks_only_px)
             pooled = fusion.fuse(p_lm[row], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
-            out[i] = fusion.decide(pooled, labels, self.appearance_floor)
+            # The floor is the appearance model's: it applies as far as that model has a say.
+            out[i] = fusion.decide(pooled, labels, (1.0 - w) * self.appearance_floor)
         return out
 
     def _classify_by_appearance(self, boxes: list[roi.Box], rgb: np.ndarray) -> list[HandResult]:
