@@ -52,15 +52,16 @@ def plot(results: dict[str, dict], path: Path, frames: int) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_acc, ax_det) = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    fig, (ax_acc, ax_cmd, ax_det) = plt.subplots(1, 3, figsize=(15, 4.2), sharex=True)
     for label, rep in results.items():
         ds = sorted(rep["per_distance"], key=float)
         x = [float(d) for d in ds]
         name = label.replace("×N", f"×{frames}")
         ax_acc.plot(x, [rep["per_distance"][d]["accuracy"] for d in ds], marker="o", label=name)
+        ax_cmd.plot(x, [rep["per_distance"][d]["commands_read_right"] for d in ds], marker="o", label=name)
         ax_det.plot(x, [detection_rate(rep["per_distance"][d]) for d in ds], marker="o", label=name)
-    for ax, title in ((ax_acc, "accuracy (rejections of non-commands count as right)"),
-                      (ax_det, "hand found at the labelled box")):
+    for ax, title in ((ax_acc, "accuracy (a non-command rejected counts as right)"),
+                      (ax_cmd, "commands read right"), (ax_det, "hand found at the labelled box")):
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("distance (m), 720p Tello camera")
         ax.set_ylim(0, 1.02)
@@ -81,7 +82,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenes", type=Path, default=None, help="scenes folder (default: shared data scenes/)")
     parser.add_argument("--quick", action="store_true", help="distances 2,5,10 and 5 frames (a smoke run)")
     parser.add_argument("--no-docs", action="store_true", help="do not copy the plot into docs/img/")
+    parser.add_argument("--replot", type=Path, default=None, metavar="JSON",
+                        help="only redraw the plot from a range.json of an earlier run")
     args = parser.parse_args(argv)
+    if args.replot is not None:
+        saved = json.loads(args.replot.read_text())
+        plot(saved["results"], args.replot.with_suffix(".png"), saved["frames"])
+        log(f"[range] redrew {args.replot.with_suffix('.png')}")
+        return 0
     if args.frames < 1:
         parser.error("--frames must be at least 1")
     if args.quick:

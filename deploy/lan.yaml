@@ -14,3 +14,5 @@ services:
     fps: 15                    # what a DJI Tello streams
   commander:
     slot_s: 1.0
+  vision-worker:
+    pipeline: tracking         # or long-range (person-first search, for an operator 5 m+ away), whole-frame

@@ -471,6 +471,7 @@ def eval_range(args: argparse.Namespace) -> dict:
             "false_action_rate": rep["overall"]["false_action_rate"] if rep else None,
             "no_hand": rep["overall"]["no_hand"] if rep else 0,
             "commands_read_right": rep["overall"]["commands_read_right"] if rep else None,
+            "thresholds": rep["thresholds"] if rep else [],
         }
     report.update({"command": "range", "input": str(args.dir), "models": [model_info(pipeline.classifier)],
                    "protocol": {"frame": [FRAME_W, FRAME_H], "focal_px": round(FOCAL_PX, 3),
