@@ -39,16 +39,21 @@ TAKEOFF_FORWARD_LAND = """\
 
 
 # ---------------------------------------------------------------------- files
-def test_bundled_scenarios_load_and_stay_near_the_operator() -> None:
+def test_bundled_scenarios_load_and_keep_a_safe_distance() -> None:
     names = available_scenarios()
-    assert {"short-hop", "square"} <= set(names) and len(names) >= 3
+    assert {"short-hop", "square", "out-and-back"} <= set(names) and len(names) >= 4
+    farthest = {}
     for name in names:
         s = load_scenario(name)
         points = planned_waypoints(s, s.home_m, 1.0)
         for x, y, z in points[1:-1]:
-            assert 1.0 <= math.hypot(x, y) <= 3.0, (name, x, y)
+            # never closer than 1 m to the operator, always well inside the default 20 m geofence
+            assert 1.0 <= math.hypot(x, y) <= 12.0, (name, x, y)
             assert 0.3 <= z <= 2.0, (name, z)
         assert points[-1][2] == 0.0  # every scenario ends on the ground
+        farthest[name] = max(math.hypot(x, y) for x, y, _ in points)
+    assert farthest["out-and-back"] == pytest.approx(10.0, abs=0.05)
+    assert farthest["square"] <= 3.0
 
 
 def test_square_uses_every_default_gesture() -> None:

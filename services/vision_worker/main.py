@@ -30,7 +30,7 @@ class WorkerSettings(BaseModel):
     hand_task: Path | None = None
     classifier: Path | None = None
     num_hands: int = Field(1, ge=1, le=4)
-    pipeline: Literal["whole-frame", "tracking", "long-range"] = Field(
+    pipeline: Literal["whole-frame", "tracking", "long-range", "long-range-appearance"] = Field(
         DEFAULT_PIPELINE, description="recognition pipeline (services/vision_worker/pipeline_config.py)")
     roi_tracking: bool | None = Field(None, description="override the pipeline's ROI tracking (false: whole frame)")
     shard: Literal["auto", "all"] = "auto"

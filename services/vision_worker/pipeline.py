@@ -98,6 +98,8 @@ class HandPipeline:
         appearance_below_px: float = 16.0,
         landmarks_only_px: float = 48.0,
         appearance_floor: float = 0.9,
+        visual_tracking: bool = False,
+        read_pose_guesses: bool = False,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -153,6 +155,16 @@ class HandPipeline:
         self.appearance_below_px = appearance_below_px
         self.landmarks_only_px = landmarks_only_px
         self.appearance_floor = appearance_floor
+        # When the detector loses a small hand: a visual tracker keeps its box for the appearance classifier.
+        self._visual = None
+        if visual_tracking and self.appearance is not None:
+            from services.vision_worker.visual_track import VisualTracker
+
+            self._visual = VisualTracker()
+        self._last_good: tuple[np.ndarray, roi.Box] | None = None  # frame and box of the last small hand found
+        # Whether the appearance classifier also reads the boxes the pose alone puts at the wrists. Off by default:
+        # those boxes are off by a third of a hand or more, and confident misreadings follow.
+        self.read_pose_guesses = read_pose_guesses
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -202,6 +214,9 @@ class HandPipeline:
         self._person, self._person_misses = None, 0
         self._hand_guesses = []
         self._search = None
+        self._last_good = None
+        if self._visual is not None:
+            self._visual.stop()
 
     def track_hint(self, boxes_px: Sequence[tuple[float, float, float, float]]) -> None:
         """Search around these boxes (x, y, w, h in pixels) first on the next frame, e.g. from a person detector.
@@ -242,10 +257,14 @@ class HandPipeline:
             found = self._detect(window.crop(rgb), window)
             roi_used = bool(found)
             self._misses = 0 if found else self._misses + 1
-            if self._misses > self.track_grace_frames:
+            followed = None if found else self._follow_visually(rgb)
+            if followed is not None:
+                guesses, self._track, self._misses = [followed], [followed], 0
+            elif self._misses > self.track_grace_frames:
                 self._track, self._misses = [], 0
         elif self._person is not None:
-            found, guesses = self._follow_person(rgb)
+            found, pose_guesses = self._follow_person(rgb)
+            guesses = pose_guesses if self.read_pose_guesses else []
             roi_used = bool(found)
         else:
             # Nothing tracked: the whole frame or, on most frames, the next full-resolution tile, so a small hand
@@ -260,6 +279,12 @@ class HandPipeline:
                 found = self._detect(window.crop(rgb) if window else rgb, window)
         if found and self.roi_tracking:
             self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found]
+            if self._visual is not None:
+                self._visual.stop()
+                box = self._track[0]
+                small = max(box.w, box.h) < self.landmarks_only_px
+                # Remember the frame only for a small hand: copying 2.7 MB a frame for a near hand buys nothing.
+                self._last_good = (rgb.copy(), box) if small else None
         t1 = time.perf_counter()
         hands = self._classify(found, (width, height), rgb)
         if guesses and not hands and self.appearance is not None:
@@ -267,6 +292,18 @@ class HandPipeline:
         t2 = time.perf_counter()
         timings = {"decode": decode_ms, "landmarks": _ms(t0, t1), "classify": _ms(t1, t2)}
         return self._result(hands, timings, roi_used=roi_used)
+
+    def _follow_visually(self, rgb: np.ndarray) -> roi.Box | None:
+        """The lost small hand's box from the visual tracker (started on the last frame it was found in)."""
+        if self._visual is None:
+            return None
+        if not self._visual.active:
+            if self._last_good is None:
+                return None
+            frame, box = self._last_good
+            self._last_good = None
+            self._visual.start(frame, box)
+        return self._visual.update(rgb)
 
     def _search_schedule(self, width: int, height: int) -> roi.SearchSchedule:
         if self._search is None or self._search.image_size != (width, height):

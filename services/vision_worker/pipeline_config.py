@@ -11,6 +11,11 @@ PIPELINES: dict[str, dict[str, object]] = {
     "tracking": {"roi_tracking": True},
     # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
     "long-range": {"roi_tracking": True, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160},
+    # + the appearance classifier fused in for hands under 48 px, and a visual (CSRT) tracker that keeps a small
+    # hand's box once the detector loses it: keeps a receding operator readable farther in flight, at the price
+    # of more false readings on still frames (docs/numbers.md).
+    "long-range-appearance": {"roi_tracking": True, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160,
+                              "appearance": True, "visual_tracking": True},
 }
 DEFAULT_PIPELINE = "tracking"
 

@@ -1,0 +1,57 @@
+"""Keeps following a hand after the palm detector loses it: an OpenCV correlation-filter tracker (CSRT).
+
+Why: as the drone flies away the hand shrinks below what the palm detector can find (about 20 px), yet its pixels
+still say which gesture it is (the appearance classifier reads 14 px hands). A visual tracker started on the last
+box the detector gave keeps the box on the hand for a while, so the appearance classifier has something to read;
+CSRT estimates scale too, which matters while the hand keeps shrinking. The track is given up after `max_frames`
+or when the tracker reports a loss, and any detection takes over again at once.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.vision_worker import roi
+
+# The tracker follows the hand with its surroundings (wrist, forearm): a 15 px patch alone has too little texture.
+CONTEXT = 2.0
+MIN_SIDE_PX = 24.0
+
+
+class VisualTracker:
+    def __init__(self, max_frames: int = 150) -> None:
+        if max_frames < 1:
+            raise ValueError("max_frames must be at least 1")
+        self.max_frames = max_frames
+        self._tracker: cv2.Tracker | None = None
+        self._frames = 0
+        self._ratio = 1.0  # tracked side / hand side
+
+    @property
+    def active(self) -> bool:
+        return self._tracker is not None
+
+    def start(self, rgb: np.ndarray, hand: roi.Box) -> None:
+        side = max(CONTEXT * max(hand.w, hand.h), MIN_SIDE_PX)
+        self._ratio = side / max(hand.w, hand.h, 1e-6)
+        x, y = hand.cx - side / 2.0, hand.cy - side / 2.0
+        tracker = cv2.TrackerCSRT_create()
+        tracker.init(rgb, (round(x), round(y), round(side), round(side)))
+        self._tracker, self._frames = tracker, 0
+
+    def update(self, rgb: np.ndarray) -> roi.Box | None:
+        """The hand's box on this frame, or None (and the track stopped) when it is lost or has run too long."""
+        if self._tracker is None:
+            return None
+        self._frames += 1
+        ok, (x, y, w, h) = self._tracker.update(rgb)
+        if not ok or w <= 0 or h <= 0 or self._frames > self.max_frames:
+            self.stop()
+            return None
+        side = max(w, h) / self._ratio
+        cx, cy = x + w / 2.0, y + h / 2.0
+        return roi.Box(cx - side / 2.0, cy - side / 2.0, side, side)
+
+    def stop(self) -> None:
+        self._tracker, self._frames = None, 0
