@@ -5,9 +5,9 @@ Runs `skyhand eval range` (services/vision_worker/evaluate.py: the shared scenes
 Tello camera, JPEG q70, scored on the hand nearest the labelled box) for:
 - whole-frame, 1 frame: the palm detector on the whole frame, each frame on its own (the common set-up and the
   protocol read literally);
-- tracking and long-range, N frames: each scaled scene shown as a still stream of --frames frames, the last one
-  scored — what a hovering drone sees while the operator holds a gesture (15 frames = half a 1 s decision slot at
-  30 fps); the tracking pipelines search over several frames, one detector pass each.
+- tracking, long-range and long-range-appearance, N frames: each scaled scene shown as a still stream of --frames
+  frames, the last one scored — what a hovering drone sees while the operator holds a gesture (15 frames = half
+  a 1 s decision slot at 30 fps); the tracking pipelines search over several frames, one detector pass each.
 Detection rate = share of labelled hands for which a hand was reported at the box.
 
 Usage: .venv/bin/python bench/range.py [--frames 15] [--distances 1,2,3,...] [--out build/range] [--quick]
@@ -29,7 +29,8 @@ from shared.config import REPO_ROOT, data_dir
 
 DOC_PNG = REPO_ROOT / "docs" / "img" / "range.png"
 # (label, pipeline, frames or None for --frames)
-RUNS = (("whole-frame ×1", "whole-frame", 1), ("tracking ×N", "tracking", None), ("long-range ×N", "long-range", None))
+RUNS = (("whole-frame ×1", "whole-frame", 1), ("tracking ×N", "tracking", None), ("long-range ×N", "long-range", None),
+        ("long-range-appearance ×N", "long-range-appearance", None))
 
 
 def log(msg: str) -> None:
@@ -117,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
           f"cells: accuracy / false-action rate / hand found")
     print(head)
     kv: dict[str, object] = {}
-    short = {"whole-frame ×1": "old", "tracking ×N": "tracking", "long-range ×N": "new"}
+    short = {"whole-frame ×1": "old", "tracking ×N": "tracking", "long-range ×N": "new",
+             "long-range-appearance ×N": "appearance"}
     for d in results[labels[0]]["per_distance"]:
         cells = []
         for lab in labels:
