@@ -15,4 +15,4 @@ services:
   commander:
     slot_s: 1.0
   vision-worker:
-    pipeline: tracking         # or long-range (person-first search, for an operator 5 m+ away), whole-frame
+    pipeline: tracking         # or long-range, long-range-appearance (operator 5 m+ away), whole-frame
