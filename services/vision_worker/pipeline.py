@@ -100,6 +100,7 @@ class HandPipeline:
         appearance_floor: float = 0.9,
         visual_tracking: bool = False,
         read_pose_guesses: bool = False,
+        appearance_scales: Sequence[float] = (1.0,),
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -165,6 +166,7 @@ class HandPipeline:
         # Whether the appearance classifier also reads the boxes the pose alone puts at the wrists. Off by default:
         # those boxes are off by a third of a hand or more, and confident misreadings follow.
         self.read_pose_guesses = read_pose_guesses
+        self.appearance_scales = tuple(appearance_scales)
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -405,13 +407,17 @@ class HandPipeline:
         return out
 
     def _classify_by_appearance(self, boxes: list[roi.Box], rgb: np.ndarray) -> list[HandResult]:
-        """Hands the pose placed but the hand detector did not find: the appearance classifier alone, floored."""
+        """Hands placed without landmarks (by the visual tracker or the pose): the appearance classifier alone,
+        floored. Such a box's size is a guess (a tracker is slow to follow a shrinking hand), so the hand is read at
+        a few sizes around it and the most confident reading is kept; the floor still decides."""
         assert self.appearance is not None
-        crops = np.stack([self.appearance.crop(rgb, b.as_tuple()) for b in boxes])
-        probs = self.appearance.probabilities(crops)
+        scales = self.appearance_scales
+        crops = np.stack([self.appearance.crop(rgb, _grown(b, f)) for b in boxes for f in scales])
+        probs = self.appearance.probabilities(crops).reshape(len(boxes), len(scales), -1)
         hands = []
-        for box, p in zip(boxes, probs, strict=True):
-            label, score = fusion.decide(p, self.appearance.labels, self.appearance_floor)
+        for box, per_scale in zip(boxes, probs, strict=True):
+            best = per_scale[int(np.argmax(per_scale.max(axis=1)))]
+            label, score = fusion.decide(best, self.appearance.labels, self.appearance_floor)
             hands.append(HandResult(landmarks=[], handedness="unknown", handedness_score=0.0, box_px=box.as_tuple(),
                                     gesture=label, score=score))
         return hands
