@@ -163,6 +163,8 @@ class HandPipeline:
 
             self._visual = VisualTracker()
         self._last_good: tuple[np.ndarray, roi.Box] | None = None  # frame and box of the last small hand found
+        self._visual_box: roi.Box | None = None
+        self._detector_turn = False
         # Whether the appearance classifier also reads the boxes the pose alone puts at the wrists. Off by default:
         # those boxes are off by a third of a hand or more, and confident misreadings follow.
         self.read_pose_guesses = read_pose_guesses
@@ -217,6 +219,7 @@ class HandPipeline:
         self._hand_guesses = []
         self._search = None
         self._last_good = None
+        self._visual_box = None
         if self._visual is not None:
             self._visual.stop()
 
@@ -256,10 +259,21 @@ class HandPipeline:
             window = roi.roi_window(
                 roi.union_box(self._track), (width, height), scale=self.roi_scale, min_side=self.roi_min_side
             )
-            found = self._detect(window.crop(rgb), window)
+            # While the visual tracker follows a lost hand, the tracker and the detector (trying to find the hand
+            # again) take turns: both on one frame would cost about 35 ms, past the per-frame budget.
+            tracker_turn = self._visual is not None and self._visual.active and self._visual_box is not None
+            tracker_turn = tracker_turn and not self._detector_turn
+            self._detector_turn = not tracker_turn
+            found = [] if tracker_turn else self._detect(window.crop(rgb), window)
             roi_used = bool(found)
             self._misses = 0 if found else self._misses + 1
-            followed = None if found else self._follow_visually(rgb)
+            if found:
+                followed = None
+            elif tracker_turn or self._visual_box is None:
+                followed = self._follow_visually(rgb)
+            else:
+                followed = self._visual_box  # the detector's turn missed: the tracker's last box stands
+            self._visual_box = followed
             if followed is not None:
                 guesses, self._track, self._misses = [followed], [followed], 0
             elif self._misses > self.track_grace_frames:
