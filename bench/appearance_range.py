@@ -37,15 +37,7 @@ import numpy as np
 from services.vision_worker import dataset as ds
 from services.vision_worker.appearance import CONTEXT, AppearanceClassifier
 from services.vision_worker.classifier import ModelError
-from services.vision_worker.evaluate import (
-    JPEG_QUALITY,
-    MAX_UPSCALE,
-    gate,
-    is_correct,
-    is_false_action,
-    range_frame,
-    range_scale,
-)
+from services.vision_worker.evaluate import gate, is_correct, is_false_action, range_samples
 from services.vision_worker.train import TRAIN_PHOTOS_FILE, resolve_data_dir
 from services.vision_worker.train_appearance import load_photos, read_train_ids, synth_crop
 from shared.config import models_dir
@@ -94,31 +86,15 @@ def bench_scenes(clf: AppearanceClassifier, scenes_dir: Path, context: float, fi
     boxes = ds.read_scenes(scenes_dir)
     per: dict = {f: {d: {"t": [], "p": [], "s": []} for d in DISTANCES_M} for f in fills}
     skipped = dict.fromkeys(DISTANCES_M, 0)
-    cache: dict[Path, np.ndarray] = {}
-    for sb in tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=quiet):
-        if sb.image not in cache:
-            img = cv2.imread(str(sb.image))
-            if img is None:
-                raise ds.DataError(f"{sb.image} is not a readable image")
-            cache = {sb.image: img}
-        img = cache[sb.image]
-        for d in DISTANCES_M:
-            s = range_scale(sb.box[3], sb.hagrid_class, d)
-            if s > MAX_UPSCALE:
-                skipped[d] += 1
-                continue
-            frame, (cx, cy) = range_frame(img, sb.box, s)
-            ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-            if not ok:
-                raise RuntimeError("JPEG encoding failed")
-            rgb = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-            w, h = sb.box[2] * s, sb.box[3] * s
-            box = (cx - w / 2, cy - h / 2, w, h)  # the true box, scaled: oracle localisation
-            for f in fills:
-                label, sc = clf.predict(clf.crop(rgb, box, context=context, fill=f))[0]  # type: ignore[arg-type]
-                per[f][d]["t"].append(sb.label)
-                per[f][d]["p"].append(label)
-                per[f][d]["s"].append(sc)
+    scenes = tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=quiet)
+    for smp in range_samples(scenes, DISTANCES_M, skipped):
+        rgb = cv2.imdecode(np.frombuffer(smp.jpeg, dtype=np.uint8), cv2.IMREAD_COLOR_RGB)
+        for f in fills:
+            # the true box, scaled: oracle localisation
+            label, sc = clf.predict(clf.crop(rgb, smp.box_px, context=context, fill=f))[0]  # type: ignore[arg-type]
+            per[f][smp.distance_m]["t"].append(smp.scene.label)
+            per[f][smp.distance_m]["p"].append(label)
+            per[f][smp.distance_m]["s"].append(sc)
     res: dict = {"n_boxes": len(boxes), "skipped_upscale": skipped, "by_fill": {}}
     for f in fills:
         res["by_fill"][f] = {

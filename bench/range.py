@@ -28,9 +28,11 @@ from services.vision_worker import evaluate as ev
 from shared.config import REPO_ROOT, data_dir
 
 DOC_PNG = REPO_ROOT / "docs" / "img" / "range.png"
-# (label, pipeline, frames or None for --frames)
-RUNS = (("whole-frame ×1", "whole-frame", 1), ("tracking ×N", "tracking", None), ("long-range ×N", "long-range", None),
-        ("long-range-appearance ×N", "long-range-appearance", None))
+
+# (label, pipeline, frames or None for --frames, key prefix of the last line)
+RUNS = (("whole-frame ×1", "whole-frame", 1, "old"), ("tracking ×N", "tracking", None, "tracking"),
+        ("long-range ×N", "long-range", None, "new"),
+        ("long-range-appearance ×N", "long-range-appearance", None, "appearance"))
 
 
 def log(msg: str) -> None:
@@ -104,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         scenes = data / "scenes"
 
     results: dict[str, dict] = {}
-    for label, pipeline, frames in RUNS:
+    for label, pipeline, frames, _ in RUNS:
         n_frames = frames if frames is not None else args.frames
         log(f"[range] {label.replace('×N', f'×{n_frames}')}: pipeline {pipeline}, {n_frames} frame(s) per scene ...")
         t0 = time.perf_counter()
@@ -118,8 +120,7 @@ def main(argv: list[str] | None = None) -> int:
           f"cells: accuracy / false-action rate / hand found")
     print(head)
     kv: dict[str, object] = {}
-    short = {"whole-frame ×1": "old", "tracking ×N": "tracking", "long-range ×N": "new",
-             "long-range-appearance ×N": "appearance"}
+    short = {label: key for label, _, _, key in RUNS}
     for d in results[labels[0]]["per_distance"]:
         cells = []
         for lab in labels:

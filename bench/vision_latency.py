@@ -29,7 +29,7 @@ import numpy as np
 
 from services.vision_worker import dataset as ds
 from services.vision_worker.classifier import GestureClassifier
-from services.vision_worker.evaluate import range_frame, range_scale
+from services.vision_worker.evaluate import MAX_UPSCALE, range_frame, range_scale
 from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import data_dir, models_dir
@@ -147,7 +147,7 @@ def scene_shots(scenes: Path, n: int, clip: int, distances: list[float], quality
         k += 1
         image = cv2.imread(str(sb.image))
         scale = range_scale(sb.box[3], sb.hagrid_class, d)
-        if image is None or scale > 3.0:
+        if image is None or scale > MAX_UPSCALE:
             continue
         jpeg = encode(range_frame(image, sb.box, scale)[0], quality)
         shots += [Shot(jpeg, sb.hagrid_class)] * min(clip, n - len(shots))

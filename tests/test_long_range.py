@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import pytest
 
 from shared.config import REPO_ROOT, data_dir
@@ -19,7 +18,7 @@ if not all(t.is_file() for t in TASKS):
     pytest.skip("models missing: run `make models`", allow_module_level=True)
 
 from services.vision_worker import dataset as ds  # noqa: E402
-from services.vision_worker.evaluate import range_frame, range_scale  # noqa: E402
+from services.vision_worker.evaluate import range_samples  # noqa: E402
 from services.vision_worker.pipeline import HandPipeline  # noqa: E402
 from services.vision_worker.pipeline_config import pipeline_options  # noqa: E402
 
@@ -37,15 +36,8 @@ def found_at_box(pipe: HandPipeline, jpeg: bytes, centre: tuple[float, float], b
 
 def test_person_first_search_finds_more_small_hands_than_tiles_alone() -> None:
     scenes = ds.read_scenes(SCENES)[::7][:24]
-    frames = []
-    for sb in scenes:
-        image = cv2.imread(str(sb.image))
-        assert image is not None
-        scale = range_scale(sb.box[3], sb.hagrid_class, DISTANCE_M)
-        frame, centre = range_frame(image, sb.box, scale)
-        ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 70])
-        assert ok
-        frames.append((buf.tobytes(), centre, sb.box[3] * scale))
+    frames = [(f.jpeg, f.centre, f.box_px[3]) for f in range_samples(scenes, [DISTANCE_M])]
+    assert len(frames) == len(scenes)
     counts = {}
     for name in ("tracking", "long-range"):
         with HandPipeline(num_hands=2, **pipeline_options(name)) as pipe:

@@ -16,17 +16,22 @@ replicated), `fill="image"` takes the real surroundings from the frame. bench/ap
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from pathlib import Path
 from typing import Literal
 
 import cv2
 import numpy as np
-import onnxruntime as ort
 
-from services.vision_worker.classifier import ModelError, default_models_dir
+from services.vision_worker.classifier import (
+    ModelError,
+    best_labels,
+    check_probe,
+    default_models_dir,
+    open_session,
+    read_labels,
+)
+from services.vision_worker.dataset import LABELS
 
 APPEARANCE_INPUT = 32
 # Window side = CONTEXT × the box's longer side. Large enough that a box off by ±15 % (a detector's error at range)
@@ -37,15 +42,7 @@ LABELS_FILE = "appearance_labels.json"
 INPUT_NAME = "image"
 OUTPUT_NAME = "probs"
 # The model's vocabulary: gesture_labels.json without the two sideways pointing classes (HaGRID has none).
-APPEARANCE_LABELS: tuple[str, ...] = (
-    "open_palm",
-    "fist",
-    "thumbs_up",
-    "thumbs_down",
-    "pointing_up",
-    "victory",
-    "other",
-)
+APPEARANCE_LABELS: tuple[str, ...] = tuple(c for c in LABELS if c not in ("point_left_user", "point_right_user"))
 Fill = Literal["image", "replicate"]
 
 
@@ -146,38 +143,12 @@ class AppearanceClassifier:
     def __init__(self, model_path: str | Path | None = None, labels_path: str | Path | None = None) -> None:
         self.model_path = Path(model_path) if model_path is not None else default_models_dir() / MODEL_FILE
         self.labels_path = Path(labels_path) if labels_path is not None else self.model_path.with_name(LABELS_FILE)
-        self.labels: list[str] = self._load_labels(self.labels_path)
-        try:
-            model_bytes = self.model_path.read_bytes()
-        except OSError as exc:
-            raise ModelError(f"cannot read appearance model {self.model_path}: {exc}") from exc
-        self._sha256 = hashlib.sha256(model_bytes).hexdigest()
-        opts = ort.SessionOptions()
-        # One thread: the vision worker runs MediaPipe and the detector on the other core, and a 32×32 CNN is
-        # too small for a thread pool to pay back its wake-up latency.
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
-        try:
-            self._session = ort.InferenceSession(model_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for bad files
-            raise ModelError(f"{self.model_path} is not a loadable ONNX model: {exc}") from exc
-        self._check_signature()
-
-    @staticmethod
-    def _load_labels(path: Path) -> list[str]:
-        try:
-            labels = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ModelError(f"cannot read appearance labels {path}: {exc}") from exc
-        if not isinstance(labels, list) or not labels or not all(isinstance(s, str) and s for s in labels):
-            raise ModelError(f"{path} must hold a non-empty JSON list of label strings")
-        if len(set(labels)) != len(labels):
-            raise ModelError(f"{path} repeats a label: {labels}")
-        if "other" not in labels:
+        self.labels: list[str] = read_labels(self.labels_path, "appearance labels")
+        if "other" not in self.labels:
             # Rejecting a low-confidence or unreadable hand means mapping it to `other`: it must be a label.
-            raise ModelError(f"{path} has no 'other' label: {labels}")
-        return labels
+            raise ModelError(f"{self.labels_path} has no 'other' label: {self.labels}")
+        self._session, self._sha256 = open_session(self.model_path, "appearance model")
+        self._check_signature()
 
     def _check_signature(self) -> None:
         inputs = self._session.get_inputs()
@@ -196,13 +167,7 @@ class AppearanceClassifier:
         probe = self._session.run(
             [OUTPUT_NAME], {INPUT_NAME: np.zeros((2, 3, self.input_size, self.input_size), dtype=np.float32)}
         )[0]
-        if probe.shape != (2, len(self.labels)):
-            raise ModelError(
-                f"{self.model_path} outputs {probe.shape[1:]} classes but {self.labels_path} lists "
-                f"{len(self.labels)} labels"
-            )
-        if not np.allclose(probe.sum(axis=1), 1.0, atol=1e-3):
-            raise ModelError(f"{self.model_path}: output {OUTPUT_NAME!r} is not a softmax (rows do not sum to 1)")
+        check_probe(probe, self.model_path, self.labels_path, len(self.labels), OUTPUT_NAME)
 
     @property
     def model_hash(self) -> str:
@@ -230,6 +195,4 @@ class AppearanceClassifier:
     def predict(self, crops: np.ndarray) -> list[tuple[str, float]]:
         """Best label and its calibrated probability for each crop; a caller applies its own confidence floor
         (a score under it means "no action", like the commander does with the landmark classifier)."""
-        probs = self.probabilities(crops)
-        best = np.argmax(probs, axis=1)
-        return [(self.labels[int(i)], float(probs[r, i])) for r, i in enumerate(best)]
+        return best_labels(self.probabilities(crops), self.labels)

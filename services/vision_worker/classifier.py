@@ -37,6 +37,53 @@ def default_models_dir() -> Path:
     return Path(models_dir())
 
 
+def read_labels(path: Path, what: str = "labels") -> list[str]:
+    """A labels file: a non-empty JSON list of distinct, non-empty strings (the model's output order)."""
+    try:
+        labels = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelError(f"cannot read {what} {path}: {exc}") from exc
+    if not isinstance(labels, list) or not labels or not all(isinstance(s, str) and s for s in labels):
+        raise ModelError(f"{path} must hold a non-empty JSON list of label strings")
+    if len(set(labels)) != len(labels):
+        raise ModelError(f"{path} repeats a label: {labels}")
+    return labels
+
+
+def open_session(path: Path, what: str = "model") -> tuple[ort.InferenceSession, str]:
+    """An onnxruntime session on one thread for a small model file, and the file's sha256.
+
+    One thread: the vision worker already runs MediaPipe on the other core, and a model this small gains nothing
+    from a thread pool but wake-up latency."""
+    try:
+        model_bytes = path.read_bytes()
+    except OSError as exc:
+        raise ModelError(f"cannot read {what} {path}: {exc}") from exc
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    opts.log_severity_level = 3
+    try:
+        session = ort.InferenceSession(model_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types for bad files
+        raise ModelError(f"{path} is not a loadable ONNX model: {exc}") from exc
+    return session, hashlib.sha256(model_bytes).hexdigest()
+
+
+def check_probe(probe: np.ndarray, model_path: Path, labels_path: Path, n_labels: int, output: str) -> None:
+    """A model's output on a probe batch of two: one probability per label, rows summing to 1."""
+    if probe.shape != (2, n_labels):
+        raise ModelError(f"{model_path} outputs {probe.shape[1:]} classes but {labels_path} lists {n_labels} labels")
+    if not np.allclose(probe.sum(axis=1), 1.0, atol=1e-3):
+        raise ModelError(f"{model_path}: output {output!r} is not a softmax (rows do not sum to 1)")
+
+
+def best_labels(probs: np.ndarray, labels: list[str]) -> list[tuple[str, float]]:
+    """Best label and its probability for each row of class probabilities (n, len(labels))."""
+    best = np.argmax(probs, axis=1)
+    return [(labels[int(i)], float(probs[r, i])) for r, i in enumerate(best)]
+
+
 class GestureClassifier:
     """Loads `gesture_classifier.onnx` + `gesture_labels.json` and classifies (n, 42) kz42 features."""
 
@@ -48,36 +95,9 @@ class GestureClassifier:
         base = default_models_dir()
         self.model_path = Path(model_path) if model_path is not None else base / MODEL_FILE
         self.labels_path = Path(labels_path) if labels_path is not None else self.model_path.with_name(LABELS_FILE)
-        self.labels: list[str] = self._load_labels(self.labels_path)
-        try:
-            model_bytes = self.model_path.read_bytes()
-        except OSError as exc:
-            raise ModelError(f"cannot read gesture model {self.model_path}: {exc}") from exc
-        self._sha256 = hashlib.sha256(model_bytes).hexdigest()
-
-        opts = ort.SessionOptions()
-        # One thread: the vision worker already runs MediaPipe on the other core, and a 42-input MLP gains
-        # nothing from a thread pool but wake-up latency.
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
-        try:
-            self._session = ort.InferenceSession(model_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for bad files
-            raise ModelError(f"{self.model_path} is not a loadable ONNX model: {exc}") from exc
+        self.labels: list[str] = read_labels(self.labels_path)
+        self._session, self._sha256 = open_session(self.model_path, "gesture model")
         self._check_signature()
-
-    @staticmethod
-    def _load_labels(path: Path) -> list[str]:
-        try:
-            labels = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ModelError(f"cannot read labels {path}: {exc}") from exc
-        if not isinstance(labels, list) or not labels or not all(isinstance(s, str) and s for s in labels):
-            raise ModelError(f"{path} must hold a non-empty JSON list of label strings")
-        if len(set(labels)) != len(labels):
-            raise ModelError(f"{path} repeats a label: {labels}")
-        return labels
 
     def _check_signature(self) -> None:
         inputs = self._session.get_inputs()
@@ -95,13 +115,7 @@ class GestureClassifier:
             raise ModelError(f"{self.model_path}: no output named {OUTPUT_NAME!r} (outputs: {names})")
         # The output width may be symbolic in the graph, so run it once to learn it for sure.
         probe = self._session.run([OUTPUT_NAME], {INPUT_NAME: np.zeros((2, self.input_width), dtype=np.float32)})[0]
-        if probe.shape != (2, len(self.labels)):
-            raise ModelError(
-                f"{self.model_path} outputs {probe.shape[1:]} classes but {self.labels_path} lists "
-                f"{len(self.labels)} labels"
-            )
-        if not np.allclose(probe.sum(axis=1), 1.0, atol=1e-3):
-            raise ModelError(f"{self.model_path}: output {OUTPUT_NAME!r} is not a softmax (rows do not sum to 1)")
+        check_probe(probe, self.model_path, self.labels_path, len(self.labels), OUTPUT_NAME)
 
     @property
     def model_hash(self) -> str:
@@ -131,6 +145,4 @@ class GestureClassifier:
 
     def predict(self, features: np.ndarray) -> list[tuple[str, float]]:
         """Best label and its probability for each row of features (n, 42) or (n, 64)."""
-        probs = self.probabilities(features)
-        best = np.argmax(probs, axis=1)
-        return [(self.labels[int(i)], float(probs[r, i])) for r, i in enumerate(best)]
+        return best_labels(self.probabilities(features), self.labels)

@@ -24,7 +24,8 @@ import itertools
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -402,6 +403,47 @@ def range_frame(image: np.ndarray, box: tuple[float, float, float, float], scale
     return frame, (bx + ox, by + oy)
 
 
+@dataclass(frozen=True, slots=True)
+class RangeSample:
+    """One labelled hand of the scenes at one distance, as the range protocol makes it."""
+
+    scene: ds.SceneBox
+    distance_m: float
+    scale: float
+    jpeg: bytes  # the 1280×720 frame, JPEG q70
+    centre: tuple[float, float]  # where the box centre lies in the frame
+
+    @property
+    def box_px(self) -> tuple[float, float, float, float]:
+        """The labelled box, scaled into the frame (an oracle localisation)."""
+        w, h = self.scene.box[2] * self.scale, self.scene.box[3] * self.scale
+        return (self.centre[0] - w / 2, self.centre[1] - h / 2, w, h)
+
+
+def range_samples(boxes: Iterable[ds.SceneBox], distances: Sequence[float],
+                  skipped: dict[float, int] | None = None) -> Iterator[RangeSample]:
+    """The range protocol's frames: every box at every distance, in order; a distance that would need more than
+    MAX_UPSCALE is left out and counted in `skipped` (keyed like `distances`)."""
+    cached: tuple[Path, np.ndarray] | None = None
+    for sb in boxes:
+        if cached is None or cached[0] != sb.image:
+            img = cv2.imread(str(sb.image))
+            if img is None:
+                raise DataError(f"{sb.image} is not a readable image")
+            cached = (sb.image, img)  # rows of one image are consecutive; keep one decoded image
+        for d in distances:
+            s = range_scale(sb.box[3], sb.hagrid_class, d)
+            if s > MAX_UPSCALE:
+                if skipped is not None:
+                    skipped[d] = skipped.get(d, 0) + 1
+                continue
+            frame, centre = range_frame(cached[1], sb.box, s)
+            ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            if not ok:
+                raise RuntimeError("JPEG encoding failed")
+            yield RangeSample(sb, d, s, buf.tobytes(), centre)
+
+
 def nearest_hand(hands, centre: tuple[float, float], box_h: float) -> tuple[str, float]:  # type: ignore[no-untyped-def]
     """Gesture of the hand whose box centre is nearest the labelled box centre; a hand farther than one box height
     away is another hand, so then it is "none"."""
@@ -424,34 +466,18 @@ def eval_range(args: argparse.Namespace) -> dict:
     pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands, pipeline=args.pipeline)
     per_d: dict[float, dict[str, list]] = {d: {"t": [], "p": [], "s": []} for d in distances}
     skipped = {d: 0 for d in distances}
-    cache: dict[Path, np.ndarray] = {}
+    scenes = tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=args.quiet)
     with pipeline:
-        for sb in tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=args.quiet):
-            if sb.image not in cache:
-                img = cv2.imread(str(sb.image))
-                if img is None:
-                    raise DataError(f"{sb.image} is not a readable image")
-                cache = {sb.image: img}  # rows of one image are consecutive; keep one decoded image
-            img = cache[sb.image]
-            for d in distances:
-                s = range_scale(sb.box[3], sb.hagrid_class, d)
-                if s > MAX_UPSCALE:
-                    skipped[d] += 1
-                    continue
-                frame, centre = range_frame(img, sb.box, s)
-                ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-                if not ok:
-                    raise RuntimeError("JPEG encoding failed")
-                # A still stream of `frames` copies (a hovering drone watching a held gesture): the tracking
-                # pipelines search over several frames; the last frame is scored. frames=1 is one frame alone.
-                pipeline.reset()
-                jpeg = buf.tobytes()
-                for _ in range(args.frames):
-                    r = pipeline.process_jpeg(jpeg)
-                g, sc = nearest_hand(r.hands, centre, sb.box[3] * s)
-                per_d[d]["t"].append(sb.label)
-                per_d[d]["p"].append(g)
-                per_d[d]["s"].append(sc)
+        for smp in range_samples(scenes, distances, skipped):
+            # A still stream of `frames` copies (a hovering drone watching a held gesture): the tracking
+            # pipelines search over several frames; the last frame is scored. frames=1 is one frame alone.
+            pipeline.reset()
+            for _ in range(args.frames):
+                r = pipeline.process_jpeg(smp.jpeg)
+            g, sc = nearest_hand(r.hands, smp.centre, smp.box_px[3])
+            per_d[smp.distance_m]["t"].append(smp.scene.label)
+            per_d[smp.distance_m]["p"].append(g)
+            per_d[smp.distance_m]["s"].append(sc)
     t_all = [t for d in distances for t in per_d[d]["t"]]
     p_all = [p for d in distances for p in per_d[d]["p"]]
     s_all = [s for d in distances for s in per_d[d]["s"]]

@@ -14,7 +14,7 @@ from mediapipe.tasks.python.core.base_options import BaseOptions
 from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions, RunningMode
 
 from services.vision_worker import fusion, roi
-from services.vision_worker.classifier import GestureClassifier
+from services.vision_worker.classifier import GestureClassifier, best_labels
 from services.vision_worker.features import N_LANDMARKS, hand_batch
 
 NO_HAND = "none"
@@ -261,8 +261,8 @@ class HandPipeline:
             )
             # While the visual tracker follows a lost hand, the tracker and the detector (trying to find the hand
             # again) take turns: both on one frame would cost about 35 ms, past the per-frame budget.
-            tracker_turn = self._visual is not None and self._visual.active and self._visual_box is not None
-            tracker_turn = tracker_turn and not self._detector_turn
+            # (a box from the tracker means it is following: it stops itself when it loses the hand)
+            tracker_turn = self._visual_box is not None and not self._detector_turn
             self._detector_turn = not tracker_turn
             found = [] if tracker_turn else self._detect(window.crop(rgb), window)
             roi_used = bool(found)
@@ -377,10 +377,12 @@ class HandPipeline:
         # kz42 + MediaPipe's depth (features.hand_features): depth tells the palm from the back of the hand. A
         # classifier whose model takes kz42 only uses the first 42 values.
         feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
-        preds = self.classifier.predict(feats)
         boxes = [roi.box_from_points(f.points_px[:, :2]) for f in found]
         if self.appearance is not None and rgb is not None:
-            preds = self._fuse_small(preds, feats, boxes, rgb)
+            probs = self.classifier.probabilities(feats)
+            preds = self._fuse_small(best_labels(probs, self.classifier.labels), probs, boxes, rgb)
+        else:
+            preds = self.classifier.predict(feats)
         hands: list[HandResult] = []
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             norm = roi.frame_px_to_norm(f.points_px, image_size)
@@ -398,14 +400,13 @@ class HandPipeline:
         hands.sort(key=lambda h: h.box_px[2] * h.box_px[3], reverse=True)
         return hands
 
-    def _fuse_small(self, preds: list[tuple[str, float]], feats: np.ndarray, boxes: list[roi.Box],
+    def _fuse_small(self, preds: list[tuple[str, float]], p_landmarks: np.ndarray, boxes: list[roi.Box],
                     rgb: np.ndarray) -> list[tuple[str, float]]:
         """Hands under landmarks_only_px: landmark and appearance probabilities pooled by size, then the floor."""
         assert self.appearance is not None
         small = [i for i, b in enumerate(boxes) if max(b.w, b.h) < self.landmarks_only_px]
         if not small:
             return preds
-        p_lm = self.classifier.probabilities(feats[small])
         # The landmarks' bounding box runs through the finger tips' centres; the appearance model was trained on
         # photo boxes drawn around the whole hand, a little larger.
         crops = np.stack([self.appearance.crop(rgb, _grown(boxes[i], LANDMARK_BOX_GROWTH)) for i in small])
@@ -415,7 +416,7 @@ class HandPipeline:
         for row, i in enumerate(small):
             w = fusion.landmark_weight(max(boxes[i].w, boxes[i].h), self.appearance_below_px,
                                        self.landmarks_only_px)
-            pooled = fusion.fuse(p_lm[row], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
+            pooled = fusion.fuse(p_landmarks[i], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
             # The floor is the appearance model's: it applies as far as that model has a say.
             out[i] = fusion.decide(pooled, labels, (1.0 - w) * self.appearance_floor)
         return out

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 # The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
+_TRACKING: dict[str, object] = {"roi_tracking": True}
+_LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160}
 PIPELINES: dict[str, dict[str, object]] = {
     # The palm detector on the whole (downscaled) frame, every frame: the common MediaPipe set-up.
     "whole-frame": {"roi_tracking": False},
     # + a window around the tracked hand at full resolution, and 256 px search tiles while nothing is tracked.
-    "tracking": {"roi_tracking": True},
+    "tracking": _TRACKING,
     # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
-    "long-range": {"roi_tracking": True, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160},
+    "long-range": _LONG_RANGE,
     # + the appearance classifier fused in for hands under 48 px, and a visual (CSRT) tracker that keeps a small
-    # hand's box once the detector loses it: keeps a receding operator readable farther in flight, at the price
-    # of more false readings on still frames (docs/numbers.md).
-    "long-range-appearance": {"roi_tracking": True, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160,
-                              "appearance": True, "visual_tracking": True},
+    # hand's box once the detector loses it, so the appearance classifier can still read it.
+    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True},
 }
 DEFAULT_PIPELINE = "tracking"
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import hashlib
 import itertools
 import json
 import math
@@ -52,7 +51,7 @@ from services.vision_worker.appearance import (
     OUTPUT_NAME,
     resize_to_input,
 )
-from services.vision_worker.train import TRAIN_PHOTOS_FILE, resolve_data_dir
+from services.vision_worker.train import TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
 
 CARD_FILE = "appearance_model_card.json"
 PHOTOS_REL = Path("photos")
@@ -493,10 +492,6 @@ def train(photos: PhotoSet, cfg: AppearanceConfig, progress: bool = True) -> tup
         "train_counts": {c: int(n) for c, n in zip(cfg.labels, counts, strict=True)},
     }
     return model.eval(), temperature, report
-
-
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -165,46 +165,29 @@ def detect_range(boxes: Sequence[ds.SceneBox], distances: Sequence[float], task:
     dist, truth, centre, box_h, first, count = [], [], [], [], [], []
     points, hboxes, crops, gest, gscore = [], [], [], [], []
     skipped = {float(d): 0 for d in distances}
-    cache: dict[Path, np.ndarray] = {}
     desc = "range frames, hand located (MediaPipe)" if located else "range frames (MediaPipe)"
+    scenes = tqdm(boxes, desc=desc, unit="box", file=sys.stderr, disable=not progress)
     with HandPipeline(task, num_hands=2, roi_tracking=located) as pipe:
-        for sb in tqdm(boxes, desc=desc, unit="box", file=sys.stderr, disable=not progress):
-            if sb.image not in cache:
-                img = cv2.imread(str(sb.image))
-                if img is None:
-                    raise ds.DataError(f"{sb.image} is not a readable image")
-                cache = {sb.image: img}
-            img = cache[sb.image]
-            for d in distances:
-                s = ev.range_scale(sb.box[3], sb.hagrid_class, d)
-                if s > ev.MAX_UPSCALE:
-                    skipped[float(d)] += 1
-                    continue
-                frame, c = ev.range_frame(img, sb.box, s)
-                ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, ev.JPEG_QUALITY])
-                if not ok:
-                    raise RuntimeError("JPEG encoding failed")
-                jpeg = buf.tobytes()
-                if located:
-                    pipe.reset()
-                    bw, bh = sb.box[2] * s, sb.box[3] * s
-                    pipe.track_hint([(c[0] - bw / 2, c[1] - bh / 2, bw, bh)])
-                r = pipe.process_jpeg(jpeg)
-                rgb = cv2.imdecode(buf, cv2.IMREAD_COLOR_RGB)
-                dist.append(float(d))
-                truth.append(sb.label)
-                centre.append(c)
-                box_h.append(sb.box[3] * s)
-                first.append(len(points))
-                count.append(len(r.hands))
-                for hr in r.hands:
-                    hand = Hand.from_result(hr, (ev.FRAME_W, ev.FRAME_H))
-                    smp = make_sample(rgb, hand, crop_size, pad)
-                    points.append(smp.points_px)
-                    hboxes.append(hand.box_px)
-                    crops.append(smp.crop)
-                    gest.append(hr.gesture)
-                    gscore.append(hr.score)
+        for frame in ev.range_samples(scenes, [float(d) for d in distances], skipped):
+            if located:
+                pipe.reset()
+                pipe.track_hint([frame.box_px])
+            r = pipe.process_jpeg(frame.jpeg)
+            rgb = cv2.imdecode(np.frombuffer(frame.jpeg, dtype=np.uint8), cv2.IMREAD_COLOR_RGB)
+            dist.append(frame.distance_m)
+            truth.append(frame.scene.label)
+            centre.append(frame.centre)
+            box_h.append(frame.box_px[3])
+            first.append(len(points))
+            count.append(len(r.hands))
+            for hr in r.hands:
+                hand = Hand.from_result(hr, (ev.FRAME_W, ev.FRAME_H))
+                smp = make_sample(rgb, hand, crop_size, pad)
+                points.append(smp.points_px)
+                hboxes.append(hand.box_px)
+                crops.append(smp.crop)
+                gest.append(hr.gesture)
+                gscore.append(hr.score)
         model_hash = pipe.classifier.model_hash
     m = len(points)
     return RangeDetections(
