@@ -164,7 +164,7 @@ class HandPipeline:
             self._visual = VisualTracker()
         self._last_good: tuple[np.ndarray, roi.Box] | None = None  # frame and box of the last small hand found
         self._visual_box: roi.Box | None = None
-        self._detector_turn = False
+        self._tracker_turn_next = False
         # Whether the appearance classifier also reads the boxes the pose alone puts at the wrists. Off by default:
         # those boxes are off by a third of a hand or more, and confident misreadings follow.
         self.read_pose_guesses = read_pose_guesses
@@ -262,8 +262,8 @@ class HandPipeline:
             # While the visual tracker follows a lost hand, the tracker and the detector (trying to find the hand
             # again) take turns: both on one frame would cost about 35 ms, past the per-frame budget.
             # (a box from the tracker means it is following: it stops itself when it loses the hand)
-            tracker_turn = self._visual_box is not None and not self._detector_turn
-            self._detector_turn = not tracker_turn
+            tracker_turn = self._visual_box is not None and self._tracker_turn_next
+            self._tracker_turn_next = not tracker_turn
             found = [] if tracker_turn else self._detect(window.crop(rgb), window)
             roi_used = bool(found)
             self._misses = 0 if found else self._misses + 1

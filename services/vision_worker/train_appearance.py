@@ -506,6 +506,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--context", type=float, default=AppearanceConfig.context)
     p.add_argument("--channels", default=",".join(map(str, AppearanceConfig.channels)),
                    help="channels per stage, e.g. 24,32,64,96")
+    p.add_argument("--shift", type=float, default=AppearanceConfig.shift,
+                   help="box centre jitter, a fraction of the box side (boxes from a tracker are off by more)")
+    p.add_argument("--box-scale", type=float, default=AppearanceConfig.box_scale,
+                   help="box size jitter, a fraction of the box side")
     p.add_argument("--quiet", action="store_true", help="no progress bar (one line per epoch instead)")
     return p
 
@@ -529,8 +533,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if len(channels) != len(convs):
         _log(f"error: --channels needs {len(convs)} stages, got {channels}")
         return 2
+    if not 0.0 <= args.shift < 1.0 or not 0.0 <= args.box_scale < 1.0:
+        _log("error: --shift and --box-scale must be in [0, 1)")
+        return 2
     cfg = AppearanceConfig(seed=args.seed, epochs=args.epochs, input_size=args.input_size, context=args.context,
-                           channels=channels)
+                           channels=channels, shift=args.shift, box_scale=args.box_scale)
     data = resolve_data_dir(args.data)
     photos_dir = data / PHOTOS_REL
     out_dir = args.out if args.out is not None else Path(models_dir())
@@ -586,8 +593,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "class_mapping": "palm, stop -> open_palm; fist; like -> thumbs_up; dislike -> thumbs_down; one -> "
                              "pointing_up; peace -> victory; everything else (call, mute, ok, rock, stop_inverted, "
                              "none) -> other",
-            "range_simulation": "context band = edge replicate; box shift ±15 %, scale ±10 %; rotation ±15°; "
-                                "flip; brightness/contrast ±25 %; hand box height log-uniform "
+            "range_simulation": f"context band = edge replicate; box shift ±{cfg.shift:.0%}, "
+                                f"scale ±{cfg.box_scale:.0%}; rotation ±15°; flip; brightness/contrast ±25 %; "
+                                "hand box height log-uniform "
                                 f"{cfg.hand_px_min:g}-{cfg.hand_px_max:g} px (INTER_AREA); JPEG q{JPEG_QUALITY}",
         },
         "training": {**{k: v for k, v in asdict(cfg).items() if k != "labels"}, "seconds": round(time.time() - t0)},

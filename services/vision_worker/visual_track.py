@@ -14,8 +14,11 @@ import numpy as np
 
 from services.vision_worker import roi
 
-# The tracker follows the hand with its surroundings (wrist, forearm): a 15 px patch alone has too little texture.
-CONTEXT = 2.0
+# The tracker follows the hand with its surroundings (forearm, head, shoulder): a 15 px patch alone has too little
+# texture, and CSRT's scale estimate only follows a receding hand when the patch is several hands wide (measured on
+# the simulated flight away from the operator: at 10 m the box is 19 px for a 14 px hand with 4x context, 15 px
+# with 6x, 26 px with 2x).
+CONTEXT = 6.0
 MIN_SIDE_PX = 24.0
 
 

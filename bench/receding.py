@@ -1,0 +1,164 @@
+#!/usr/bin/env python3
+"""Recognition while the drone flies away from the operator: the shared scenes as a receding video stream.
+
+The range protocol (`skyhand eval range`, bench/range.py) shows every distance as its own still stream, so a
+pipeline must find a 14 px hand from nothing. A drone flying out does not: it saw the hand large and can keep it.
+This bench builds, for each labelled hand of the scenes, the range protocol's frame (same camera, scaling, JPEG
+q70, scoring of the hand nearest the box) at distances from --start to --end metres in steps of --step metres, and
+feeds them in that order to one pipeline, as a drone flying out at (step × fps) m/s would see them. The hand is held
+the whole time; each frame is scored as the range protocol scores one. The first --lead-in frames, at the start
+distance (the drone hovering before it flies out), are not scored.
+
+Columns per distance band: commands read right (command hands whose gesture was read), false-action rate (share of
+all frames, command or not, read as a command other than the truth) and frames where a hand was reported at the box.
+
+Usage: .venv/bin/python bench/receding.py [--pipelines tracking,long-range-appearance] [--start 2 --end 12
+--step 0.05] [--lead-in 15] [--every 1] [--one-core] [--json OUT]
+The last line is key=value pairs for machines to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from services.vision_worker import dataset as ds
+from services.vision_worker import evaluate as ev
+from services.vision_worker.dataset import NON_ACTION
+from services.vision_worker.pipeline import HandPipeline
+from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
+from shared.config import data_dir
+
+BANDS = (1, 2, 3, 4, 5, 6, 8, 10, 12)
+
+
+def band_of(distance_m: float) -> int:
+    """The largest band start at or below the distance (2–3 m is band 2, 8–10 m band 8, and so on)."""
+    return max((b for b in BANDS if b <= distance_m + 1e-9), default=BANDS[0])
+
+
+def flight_distances(start: float, end: float, step: float) -> list[float]:
+    count = round((end - start) / step) + 1
+    return [round(start + i * step, 4) for i in range(count)]
+
+
+def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], log_every: int,
+                 lead_in: int = 0) -> dict:
+    tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    frame_ms: list[float] = []
+    t0 = time.perf_counter()
+    with HandPipeline(num_hands=2, **pipeline_options(name)) as pipe:
+        for k, sb in enumerate(boxes, 1):
+            pipe.reset()
+            for i, smp in enumerate(ev.range_samples([sb], distances)):
+                # The drone hovers at the start for a moment before it flies out: those frames are not scored.
+                for _ in range(lead_in if i == 0 else 0):
+                    pipe.process_jpeg(smp.jpeg)
+                result = pipe.process_jpeg(smp.jpeg)
+                frame_ms.append(sum(result.timings_ms.values()))
+                gesture, _ = ev.nearest_hand(result.hands, smp.centre, smp.box_px[3])
+                t = tally[band_of(smp.distance_m)]
+                truth = sb.label
+                t["frames"] += 1
+                t["found"] += gesture != ev.NO_HAND
+                t["false_action"] += ev.is_false_action(truth, gesture)
+                if truth not in NON_ACTION:
+                    t["command_frames"] += 1
+                    t["command_right"] += ev.is_correct(truth, gesture)
+            if log_every and k % log_every == 0:
+                print(f"  {name}: {k}/{len(boxes)} hands, {time.perf_counter() - t0:.0f} s", file=sys.stderr,
+                      flush=True)
+    per_band = {}
+    for b in BANDS:
+        t = tally.get(b)
+        if not t or not t["frames"]:
+            continue
+        per_band[b] = {
+            "frames": t["frames"],
+            "commands_read_right": round(t["command_right"] / t["command_frames"], 4) if t["command_frames"] else None,
+            "false_action_rate": round(t["false_action"] / t["frames"], 4),
+            "found": round(t["found"] / t["frames"], 4),
+        }
+    p50, p99 = (float(np.percentile(frame_ms, q)) for q in (50, 99))
+    return {"pipeline": name, "per_band": per_band, "frame_p50_ms": round(p50, 2), "frame_p99_ms": round(p99, 2),
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def band_label(b: int) -> str:
+    nxt = [x for x in BANDS if x > b]
+    return f"{b}–{nxt[0]} m" if nxt else f"≥{b} m"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", type=Path, default=None, help="scenes folder (default: $SKYHAND_DATA/scenes)")
+    ap.add_argument("--pipelines", default="tracking,long-range-appearance")
+    ap.add_argument("--start", type=float, default=2.0)
+    ap.add_argument("--end", type=float, default=12.0)
+    ap.add_argument("--step", type=float, default=0.05, help="metres between frames (0.05 = 0.75 m/s at 15 fps)")
+    ap.add_argument("--lead-in", type=int, default=15,
+                    help="unscored frames at the start distance first (the drone hovers before it flies out)")
+    ap.add_argument("--every", type=int, default=1, help="use every k-th labelled hand (quicker runs)")
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--one-core", action="store_true", help="pin the process to one CPU (the per-frame budget's terms)")
+    args = ap.parse_args(argv)
+    if args.one_core:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    names = [n.strip() for n in args.pipelines.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PIPELINES]
+    if unknown:
+        ap.error(f"unknown pipeline(s) {unknown}; choose from {sorted(PIPELINES)}")
+    if not 0 < args.start < args.end or args.step <= 0:
+        ap.error("need 0 < --start < --end and --step > 0")
+    scenes = args.scenes or (data_dir() / "scenes" if data_dir() else None)
+    if scenes is None or not (scenes / "boxes.csv").is_file():
+        ap.error("no scenes folder: pass --scenes or set SKYHAND_DATA")
+    boxes = ds.read_scenes(scenes)[:: max(1, args.every)]
+    distances = flight_distances(args.start, args.end, args.step)
+    print(f"{len(boxes)} hands × {len(distances)} frames ({args.start:g} → {args.end:g} m), pipelines {names}",
+          file=sys.stderr, flush=True)
+    results = [run_pipeline(n, boxes, distances, log_every=max(1, len(boxes) // 5),
+                            lead_in=args.lead_in) for n in names]
+
+    print(f"\nReceding flight on the scenes: {len(boxes)} hands, {args.start:g} → {args.end:g} m, "
+          f"{args.step:g} m per frame")
+    print("commands read right / false-action rate / hand found, per distance band")
+    header = "| pipeline | " + " | ".join(band_label(b) for b in BANDS) + " | frame p50 / p99 ms |"
+    print(header)
+    print("|" + "---|" * (len(BANDS) + 2))
+    for r in results:
+        cells = []
+        for b in BANDS:
+            c = r["per_band"].get(b)
+            cells.append("–" if c is None else
+                         f"{c['commands_read_right']:.2f} / {c['false_action_rate']:.3f} / {c['found']:.2f}")
+        print(f"| {r['pipeline']} | " + " | ".join(cells) + f" | {r['frame_p50_ms']:.1f} / {r['frame_p99_ms']:.1f} |")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"hands": len(boxes), "distances": distances, "results": results},
+                                        indent=2))
+    kv = [f"hands={len(boxes)}"]
+    for r in results:
+        key = r["pipeline"].replace("-", "_")
+        for b, c in r["per_band"].items():
+            kv.append(f"{key}_cmd@{b}m={c['commands_read_right']}")
+            kv.append(f"{key}_far@{b}m={c['false_action_rate']}")
+        far = [c["false_action_rate"] for c in r["per_band"].values()]
+        kv.append(f"{key}_far_max={max(far) if far else float('nan')}")
+        kv.append(f"{key}_frame_p50_ms={r['frame_p50_ms']}")
+        kv.append(f"{key}_frame_p99_ms={r['frame_p99_ms']}")
+        kv.append(f"{key}_seconds={r['seconds']}")
+    print(" ".join(kv))
+    return 0
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    raise SystemExit(main())
