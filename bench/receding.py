@@ -50,11 +50,14 @@ def flight_distances(start: float, end: float, step: float) -> list[float]:
 
 
 def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], log_every: int,
-                 lead_in: int = 0) -> dict:
+                 lead_in: int = 0, appearance_model: Path | None = None) -> dict:
     tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     frame_ms: list[float] = []
     t0 = time.perf_counter()
-    with HandPipeline(num_hands=2, **pipeline_options(name)) as pipe:
+    options = pipeline_options(name)
+    if appearance_model is not None and options.get("appearance"):
+        options["appearance"] = appearance_model
+    with HandPipeline(num_hands=2, **options) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()
             for i, smp in enumerate(ev.range_samples([sb], distances)):
@@ -107,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="unscored frames at the start distance first (the drone hovers before it flies out)")
     ap.add_argument("--every", type=int, default=1, help="use every k-th labelled hand (quicker runs)")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--appearance-model", type=Path, default=None,
+                    help="appearance ONNX for the pipelines that use one (default: models/appearance_classifier.onnx)")
     ap.add_argument("--one-core", action="store_true", help="pin the process to one CPU (the per-frame budget's terms)")
     args = ap.parse_args(argv)
     if args.one_core:
@@ -125,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(boxes)} hands × {len(distances)} frames ({args.start:g} → {args.end:g} m), pipelines {names}",
           file=sys.stderr, flush=True)
     results = [run_pipeline(n, boxes, distances, log_every=max(1, len(boxes) // 5),
-                            lead_in=args.lead_in) for n in names]
+                            lead_in=args.lead_in, appearance_model=args.appearance_model) for n in names]
 
     print(f"\nReceding flight on the scenes: {len(boxes)} hands, {args.start:g} → {args.end:g} m, "
           f"{args.step:g} m per frame")

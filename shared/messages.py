@@ -40,6 +40,9 @@ class Frame(Message):
     height: int
     jpeg: bytes
     publish_ns: int
+    # The camera's horizontal field of view: with the width it gives the focal length that turns a hand's pixel
+    # size into a distance (the DJI Tello's 82.6° by default).
+    hfov_deg: float = Field(82.6, gt=0.0, lt=180.0)
     # Set only by the simulator when it has no photos: the landmarks it would have drawn.
     synthetic_landmarks: list[tuple[float, float]] | None = None
 
@@ -95,6 +98,8 @@ class Gesture(Message):
     timings_ms: dict[str, float] = Field(default_factory=dict)
     worker: str
     model_hash: str = ""
+    # Camera–operator distance estimated from the first hand's size (None: no hand), for the commander's range guard.
+    operator_distance_m: float | None = None
 
 
 class Action(StrEnum):

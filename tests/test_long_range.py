@@ -54,3 +54,23 @@ def test_long_range_needs_the_pose_model(tmp_path) -> None:
 def test_unknown_pipeline_name_is_refused() -> None:
     with pytest.raises(ValueError, match="long-range"):
         pipeline_options("far-far-away")
+
+
+def test_operator_distance_from_the_hand_size_on_the_range_protocol() -> None:
+    from services.vision_worker.ranging import hand_distance_m
+
+    scenes = [b for b in ds.read_scenes(SCENES) if b.label in ("open_palm", "victory", "fist")][::3][:12]
+    errors = []
+    with HandPipeline(**pipeline_options("tracking")) as pipe:
+        for smp in range_samples(scenes, [2.0, 4.0]):
+            pipe.reset()
+            for _ in range(6):
+                result = pipe.process_jpeg(smp.jpeg)
+            if result.hands:
+                estimate = hand_distance_m(result.hands[0], 1280, 82.6)
+                assert estimate is not None
+                errors.append(estimate / smp.distance_m - 1.0)
+    assert len(errors) >= 10, errors
+    errors.sort()
+    assert abs(errors[len(errors) // 2]) < 0.15, errors  # the median estimate within 15 %
+    assert sum(abs(e) < 0.35 for e in errors) >= 0.8 * len(errors), errors

@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from services.commander.mapping import CommandSpec, load_map
 from services.commander.policy import CommandPolicy, RateLimiter
+from services.commander.range_guard import RangeGuard
 from services.commander.voting import DecisionWindow, Vote
 from shared.bus import Bus, QoS
 from shared.keys import Service, Topic
@@ -33,12 +34,17 @@ class CommanderSettings(BaseModel):
     ttl_ms: int = Field(500, ge=50)
     max_gesture_age_s: float = Field(0.5, gt=0.0)
     map_path: Path | None = None
+    max_range_m: float | None = Field(
+        7.0, gt=0.0, description="refuse moves away from the operator once they are estimated this far away "
+        "(the distance recognition still holds; docs/numbers.md); null: no limit")
 
 
 def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event) -> None:
     gesture_map = load_map(settings.map_path)
     window = DecisionWindow(settings.confidence_floor, settings.min_share, settings.min_votes)
-    policy = CommandPolicy(gesture_map, settings.slot_s, early_stop_frames=settings.early_stop_frames)
+    guard = RangeGuard(settings.max_range_m) if settings.max_range_m is not None else None
+    policy = CommandPolicy(gesture_map, settings.slot_s, early_stop_frames=settings.early_stop_frames,
+                           range_guard=guard)
     limiter = RateLimiter(settings.max_rate_hz)
     lock = threading.Lock()
     flight_state = FlightState.LANDED
@@ -73,6 +79,8 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
             return
         with lock:
             window.add(Vote(g.frame_seq, g.gesture, g.score, g.stamp_ns, received))
+            if guard is not None:
+                guard.observe(g.operator_distance_m)
             vote = g.gesture if g.score >= settings.confidence_floor else "unclear"
             early = policy.on_vote(vote)
             if early is not None:
@@ -88,6 +96,7 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
     log.info("commander %s for drone %s: %.2f s slots, map %s", ctx.instance, ctx.drone, settings.slot_s,
              settings.map_path or "default")
     next_slot = time.monotonic() + settings.slot_s
+    refusing = False
     try:
         while not stop.wait(max(0.0, next_slot - time.monotonic())):
             next_slot += settings.slot_s
@@ -96,6 +105,9 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
                 decision = window.close()
                 order = policy.on_slot(decision, flight_state)
                 log.debug("slot %d: %s (%s)", slot, decision.gesture, decision.reason)
+                if policy.refusal is not None and not refusing:
+                    log.warning("slot %d: %s", slot, policy.refusal)  # once per spell, not every slot
+                refusing = policy.refusal is not None
                 if order is None:
                     continue
                 send(order.spec, order.duration_s, decision.newest_stamp_ns, decision.gesture or "",

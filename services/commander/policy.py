@@ -6,6 +6,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from services.commander.mapping import CommandSpec, GestureMap
+from services.commander.range_guard import RangeGuard
 from services.commander.voting import Decision
 from shared.messages import Action, FlightState
 
@@ -30,14 +31,18 @@ class CommandPolicy:
       operator shows something else, so a thumbs-up held through take-off does not become "up".
     - An unclear or rejected slot after a move sends "hold" (hover) at once instead of waiting for
       the move to run out.
+    - With a range guard, a move away from the operator is refused (and a running one stopped) once they are
+      at the distance past which their gestures are no longer read reliably.
     - Stopping does not wait for the slot to close: once ``early_stop_frames`` frames in a row stop
       showing the moving gesture, :meth:`on_vote` asks for "hold" straight away. Starting a move needs
       a whole slot of evidence; stopping one is always safe, so it may be quick.
     """
 
     def __init__(self, gesture_map: GestureMap, slot_s: float = 1.0, move_overlap: float = 1.2,
-                 early_stop_frames: int = 6) -> None:
+                 early_stop_frames: int = 6, range_guard: RangeGuard | None = None) -> None:
         self.map = gesture_map
+        self.range_guard = range_guard
+        self.refusal: str | None = None  # why the last slot's command was refused (None: it was not)
         self.slot_s = slot_s
         self.move_overlap = move_overlap
         self.early_stop_frames = early_stop_frames
@@ -60,6 +65,7 @@ class CommandPolicy:
 
     def on_slot(self, decision: Decision, flight_state: FlightState) -> Order | None:
         gesture = decision.gesture
+        self.refusal = None
         let_go, self._let_go = self._let_go, None
         if gesture is not None and gesture == let_go:
             return None
@@ -72,6 +78,10 @@ class CommandPolicy:
             return self._stop_if_moving(decision)
         if not self._applies(spec, flight_state):
             return None
+        if self.range_guard is not None and self.range_guard.refuses(spec):
+            self.refusal = (f"{spec.name} refused: the operator is about {self.range_guard.estimate_m:.1f} m away, "
+                            f"at the reliable range limit ({self.range_guard.max_range_m:g} m)")
+            return self._stop_if_moving(decision)
         if spec.is_one_shot:
             self._latched = gesture
         elif spec.action is Action.HOVER and self._last == spec:

@@ -88,7 +88,7 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
                     h, w = image.bgr.shape[:2]
                     frames.put(Frame(drone=ctx.drone, seq=seq, stamp_ns=image.capture_ns, sender=ctx.instance,
                                      width=w, height=h, jpeg=jpeg.tobytes(), publish_ns=now_ns(),
-                                     synthetic_landmarks=image.synthetic_landmarks))
+                                     synthetic_landmarks=image.synthetic_landmarks, hfov_deg=camera.hfov_deg))
                     seq += 1
             delay = next_at - time.monotonic()
             if delay < -period:  # fell behind: skip frames rather than bursting

@@ -73,4 +73,6 @@ class CameraImage(BaseModel):
 
 @runtime_checkable
 class Camera(Protocol):
+    hfov_deg: float  # horizontal field of view, sent with every frame
+
     def read(self) -> CameraImage | None: ...

@@ -10,6 +10,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.vision_worker import ranging
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.model_swap import load_offered
 from services.vision_worker.pipeline import FrameDecodeError
@@ -103,6 +104,8 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
             except FrameDecodeError as exc:
                 bus.drops.drop(bus.key(Topic.CAMERA), str(exc))
                 continue
+            distance = (ranging.hand_distance_m(result.hands[0], frame.width, frame.hfov_deg)
+                        if result.hands else None)
             hands = [Hand(gesture=h.gesture, score=h.score, handedness=h.handedness, box_px=h.box_px,
                           landmarks=h.landmarks) for h in result.hands]
             gestures.put(Gesture(
@@ -110,6 +113,7 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
                 gesture=result.gesture, score=result.score, hands=hands, frame_publish_ns=frame.publish_ns,
                 received_ns=received, publish_ns=now_ns(), timings_ms=result.timings_ms, worker=ctx.instance,
                 model_hash=pipeline.classifier.model_hash,
+                operator_distance_m=round(distance, 2) if distance is not None else None,
             ))
             seq += 1
             processed += 1

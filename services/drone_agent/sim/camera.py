@@ -192,6 +192,10 @@ class SimCamera:
         return cls(state_source, photos=photos, config=config, seed=seed, clock_ns=clock_ns)
 
     @property
+    def hfov_deg(self) -> float:
+        return self.config.camera.hfov_deg
+
+    @property
     def imagery(self) -> ImageryMode:
         return "photos" if self._photos is not None else "landmark-templates"
 
