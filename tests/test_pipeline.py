@@ -173,3 +173,44 @@ def test_process_landmarks_classifies_synthetic_hands(whole: HandPipeline) -> No
 def test_missing_bundle_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="make models"):
         HandPipeline(tmp_path / "nope.task")
+
+
+def test_victory_counts_only_with_the_palm_towards_the_camera(whole: HandPipeline) -> None:
+    from services.vision_worker import dataset as ds
+
+    wide = DATA / "photos_wide"
+    if not (wide / "peace_inverted").is_dir():
+        pytest.skip("photos_wide/ not in the shared data")
+
+    def readings(cls: str) -> list[str]:
+        out = []
+        for f in sorted((wide / cls).glob("*.jpg")):
+            img = cv2.imread(str(f))
+            r = whole.process_bgr(ds.prepare_crop(img, *ds.PREP_CASCADE[0]))
+            out.append(r.gesture)
+        return out
+
+    inverted, upright = readings("peace_inverted"), readings("peace")
+    assert len(inverted) >= 8 and len(upright) >= 8
+    assert inverted.count("victory") <= 1, inverted  # the back of the hand: not a command
+    assert upright.count("victory") >= 0.8 * len(upright), upright
+    whole.back_of_hand_rule = False
+    try:
+        assert readings("peace_inverted").count("victory") >= len(inverted) // 2  # what the rule is there for
+    finally:
+        whole.back_of_hand_rule = True
+
+
+def test_palm_facing_is_the_same_in_a_mirrored_image() -> None:
+    from services.vision_worker.features import palm_faces_camera
+
+    # wrist at the bottom, index knuckle to the left of the little-finger knuckle
+    pts = np.zeros((21, 2))
+    pts[0], pts[5], pts[17] = (100, 200), (80, 120), (130, 125)
+    facing = palm_faces_camera(pts, "Right")
+    assert facing is not None
+    assert palm_faces_camera(pts, "Left") is (not facing)
+    mirrored = pts.copy()
+    mirrored[:, 0] = 640 - mirrored[:, 0]
+    assert palm_faces_camera(mirrored, "Left") is facing  # mirroring flips handedness and the turn together
+    assert palm_faces_camera(pts, "unknown") is None

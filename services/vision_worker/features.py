@@ -251,3 +251,27 @@ def combine_shapes(shape_probs: np.ndarray, kz42: np.ndarray) -> np.ndarray:
         s[:, len(SHAPES) :],
     ]
     return np.concatenate(out, axis=1).astype(np.float32)
+
+
+# Commands whose back-of-hand twin is not a command and that the classifier cannot tell from it: no training
+# photo shows HaGRID's peace_inverted (`other`), so a victory sign seen from the back was read as victory. (The
+# open palm's twin, stop_inverted, is in the training photos and depth separates them; adding the rule there lost
+# 4 % of held-out open palms for 3 fewer false actions, so it is left out.)
+FRONT_ONLY = frozenset({"victory"})
+
+
+def palm_faces_camera(points_px: np.ndarray | Sequence[Sequence[float]], handedness: str) -> bool | None:
+    """Whether the palm (not the back of the hand) faces the camera; None when the handedness is unknown.
+
+    The turn from the index knuckle to the little-finger knuckle, seen from the wrist, goes one way for a right
+    palm and the other for a right back of the hand. Mirroring an image flips both that turn and MediaPipe's
+    handedness, so the answer does not depend on whether the camera mirrors. Measured on the shared photos: all
+    144 peace photos and 77 of 79 stop photos face the camera, all 10 peace_inverted and 79 of 80 stop_inverted
+    photos do not.
+    """
+    if handedness not in ("Left", "Right"):
+        return None
+    pts = np.asarray(points_px, dtype=np.float64)[:, :2]
+    a, b = pts[5] - pts[0], pts[17] - pts[0]
+    turn = a[0] * b[1] - a[1] * b[0]  # image axes: x right, y down
+    return bool((turn > 0) != (handedness == "Right"))

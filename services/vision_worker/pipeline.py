@@ -15,7 +15,7 @@ from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions,
 
 from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier, best_labels
-from services.vision_worker.features import N_LANDMARKS, hand_batch
+from services.vision_worker.features import FRONT_ONLY, N_LANDMARKS, hand_batch, palm_faces_camera
 
 NO_HAND = "none"
 TASK_FILE = "hand_landmarker.task"
@@ -101,6 +101,7 @@ class HandPipeline:
         visual_tracking: bool = False,
         read_pose_guesses: bool = False,
         appearance_scales: Sequence[float] = (1.0,),
+        back_of_hand_rule: bool = True,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -169,6 +170,8 @@ class HandPipeline:
         # those boxes are off by a third of a hand or more, and confident misreadings follow.
         self.read_pose_guesses = read_pose_guesses
         self.appearance_scales = tuple(appearance_scales)
+        # Victory counts only with the palm towards the camera (features.palm_faces_camera, FRONT_ONLY).
+        self.back_of_hand_rule = back_of_hand_rule
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -385,6 +388,8 @@ class HandPipeline:
             preds = self.classifier.predict(feats)
         hands: list[HandResult] = []
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
+            if self.back_of_hand_rule and label in FRONT_ONLY and palm_faces_camera(f.points_px, f.handedness) is False:
+                label = "other"  # a victory sign shown with the back of the hand is not a command
             norm = roi.frame_px_to_norm(f.points_px, image_size)
             hands.append(
                 HandResult(
