@@ -53,6 +53,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                  lead_in: int = 0, appearance_model: Path | None = None) -> dict:
     tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     frame_ms: list[float] = []
+    false_by_class: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))  # HaGRID class -> read as
     t0 = time.perf_counter()
     options = pipeline_options(name)
     if appearance_model is not None and options.get("appearance"):
@@ -71,7 +72,9 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                 truth = sb.label
                 t["frames"] += 1
                 t["found"] += gesture != ev.NO_HAND
-                t["false_action"] += ev.is_false_action(truth, gesture)
+                if ev.is_false_action(truth, gesture):
+                    t["false_action"] += 1
+                    false_by_class[sb.hagrid_class][gesture] += 1
                 if truth not in NON_ACTION:
                     t["command_frames"] += 1
                     t["command_right"] += ev.is_correct(truth, gesture)
@@ -90,8 +93,9 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
             "found": round(t["found"] / t["frames"], 4),
         }
     p50, p99 = (float(np.percentile(frame_ms, q)) for q in (50, 99))
+    worst = sorted(false_by_class.items(), key=lambda kv: -sum(kv[1].values()))
     return {"pipeline": name, "per_band": per_band, "frame_p50_ms": round(p50, 2), "frame_p99_ms": round(p99, 2),
-            "seconds": round(time.perf_counter() - t0, 1)}
+            "false_actions_by_class": {c: dict(v) for c, v in worst}, "seconds": round(time.perf_counter() - t0, 1)}
 
 
 def band_label(b: int) -> str:
@@ -145,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
             cells.append("–" if c is None else
                          f"{c['commands_read_right']:.2f} / {c['false_action_rate']:.3f} / {c['found']:.2f}")
         print(f"| {r['pipeline']} | " + " | ".join(cells) + f" | {r['frame_p50_ms']:.1f} / {r['frame_p99_ms']:.1f} |")
+    for r in results:
+        worst = list(r["false_actions_by_class"].items())[:5]
+        if worst:
+            print(f"{r['pipeline']}: false actions by shown class (read as): " + "; ".join(
+                f"{c} {sum(v.values())} ({', '.join(f'{g} {k}' for g, k in v.items())})" for c, v in worst))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"hands": len(boxes), "distances": distances, "results": results},

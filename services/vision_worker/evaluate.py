@@ -234,11 +234,16 @@ def load_classifier(model: Path | None):  # type: ignore[no-untyped-def]
 
 
 def open_pipeline(model: Path | None, task: Path | None, num_hands: int,  # type: ignore[no-untyped-def]
-                  pipeline: str = "whole-frame"):
+                  pipeline: str = "whole-frame", appearance_model: Path | None = None):
     from services.vision_worker.pipeline import HandPipeline
     from services.vision_worker.pipeline_config import pipeline_options
 
-    return HandPipeline(task, load_classifier(model), num_hands=num_hands, **pipeline_options(pipeline))
+    options = pipeline_options(pipeline)
+    if appearance_model is not None:
+        if not options.get("appearance"):
+            raise ValueError(f"--appearance-model: pipeline {pipeline!r} uses no appearance classifier")
+        options["appearance"] = appearance_model
+    return HandPipeline(task, load_classifier(model), num_hands=num_hands, **options)
 
 
 def model_info(clf) -> dict:  # type: ignore[no-untyped-def]
@@ -463,8 +468,10 @@ def eval_range(args: argparse.Namespace) -> dict:
 
     boxes = ds.read_scenes(args.dir)
     distances = args.distances
-    pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands, pipeline=args.pipeline)
+    pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands, pipeline=args.pipeline,
+                             appearance_model=getattr(args, "appearance_model", None))
     per_d: dict[float, dict[str, list]] = {d: {"t": [], "p": [], "s": []} for d in distances}
+    false_actions: dict[str, dict[str, dict[str, int]]] = {}  # distance -> HaGRID class -> read as -> count
     skipped = {d: 0 for d in distances}
     scenes = tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=args.quiet)
     with pipeline:
@@ -475,6 +482,10 @@ def eval_range(args: argparse.Namespace) -> dict:
             for _ in range(args.frames):
                 r = pipeline.process_jpeg(smp.jpeg)
             g, sc = nearest_hand(r.hands, smp.centre, smp.box_px[3])
+            if is_false_action(smp.scene.label, g):
+                by_class = false_actions.setdefault(_dist_key(smp.distance_m), {})
+                by_class.setdefault(smp.scene.hagrid_class, {}).setdefault(g, 0)
+                by_class[smp.scene.hagrid_class][g] += 1
             per_d[smp.distance_m]["t"].append(smp.scene.label)
             per_d[smp.distance_m]["p"].append(g)
             per_d[smp.distance_m]["s"].append(sc)
@@ -484,6 +495,7 @@ def eval_range(args: argparse.Namespace) -> dict:
     if not t_all:
         raise DataError("every distance needs more than 3× upscaling: nothing scored")
     report = score(t_all, p_all, s_all)
+    report["false_actions_by_class"] = false_actions
     report["per_distance"] = {}
     for d in distances:
         v = per_d[d]
@@ -499,7 +511,10 @@ def eval_range(args: argparse.Namespace) -> dict:
             "commands_read_right": rep["overall"]["commands_read_right"] if rep else None,
             "thresholds": rep["thresholds"] if rep else [],
         }
-    report.update({"command": "range", "input": str(args.dir), "models": [model_info(pipeline.classifier)],
+    models = [model_info(pipeline.classifier)]
+    if pipeline.appearance is not None:
+        models.append({"path": str(pipeline.appearance.model_path), "model_hash": pipeline.appearance.model_hash})
+    report.update({"command": "range", "input": str(args.dir), "models": models,
                    "protocol": {"frame": [FRAME_W, FRAME_H], "focal_px": round(FOCAL_PX, 3),
                                 "fist_height_m": FIST_HEIGHT_M, "hand_height_m": HAND_HEIGHT_M,
                                 "max_upscale": MAX_UPSCALE, "jpeg_quality": JPEG_QUALITY,
@@ -582,6 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--frames", type=_positive_int, default=1, metavar="N",
                     help="show each scaled scene as a still stream of N frames and score the last (default 1); "
                     "30 = one decision slot at 30 fps, what a hovering drone sees")
+    rg.add_argument("--appearance-model", type=Path, default=None, metavar="ONNX",
+                    help="appearance classifier for the pipelines that use one (default: models/)")
     return parser
 
 

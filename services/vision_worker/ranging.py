@@ -16,6 +16,7 @@ HAND_LENGTH_M = 0.19
 FIST_LENGTH_M = 0.10
 # The pipeline's box runs through the landmarks (tips and wrist centres), a little inside the hand's outline:
 # measured on the shared scenes, its longer side is 0.82 of the labelled box's height (0.81–0.85 from 1 to 10 m).
+# (The simulator's landmark templates span the whole length, so with them the estimate reads about 20 % long.)
 LANDMARK_BOX_FRACTION = 0.82
 
 
