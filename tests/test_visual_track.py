@@ -100,6 +100,6 @@ def test_pipeline_alternates_visual_tracker_and_detector_while_following():
         for _ in range(9):
             pipe.process_bgr(frame)
             assert pipe.tracked_boxes, calls  # the tracker keeps the hand all along
-    # The first frame: the detector misses, the tracker takes over; then they take turns, one pass per frame.
-    assert calls[:2] == ["detector", "tracker"]
-    assert calls[2:] == ["tracker", "detector"] * 4, calls
+    # The first frame: the detector misses and the tracker is started on the last frame the hand was found in;
+    # from then on they take turns, one pass per frame.
+    assert calls == ["detector", "tracker"] * 4 + ["detector"], calls

@@ -321,7 +321,10 @@ class HandPipeline:
                 return None
             frame, box = self._last_good
             self._last_good = None
+            # Starting costs about as much as an update, and this frame already had a detector pass: the box of
+            # the last frame the hand was found in stands for this one, the tracker follows from the next.
             self._visual.start(frame, box)
+            return box
         return self._visual.update(rgb)
 
     def _search_schedule(self, width: int, height: int) -> roi.SearchSchedule:

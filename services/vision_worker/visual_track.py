@@ -20,6 +20,9 @@ from services.vision_worker import roi
 # with 6x, 26 px with 2x).
 CONTEXT = 6.0
 MIN_SIDE_PX = 24.0
+# CSRT's cost grows with the patch's size in pixels (about 25 ms for 84 px and 60 ms for 270 px on one core of the
+# edge machine), so the frame is scaled for each track so that the patch is at most this side.
+TRACK_PATCH_PX = 96.0
 
 
 class VisualTracker:
@@ -30,6 +33,7 @@ class VisualTracker:
         self._tracker: cv2.Tracker | None = None
         self._frames = 0
         self._ratio = 1.0  # tracked side / hand side
+        self._scale = 1.0  # the tracker's image / the frame
 
     @property
     def active(self) -> bool:
@@ -38,9 +42,11 @@ class VisualTracker:
     def start(self, rgb: np.ndarray, hand: roi.Box) -> None:
         side = max(CONTEXT * max(hand.w, hand.h), MIN_SIDE_PX)
         self._ratio = side / max(hand.w, hand.h, 1e-6)
+        self._scale = k = min(1.0, TRACK_PATCH_PX / side)
         x, y = hand.cx - side / 2.0, hand.cy - side / 2.0
+        # CSRT's defaults: fewer scales or ADMM iterations halve the cost but lose a receding hand's scale.
         tracker = cv2.TrackerCSRT_create()
-        tracker.init(rgb, (round(x), round(y), round(side), round(side)))
+        tracker.init(self._shrink(rgb), (round(x * k), round(y * k), round(side * k), round(side * k)))
         self._tracker, self._frames = tracker, 0
 
     def update(self, rgb: np.ndarray) -> roi.Box | None:
@@ -48,13 +54,19 @@ class VisualTracker:
         if self._tracker is None:
             return None
         self._frames += 1
-        ok, (x, y, w, h) = self._tracker.update(rgb)
+        ok, box = self._tracker.update(self._shrink(rgb))
+        x, y, w, h = (v / self._scale for v in box)
         if not ok or w <= 0 or h <= 0 or self._frames > self.max_frames:
             self.stop()
             return None
         side = max(w, h) / self._ratio
         cx, cy = x + w / 2.0, y + h / 2.0
         return roi.Box(cx - side / 2.0, cy - side / 2.0, side, side)
+
+    def _shrink(self, rgb: np.ndarray) -> np.ndarray:
+        if self._scale >= 1.0:
+            return rgb
+        return cv2.resize(rgb, None, fx=self._scale, fy=self._scale, interpolation=cv2.INTER_AREA)
 
     def stop(self) -> None:
         self._tracker, self._frames = None, 0
