@@ -40,7 +40,9 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
         log_hint = f"; see {router.log_path}" if router and router.log_path else ""
         raise RuntimeError(f"the router did not open {endpoint} within 30 s{log_hint}")
     launcher.start("safety-monitor", ["run", "safety-monitor", *common, "--instance", "safety-1"])
-    launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1"])
+    max_range = getattr(args, "max_range", None)
+    guard = ["--set", f"max_range_m={'null' if max_range == 0 else max_range}"] if max_range is not None else []
+    launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1", *guard])
     for i in range(1, args.workers + 1):
         pipeline = ["--set", f"pipeline={args.pipeline}"] if getattr(args, "pipeline", None) else []
         launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}", *pipeline])

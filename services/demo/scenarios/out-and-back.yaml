@@ -2,7 +2,8 @@ name: out-and-back
 description: >-
   Long range: take off 1.5 m from the operator, fly forward to 10 m from them (victory held all the way), hover
   there, come back (thumbs up in flight) to 2 m, land. At 10 m a hand is about 14 px tall on the 720p camera;
-  run it with the long-range pipeline: skyhand demo --scenario out-and-back --pipeline long-range.
+  run it with the long-range-appearance pipeline: skyhand demo --scenario out-and-back --pipeline
+  long-range-appearance (the range guard holds the drone at 7 m unless --max-range says otherwise).
 start: {distance_m: 1.5}
 steps:
   - {gesture: thumbs_up, command: takeoff}
