@@ -214,3 +214,26 @@ def test_palm_facing_is_the_same_in_a_mirrored_image() -> None:
     mirrored[:, 0] = 640 - mirrored[:, 0]
     assert palm_faces_camera(mirrored, "Left") is facing  # mirroring flips handedness and the turn together
     assert palm_faces_camera(pts, "unknown") is None
+
+
+def test_a_small_hand_needs_the_small_hand_floor_to_command() -> None:
+    class Unsure:
+        """A classifier that reads every hand as victory at 0.8."""
+
+        labels = ("victory", "other")
+        model_hash = "test"
+
+        def predict(self, feats: np.ndarray) -> list[tuple[str, float]]:
+            return [("victory", 0.8)] * len(feats)
+
+    template = np.array([(np.cos(a), np.sin(a)) for a in np.linspace(0, 2 * np.pi, 21)])
+
+    def read(pipe: HandPipeline, side_px: float) -> str:
+        pts = 640 + template * side_px / 2.0
+        return pipe.process_landmarks([tuple(p) for p in pts], (FRAME_W, FRAME_H)).gesture
+
+    with HandPipeline(TASK, Unsure(), roi_tracking=False, small_hand_floor=0.9) as pipe:  # type: ignore[arg-type]
+        assert read(pipe, 120) == "victory"  # large: the floor does not apply
+        assert read(pipe, 30) == "other"  # under 48 px and under 0.9: no command
+        pipe.small_hand_floor = 0.0
+        assert read(pipe, 30) == "victory"

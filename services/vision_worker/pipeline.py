@@ -102,6 +102,7 @@ class HandPipeline:
         read_pose_guesses: bool = False,
         appearance_scales: Sequence[float] = (1.0,),
         back_of_hand_rule: bool = True,
+        small_hand_floor: float = 0.0,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -172,6 +173,9 @@ class HandPipeline:
         self.appearance_scales = tuple(appearance_scales)
         # Victory counts only with the palm towards the camera (features.palm_faces_camera, FRONT_ONLY).
         self.back_of_hand_rule = back_of_hand_rule
+        # Hands under landmarks_only_px read as `other` below this score: a hand too small to read surely must
+        # give no command rather than a wrong one (on the range protocol most misreadings at 3-4 m score < 0.9).
+        self.small_hand_floor = small_hand_floor
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -393,6 +397,8 @@ class HandPipeline:
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             if self.back_of_hand_rule and label in FRONT_ONLY and palm_faces_camera(f.points_px, f.handedness) is False:
                 label = "other"  # a victory sign shown with the back of the hand is not a command
+            if score < self.small_hand_floor and max(box.w, box.h) < self.landmarks_only_px:
+                label = "other"
             norm = roi.frame_px_to_norm(f.points_px, image_size)
             hands.append(
                 HandResult(

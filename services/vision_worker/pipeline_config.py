@@ -14,8 +14,9 @@ PIPELINES: dict[str, dict[str, object]] = {
     # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
     "long-range": _LONG_RANGE,
     # + the appearance classifier fused in for hands under 48 px, and a visual (CSRT) tracker that keeps a small
-    # hand's box once the detector loses it, so the appearance classifier can still read it.
-    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True},
+    # hand's box once the detector loses it, so the appearance classifier can still read it; a hand under 48 px
+    # needs a score of 0.9 to count as a command.
+    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True, "small_hand_floor": 0.9},
 }
 DEFAULT_PIPELINE = "tracking"
 
