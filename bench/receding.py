@@ -32,7 +32,6 @@ import numpy as np
 from services.vision_worker import dataset as ds
 from services.vision_worker import evaluate as ev
 from services.vision_worker.dataset import NON_ACTION
-from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
 from shared.config import data_dir
 
@@ -55,10 +54,9 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     frame_ms: list[float] = []
     false_by_class: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))  # HaGRID class -> read as
     t0 = time.perf_counter()
-    options = pipeline_options(name)
-    if appearance_model is not None and options.get("appearance"):
-        options["appearance"] = appearance_model
-    with HandPipeline(num_hands=2, **options) as pipe:
+    # A given appearance model goes only to the pipelines that use one.
+    model = appearance_model if pipeline_options(name).get("appearance") else None
+    with ev.open_pipeline(None, None, num_hands=2, pipeline=name, appearance_model=model) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()
             for i, smp in enumerate(ev.range_samples([sb], distances)):

@@ -35,6 +35,7 @@ from services.vision_worker import dataset as ds
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
 from services.vision_worker.pipeline_config import PIPELINES
+from services.vision_worker.ranging import FIST_LENGTH_M, HAND_LENGTH_M, focal_px
 
 NO_HAND = "none"
 CONF_FLOOR = 0.6
@@ -42,9 +43,9 @@ THRESHOLDS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 # Range protocol: the DJI Tello camera, 1280×720 with 82.6° horizontal field of view.
 FRAME_W, FRAME_H = 1280, 720
-FOCAL_PX = 640.0 / math.tan(math.radians(41.3))
-FIST_HEIGHT_M = 0.10
-HAND_HEIGHT_M = 0.19
+FOCAL_PX = focal_px(FRAME_W, 82.6)
+FIST_HEIGHT_M = FIST_LENGTH_M
+HAND_HEIGHT_M = HAND_LENGTH_M
 MAX_UPSCALE = 3.0
 JPEG_QUALITY = 70
 DEFAULT_DISTANCES = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15)

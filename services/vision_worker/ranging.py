@@ -9,8 +9,10 @@ for a fist.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from services.vision_worker.pipeline import HandResult
+if TYPE_CHECKING:  # the range protocol (evaluate.py) takes the hand sizes from here without loading MediaPipe
+    from services.vision_worker.pipeline import HandResult
 
 HAND_LENGTH_M = 0.19
 FIST_LENGTH_M = 0.10
