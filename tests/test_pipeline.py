@@ -237,3 +237,33 @@ def test_a_small_hand_needs_the_small_hand_floor_to_command() -> None:
         assert read(pipe, 30) == "other"  # under 48 px and under 0.9: no command
         pipe.small_hand_floor = 0.0
         assert read(pipe, 30) == "victory"
+
+
+def test_the_appearance_check_turns_a_command_its_pixels_contradict_into_other() -> None:
+    from services.vision_worker.appearance import APPEARANCE_LABELS
+
+    class SeesAFist:
+        """An appearance classifier sure that every hand is a fist."""
+
+        labels = APPEARANCE_LABELS
+
+        def __init__(self, real: object) -> None:
+            self.crop = real.crop  # type: ignore[attr-defined]
+
+        def probabilities(self, crops: np.ndarray) -> np.ndarray:
+            out = np.zeros((len(crops), len(self.labels)), dtype=np.float32)
+            out[:, self.labels.index("fist")] = 1.0
+            return out
+
+    frames = [jpeg(paste(photo, 200)[0]) for photo in largest_palms(6)]
+    with HandPipeline(TASK, roi_tracking=False, appearance_check=0.05) as pipe:
+        assert pipe.appearance is not None and not pipe.appearance_fusion
+        agreed = [pipe.process_jpeg(f).gesture for f in frames]
+        # The real appearance model agrees with the landmarks on clear palms: the check keeps them.
+        assert agreed.count("open_palm") >= 4, agreed
+        pipe.appearance = SeesAFist(pipe.appearance)  # type: ignore[assignment]
+        vetoed = [pipe.process_jpeg(f).gesture for f in frames]
+    assert all(g in ("other", "none") for g in vetoed), vetoed
+    assert vetoed.count("other") == agreed.count("open_palm")
+    with HandPipeline(TASK, roi_tracking=False) as unchecked:
+        assert unchecked.appearance is None  # no check, no appearance model loaded

@@ -103,6 +103,7 @@ class HandPipeline:
         appearance_scales: Sequence[float] = (1.0,),
         back_of_hand_rule: bool = True,
         small_hand_floor: float = 0.0,
+        appearance_check: float = 0.0,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -151,16 +152,23 @@ class HandPipeline:
         # Small hands: the appearance classifier on the hand's pixels, fused with the landmark one by hand size
         # (services/vision_worker/fusion.py). True loads models/appearance_classifier.onnx; a path, that file.
         self.appearance = None
-        if appearance:
+        if appearance or appearance_check > 0:
             from services.vision_worker.appearance import AppearanceClassifier
 
-            self.appearance = AppearanceClassifier(None if appearance is True else appearance)
+            self.appearance = AppearanceClassifier(None if appearance in (True, False) else appearance)
+        # Whether small hands are read with the appearance classifier (fused, visual tracker) or it only checks.
+        self.appearance_fusion = bool(appearance)
+        # A second opinion on hands the landmarks read alone: a command whose pixels the appearance classifier
+        # gives less than this probability is not a command (0: no check). Most misreadings of photos are hands
+        # whose landmarks came out wrong (a call's little finger folded in by MediaPipe, read as thumbs up); the
+        # pixels still show it.
+        self.appearance_check = appearance_check
         self.appearance_below_px = appearance_below_px
         self.landmarks_only_px = landmarks_only_px
         self.appearance_floor = appearance_floor
         # When the detector loses a small hand: a visual tracker keeps its box for the appearance classifier.
         self._visual = None
-        if visual_tracking and self.appearance is not None:
+        if visual_tracking and self.appearance_fusion:
             from services.vision_worker.visual_track import VisualTracker
 
             self._visual = VisualTracker()
@@ -310,7 +318,7 @@ class HandPipeline:
                 self._last_good = (rgb.copy(), box) if small else None
         t1 = time.perf_counter()
         hands = self._classify(found, (width, height), rgb)
-        if guesses and not hands and self.appearance is not None:
+        if guesses and not hands and self.appearance_fusion:
             hands = self._classify_by_appearance(guesses, rgb)
         t2 = time.perf_counter()
         timings = {"decode": decode_ms, "landmarks": _ms(t0, t1), "classify": _ms(t1, t2)}
@@ -388,11 +396,13 @@ class HandPipeline:
         # classifier whose model takes kz42 only uses the first 42 values.
         feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
         boxes = [roi.box_from_points(f.points_px[:, :2]) for f in found]
-        if self.appearance is not None and rgb is not None:
+        if self.appearance_fusion and rgb is not None:
             probs = self.classifier.probabilities(feats)
             preds = self._fuse_small(best_labels(probs, self.classifier.labels), probs, boxes, rgb)
         else:
             preds = self.classifier.predict(feats)
+        if self.appearance_check > 0 and rgb is not None:
+            preds = self._check_by_appearance(preds, boxes, rgb)
         hands: list[HandResult] = []
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             if self.back_of_hand_rule and label in FRONT_ONLY and palm_faces_camera(f.points_px, f.handedness) is False:
@@ -433,6 +443,28 @@ class HandPipeline:
             pooled = fusion.fuse(p_landmarks[i], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
             # The floor is the appearance model's: it applies as far as that model has a say.
             out[i] = fusion.decide(pooled, labels, (1.0 - w) * self.appearance_floor)
+        return out
+
+    def _check_by_appearance(self, preds: list[tuple[str, float]], boxes: list[roi.Box],
+                             rgb: np.ndarray) -> list[tuple[str, float]]:
+        """Commands read from the landmarks of a hand of landmarks_only_px or more become `other` where the
+        appearance classifier gives that command less than appearance_check (smaller hands are fused already)."""
+        assert self.appearance is not None
+        fused = self.appearance_fusion
+        asked = [i for i, (label, _) in enumerate(preds)
+                 if label != fusion.OTHER and not (fused and max(boxes[i].w, boxes[i].h) < self.landmarks_only_px)]
+        if not asked:
+            return preds
+        crops = np.stack([self.appearance.crop(rgb, _grown(boxes[i], LANDMARK_BOX_GROWTH)) for i in asked])
+        p_app = self.appearance.probabilities(crops)
+        index = {name: k for k, name in enumerate(self.appearance.labels)}
+        out = list(preds)
+        for row, i in enumerate(asked):
+            label, score = preds[i]
+            k = index.get(label)
+            # A command the appearance model has no class for (sideways pointing) is left to the landmarks.
+            if k is not None and float(p_app[row, k]) < self.appearance_check:
+                out[i] = (fusion.OTHER, score)
         return out
 
     def _classify_by_appearance(self, boxes: list[roi.Box], rgb: np.ndarray) -> list[HandResult]:

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 # The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
-_TRACKING: dict[str, object] = {"roi_tracking": True}
+# Every pipeline checks the commands it reads from landmarks against the hand's pixels (HandPipeline's
+# appearance_check): a command the appearance classifier gives under 5 % is not a command.
+_CHECKED: dict[str, object] = {"appearance_check": 0.05}
+_TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 _LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160}
 PIPELINES: dict[str, dict[str, object]] = {
     # The palm detector on the whole (downscaled) frame, every frame: the common MediaPipe set-up.
-    "whole-frame": {"roi_tracking": False},
+    "whole-frame": {**_CHECKED, "roi_tracking": False},
     # + a window around the tracked hand at full resolution, and 256 px search tiles while nothing is tracked.
     "tracking": _TRACKING,
     # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
