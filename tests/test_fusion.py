@@ -7,9 +7,10 @@ LABELS = ["open_palm", "fist", "victory", "other"]
 
 
 def test_landmark_weight_moves_from_appearance_to_landmarks_with_size():
-    assert landmark_weight(10, 16, 48) == 0.0
-    assert landmark_weight(60, 16, 48) == 1.0
-    assert landmark_weight(32, 16, 48) == pytest.approx(0.5)
+    assert landmark_weight(0, 48, 0.5) == pytest.approx(0.5)
+    assert landmark_weight(24, 48, 0.5) == pytest.approx(0.75)
+    assert landmark_weight(60, 48, 0.5) == 1.0
+    assert landmark_weight(12, 48, 0.0) == pytest.approx(0.25)
     with pytest.raises(ValueError):
         landmark_weight(30, 48, 16)
 

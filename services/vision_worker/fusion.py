@@ -2,9 +2,9 @@
 
 Why: MediaPipe's landmarks are reliable on a hand of 50 px or more and fade below about 30 px (at 5 m on a
 Tello camera a hand is 28 px tall), while the appearance classifier reads the low-resolution pixels and is the only
-evidence left at 10 m. Each gives calibrated probabilities; a weighted geometric mean (a log-linear pool) moves from
-one to the other as the hand shrinks, and a confidence floor turns a weak verdict into "other" (no action), so a
-hand too small to read gives no command rather than a wrong one.
+evidence left once the detector has lost the hand. Each gives calibrated probabilities; a weighted geometric mean (a
+log-linear pool) gives the appearance classifier more say as the hand shrinks, and a confidence floor turns a
+weak verdict into "other" (no action), so a hand too small to read gives no command rather than a wrong one.
 """
 
 from __future__ import annotations
@@ -16,12 +16,15 @@ import numpy as np
 OTHER = "other"
 
 
-def landmark_weight(hand_px: float, appearance_below_px: float, landmarks_only_px: float) -> float:
-    """Weight of the landmark classifier for a hand `hand_px` tall: 1 at or above `landmarks_only_px`, 0 at or below
-    `appearance_below_px`, linear between."""
-    if landmarks_only_px <= appearance_below_px:
-        raise ValueError("landmarks_only_px must be larger than appearance_below_px")
-    return float(np.clip((hand_px - appearance_below_px) / (landmarks_only_px - appearance_below_px), 0.0, 1.0))
+def landmark_weight(hand_px: float, landmarks_only_px: float, weight_at_0px: float) -> float:
+    """Weight of the landmark classifier for a hand `hand_px` tall: `weight_at_0px` for a vanishing hand, rising
+    linearly to 1 at `landmarks_only_px` and staying 1 above."""
+    if landmarks_only_px <= 0:
+        raise ValueError("landmarks_only_px must be positive")
+    if not 0.0 <= weight_at_0px <= 1.0:
+        raise ValueError("weight_at_0px must be in [0, 1]")
+    share = float(np.clip(hand_px / landmarks_only_px, 0.0, 1.0))
+    return weight_at_0px + (1.0 - weight_at_0px) * share
 
 
 def to_labels(probs: np.ndarray, labels: Sequence[str], target: Sequence[str]) -> np.ndarray:

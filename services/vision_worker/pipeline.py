@@ -95,7 +95,7 @@ class HandPipeline:
         person_window_min_side: int = 160,
         hand_window_min_side: int = 64,
         appearance: bool | str | Path = False,
-        appearance_below_px: float = 16.0,
+        landmark_weight_at_0px: float = 0.5,
         landmarks_only_px: float = 48.0,
         appearance_floor: float = 0.9,
         visual_tracking: bool = False,
@@ -163,7 +163,10 @@ class HandPipeline:
         # whose landmarks came out wrong (a call's little finger folded in by MediaPipe, read as thumbs up); the
         # pixels still show it.
         self.appearance_check = appearance_check
-        self.appearance_below_px = appearance_below_px
+        # Landmarks found on a small hand keep at least half the say against its pixels. On the range protocol at
+        # 5-6 m (23-28 px hands) a weight going to 0 at 16 px read fewer commands right and made 4-6x the false
+        # actions: found landmarks, even on a small hand, are better evidence than its 32x32 pixels.
+        self.landmark_weight_at_0px = landmark_weight_at_0px
         self.landmarks_only_px = landmarks_only_px
         self.appearance_floor = appearance_floor
         # When the detector loses a small hand: a visual tracker keeps its box for the appearance classifier.
@@ -438,8 +441,8 @@ class HandPipeline:
         out = list(preds)
         labels = self.classifier.labels
         for row, i in enumerate(small):
-            w = fusion.landmark_weight(max(boxes[i].w, boxes[i].h), self.appearance_below_px,
-                                       self.landmarks_only_px)
+            w = fusion.landmark_weight(max(boxes[i].w, boxes[i].h), self.landmarks_only_px,
+                                       self.landmark_weight_at_0px)
             pooled = fusion.fuse(p_landmarks[i], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
             # The floor is the appearance model's: it applies as far as that model has a say.
             out[i] = fusion.decide(pooled, labels, (1.0 - w) * self.appearance_floor)
