@@ -450,8 +450,9 @@ class HandPipeline:
 
     def _check_by_appearance(self, preds: list[tuple[str, float]], boxes: list[roi.Box],
                              rgb: np.ndarray) -> list[tuple[str, float]]:
-        """Commands read from the landmarks of a hand of landmarks_only_px or more become `other` where the
-        appearance classifier gives that command less than appearance_check (smaller hands are fused already)."""
+        """Commands read from landmarks become `other` where the appearance classifier gives that command less than
+        appearance_check. Where the appearance classifier is fused in, hands under landmarks_only_px are left out:
+        its say is in their reading already."""
         assert self.appearance is not None
         fused = self.appearance_fusion
         asked = [i for i, (label, _) in enumerate(preds)
