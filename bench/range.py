@@ -55,20 +55,30 @@ def plot(results: dict[str, dict], path: Path, frames: int) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_acc, ax_cmd, ax_det) = plt.subplots(1, 3, figsize=(15, 4.2), sharex=True)
+    fig, (ax_acc, ax_cmd, ax_det, ax_far) = plt.subplots(1, 4, figsize=(19, 4.2), sharex=True)
+    worst_far = 0.0
     for label, rep in results.items():
         ds = sorted(rep["per_distance"], key=float)
         x = [float(d) for d in ds]
         name = label.replace("×N", f"×{frames}")
+        far = [rep["per_distance"][d]["false_action_rate"] for d in ds]
+        worst_far = max(worst_far, *far)
         ax_acc.plot(x, [rep["per_distance"][d]["accuracy"] for d in ds], marker="o", label=name)
         ax_cmd.plot(x, [rep["per_distance"][d]["commands_read_right"] for d in ds], marker="o", label=name)
         ax_det.plot(x, [detection_rate(rep["per_distance"][d]) for d in ds], marker="o", label=name)
+        ax_far.plot(x, [100.0 * f for f in far], marker="o", label=name)
     for ax, title in ((ax_acc, "accuracy (a non-command rejected counts as right)"),
                       (ax_cmd, "commands read right"), (ax_det, "hand found at the labelled box")):
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("distance (m), 720p Tello camera")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
+    # The false-action rate is a few percent at most: its own scale, in percent, with the 0.5 % target marked.
+    ax_far.axhline(0.5, color="grey", linestyle="--", linewidth=1, label="0.5 % target")
+    ax_far.set_title("false-action rate (%)", fontsize=10)
+    ax_far.set_xlabel("distance (m), 720p Tello camera")
+    ax_far.set_ylim(0, max(1.0, 110.0 * worst_far))
+    ax_far.grid(alpha=0.3)
     ax_acc.legend(fontsize=8)
     fig.suptitle("Skyhand range: shared scenes on the range protocol", fontsize=11)
     fig.tight_layout()
