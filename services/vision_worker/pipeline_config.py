@@ -5,8 +5,10 @@ from __future__ import annotations
 # The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
 # Every pipeline checks the commands it reads from landmarks against the hand's pixels (HandPipeline's
-# appearance_check): a command the appearance classifier gives under 5 % is not a command.
-_CHECKED: dict[str, object] = {"appearance_check": 0.05}
+# appearance_check): a command the appearance classifier gives under 5 % is not a command. And in every pipeline a
+# hand under 48 px needs a score of 0.9 to count as a command (small_hand_floor): a hand too small to read gives
+# no command rather than a wrong one.
+_CHECKED: dict[str, object] = {"appearance_check": 0.05, "small_hand_floor": 0.9}
 _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 _LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160}
 PIPELINES: dict[str, dict[str, object]] = {
@@ -17,9 +19,8 @@ PIPELINES: dict[str, dict[str, object]] = {
     # + person-first search: pose tiles find the body, the hand is searched in an upscaled window at the wrist.
     "long-range": _LONG_RANGE,
     # + the appearance classifier fused in for hands under 48 px, and a visual (CSRT) tracker that keeps a small
-    # hand's box once the detector loses it, so the appearance classifier can still read it; a hand under 48 px
-    # needs a score of 0.9 to count as a command.
-    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True, "small_hand_floor": 0.9},
+    # hand's box once the detector loses it, so the appearance classifier can still read it.
+    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True},
 }
 DEFAULT_PIPELINE = "tracking"
 
