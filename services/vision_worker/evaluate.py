@@ -484,9 +484,8 @@ def eval_range(args: argparse.Namespace) -> dict:
                 r = pipeline.process_jpeg(smp.jpeg)
             g, sc = nearest_hand(r.hands, smp.centre, smp.box_px[3])
             if is_false_action(smp.scene.label, g):
-                by_class = false_actions.setdefault(_dist_key(smp.distance_m), {})
-                by_class.setdefault(smp.scene.hagrid_class, {}).setdefault(g, 0)
-                by_class[smp.scene.hagrid_class][g] += 1
+                read_as = false_actions.setdefault(_dist_key(smp.distance_m), {}).setdefault(smp.scene.hagrid_class, {})
+                read_as[g] = read_as.get(g, 0) + 1
             per_d[smp.distance_m]["t"].append(smp.scene.label)
             per_d[smp.distance_m]["p"].append(g)
             per_d[smp.distance_m]["s"].append(sc)

@@ -155,7 +155,7 @@ class HandPipeline:
         if appearance or appearance_check > 0:
             from services.vision_worker.appearance import AppearanceClassifier
 
-            self.appearance = AppearanceClassifier(None if appearance in (True, False) else appearance)
+            self.appearance = AppearanceClassifier(None if isinstance(appearance, bool) else appearance)
         # Whether small hands are read with the appearance classifier (fused, visual tracker) or it only checks.
         self.appearance_fusion = bool(appearance)
         # A second opinion on hands the landmarks read alone: a command whose pixels the appearance classifier
@@ -434,10 +434,7 @@ class HandPipeline:
         small = [i for i, b in enumerate(boxes) if max(b.w, b.h) < self.landmarks_only_px]
         if not small:
             return preds
-        # The landmarks' bounding box runs through the finger tips' centres; the appearance model was trained on
-        # photo boxes drawn around the whole hand, a little larger.
-        crops = np.stack([self.appearance.crop(rgb, _grown(boxes[i], LANDMARK_BOX_GROWTH)) for i in small])
-        p_app = self.appearance.probabilities(crops)
+        p_app = self._appearance_of(rgb, [boxes[i] for i in small])
         out = list(preds)
         labels = self.classifier.labels
         for row, i in enumerate(small):
@@ -447,6 +444,14 @@ class HandPipeline:
             # The floor is the appearance model's: it applies as far as that model has a say.
             out[i] = fusion.decide(pooled, labels, (1.0 - w) * self.appearance_floor)
         return out
+
+    def _appearance_of(self, rgb: np.ndarray, landmark_boxes: list[roi.Box]) -> np.ndarray:
+        """The appearance classifier's probabilities for hands placed by their landmarks."""
+        assert self.appearance is not None
+        # The landmarks' bounding box runs through the finger tips' centres; the appearance model was trained on
+        # photo boxes drawn around the whole hand, a little larger.
+        crops = np.stack([self.appearance.crop(rgb, _grown(b, LANDMARK_BOX_GROWTH)) for b in landmark_boxes])
+        return self.appearance.probabilities(crops)
 
     def _check_by_appearance(self, preds: list[tuple[str, float]], boxes: list[roi.Box],
                              rgb: np.ndarray) -> list[tuple[str, float]]:
@@ -459,8 +464,7 @@ class HandPipeline:
                  if label != fusion.OTHER and not (fused and max(boxes[i].w, boxes[i].h) < self.landmarks_only_px)]
         if not asked:
             return preds
-        crops = np.stack([self.appearance.crop(rgb, _grown(boxes[i], LANDMARK_BOX_GROWTH)) for i in asked])
-        p_app = self.appearance.probabilities(crops)
+        p_app = self._appearance_of(rgb, [boxes[i] for i in asked])
         index = {name: k for k, name in enumerate(self.appearance.labels)}
         out = list(preds)
         for row, i in enumerate(asked):
