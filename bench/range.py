@@ -11,8 +11,9 @@ Tello camera, JPEG q70, scored on the hand nearest the labelled box) for:
 Detection rate = share of labelled hands for which a hand was reported at the box.
 
 Usage: .venv/bin/python bench/range.py [--frames 15] [--distances 1,2,3,...] [--out build/range] [--quick]
-Writes OUT/range.json and OUT/range.png; a full run also copies the plot to docs/img/range.png. The last line is
-key=value pairs for machines to read.
+[--jobs N] (N pipelines at a time, one process each: about half the time with 2 on two cores; nothing here is
+timed, so the figures do not depend on it). Writes OUT/range.json and OUT/range.png; a full run also copies the
+plot to docs/img/range.png. The last line is key=value pairs for machines to read.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import json
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from services.vision_worker import evaluate as ev
@@ -43,6 +45,31 @@ def run_one(scenes: Path, pipeline: str, frames: int, distances: list[float], qu
     args = argparse.Namespace(dir=scenes, distances=distances, model=None, task=None, num_hands=2,
                               pipeline=pipeline, frames=frames, quiet=quiet)
     return ev.eval_range(args)
+
+
+def run_all(scenes: Path, frames: int, distances: list[float], jobs: int) -> dict[str, dict]:
+    """Every pipeline of RUNS, in RUNS order; with jobs > 1 that many at a time (their progress bars would
+    interleave, so then each says only when it starts and ends)."""
+    plan = [(label, pipeline, f if f is not None else frames) for label, pipeline, f, _ in RUNS]
+    t0 = time.perf_counter()
+    if jobs == 1:
+        results = {}
+        for label, pipeline, n_frames in plan:
+            log(f"[range] {label.replace('×N', f'×{n_frames}')}: pipeline {pipeline}, {n_frames} frame(s) per "
+                "scene ...")
+            results[label] = run_one(scenes, pipeline, n_frames, distances, quiet=False)
+            log(f"[range] done in {time.perf_counter() - t0:.0f} s")
+            t0 = time.perf_counter()
+        return results
+    log(f"[range] {len(plan)} pipelines, {jobs} at a time: {', '.join(p for _, p, _ in plan)} ...")
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {label: pool.submit(run_one, scenes, pipeline, n_frames, distances, True)
+                   for label, pipeline, n_frames in plan}
+        results = {}
+        for label, fut in futures.items():
+            results[label] = fut.result()
+            log(f"[range] {label} done ({time.perf_counter() - t0:.0f} s in)")
+    return results
 
 
 def detection_rate(per_d: dict) -> float | None:
@@ -94,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "build" / "range")
     parser.add_argument("--scenes", type=Path, default=None, help="scenes folder (default: shared data scenes/)")
     parser.add_argument("--quick", action="store_true", help="distances 2,5,10 and 5 frames (a smoke run)")
+    parser.add_argument("--jobs", type=int, default=1, help="pipelines run at a time, one process each (default 1)")
     parser.add_argument("--no-docs", action="store_true", help="do not copy the plot into docs/img/")
     parser.add_argument("--replot", type=Path, default=None, metavar="JSON",
                         help="only redraw the plot from a range.json of an earlier run")
@@ -105,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.frames < 1:
         parser.error("--frames must be at least 1")
+    if args.jobs < 1:
+        parser.error("--jobs must be at least 1")
     if args.quick:
         args.distances, args.frames = [2.0, 5.0, 10.0], 5
     scenes = args.scenes
@@ -115,13 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         scenes = data / "scenes"
 
-    results: dict[str, dict] = {}
-    for label, pipeline, frames, _ in RUNS:
-        n_frames = frames if frames is not None else args.frames
-        log(f"[range] {label.replace('×N', f'×{n_frames}')}: pipeline {pipeline}, {n_frames} frame(s) per scene ...")
-        t0 = time.perf_counter()
-        results[label] = run_one(scenes, pipeline, n_frames, args.distances, quiet=False)
-        log(f"[range] done in {time.perf_counter() - t0:.0f} s")
+    results = run_all(scenes, args.frames, args.distances, args.jobs)
 
     labels = list(results)
     head = f"{'distance':>8} {'hand px':>7} " + " ".join(f"{lab.replace('×N', f'×{args.frames}'):>28}"

@@ -46,6 +46,20 @@ def test_person_first_search_finds_more_small_hands_than_tiles_alone() -> None:
     assert counts["long-range"] > counts["tracking"], counts
 
 
+def test_a_near_hand_stays_found_in_the_long_range_tracking_window() -> None:
+    """A hand at 1 m (the first scene's, about 110 px) held still: once found, the window around it must keep
+    finding it. In a window of 3x the hand the palm detector missed it on most frames (found, lost for the grace
+    frames, found again by the search)."""
+    first = ds.read_scenes(SCENES)[:1]
+    (sample,) = range_samples(first, [1.0])
+    with HandPipeline(num_hands=1, **pipeline_options("long-range")) as pipe:
+        found = 0
+        for _ in range(30):
+            result = pipe.process_jpeg(sample.jpeg)
+            found += bool(result.hands) and result.roi_used
+    assert found >= 25, f"the tracked hand was found in the window on {found} of 30 frames"
+
+
 def test_long_range_needs_the_pose_model(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="pose landmarker"):
         HandPipeline(person_search=True, pose_task_path=tmp_path / "missing.task")

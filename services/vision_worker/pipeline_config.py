@@ -10,7 +10,10 @@ from __future__ import annotations
 # no command rather than a wrong one.
 _CHECKED: dict[str, object] = {"appearance_check": 0.05, "small_hand_floor": 0.9}
 _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
-_LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 6.0, "roi_min_side": 160}
+# A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of
+# 6x a 46-69 px hand (2-3 m) is about 32 px there and read right less often; at 3x some near hands were missed on
+# most frames (docs/numbers.md, "Long range").
+_LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 4.0, "roi_min_side": 160}
 PIPELINES: dict[str, dict[str, object]] = {
     # The palm detector on the whole (downscaled) frame, every frame: the common MediaPipe set-up.
     "whole-frame": {**_CHECKED, "roi_tracking": False},
