@@ -19,6 +19,7 @@ plot to docs/img/range.png. The last line is key=value pairs for machines to rea
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import sys
@@ -48,26 +49,23 @@ def run_one(scenes: Path, pipeline: str, frames: int, distances: list[float], qu
 
 
 def run_all(scenes: Path, frames: int, distances: list[float], jobs: int) -> dict[str, dict]:
-    """Every pipeline of RUNS, in RUNS order; with jobs > 1 that many at a time (their progress bars would
-    interleave, so then each says only when it starts and ends)."""
+    """Every pipeline of RUNS, in RUNS order, `jobs` at a time. With one job they run here, in turn, with progress
+    bars; with more, in worker processes without them (the bars would interleave)."""
     plan = [(label, pipeline, f if f is not None else frames) for label, pipeline, f, _ in RUNS]
+    log(f"[range] {len(plan)} pipelines, {jobs} at a time: "
+        + ", ".join(f"{p} ×{n}" for _, p, n in plan) + " ...")
     t0 = time.perf_counter()
-    if jobs == 1:
+    with contextlib.ExitStack() as stack:
+        if jobs == 1:
+            # A generator: each pipeline runs when the loop below asks for it.
+            reports = (run_one(scenes, p, n, distances, False) for _, p, n in plan)
+        else:
+            pool = stack.enter_context(ProcessPoolExecutor(max_workers=jobs))
+            futures = [pool.submit(run_one, scenes, p, n, distances, True) for _, p, n in plan]
+            reports = (f.result() for f in futures)
         results = {}
-        for label, pipeline, n_frames in plan:
-            log(f"[range] {label.replace('×N', f'×{n_frames}')}: pipeline {pipeline}, {n_frames} frame(s) per "
-                "scene ...")
-            results[label] = run_one(scenes, pipeline, n_frames, distances, quiet=False)
-            log(f"[range] done in {time.perf_counter() - t0:.0f} s")
-            t0 = time.perf_counter()
-        return results
-    log(f"[range] {len(plan)} pipelines, {jobs} at a time: {', '.join(p for _, p, _ in plan)} ...")
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = {label: pool.submit(run_one, scenes, pipeline, n_frames, distances, True)
-                   for label, pipeline, n_frames in plan}
-        results = {}
-        for label, fut in futures.items():
-            results[label] = fut.result()
+        for (label, _, _), report in zip(plan, reports, strict=True):
+            results[label] = report
             log(f"[range] {label} done ({time.perf_counter() - t0:.0f} s in)")
     return results
 

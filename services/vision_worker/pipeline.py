@@ -316,7 +316,7 @@ class HandPipeline:
             if self._visual is not None:
                 self._visual.stop()
                 box = self._track[0]
-                small = max(box.w, box.h) < self.landmarks_only_px
+                small = self._is_small(box)
                 # Remember the frame only for a small hand: copying 2.7 MB a frame for a near hand buys nothing.
                 self._last_good = (rgb.copy(), box) if small else None
         t1 = time.perf_counter()
@@ -410,7 +410,7 @@ class HandPipeline:
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             if self.back_of_hand_rule and label in FRONT_ONLY and palm_faces_camera(f.points_px, f.handedness) is False:
                 label = "other"  # a victory sign shown with the back of the hand is not a command
-            if score < self.small_hand_floor and max(box.w, box.h) < self.landmarks_only_px:
+            if score < self.small_hand_floor and self._is_small(box):
                 label = "other"
             norm = roi.frame_px_to_norm(f.points_px, image_size)
             hands.append(
@@ -427,19 +427,22 @@ class HandPipeline:
         hands.sort(key=lambda h: h.box_px[2] * h.box_px[3], reverse=True)
         return hands
 
+    def _is_small(self, box: roi.Box) -> bool:
+        """Under landmarks_only_px: the appearance classifier has a say in its reading, and the small-hand floor."""
+        return box.side < self.landmarks_only_px
+
     def _fuse_small(self, preds: list[tuple[str, float]], p_landmarks: np.ndarray, boxes: list[roi.Box],
                     rgb: np.ndarray) -> list[tuple[str, float]]:
         """Hands under landmarks_only_px: landmark and appearance probabilities pooled by size, then the floor."""
         assert self.appearance is not None
-        small = [i for i, b in enumerate(boxes) if max(b.w, b.h) < self.landmarks_only_px]
+        small = [i for i, b in enumerate(boxes) if self._is_small(b)]
         if not small:
             return preds
         p_app = self._appearance_of(rgb, [boxes[i] for i in small])
         out = list(preds)
         labels = self.classifier.labels
         for row, i in enumerate(small):
-            w = fusion.landmark_weight(max(boxes[i].w, boxes[i].h), self.landmarks_only_px,
-                                       self.landmark_weight_at_0px)
+            w = fusion.landmark_weight(boxes[i].side, self.landmarks_only_px, self.landmark_weight_at_0px)
             pooled = fusion.fuse(p_landmarks[i], fusion.to_labels(p_app[row], self.appearance.labels, labels), w)
             # The floor is the appearance model's: it applies as far as that model has a say.
             out[i] = fusion.decide(pooled, labels, (1.0 - w) * self.appearance_floor)
@@ -461,7 +464,7 @@ class HandPipeline:
         assert self.appearance is not None
         fused = self.appearance_fusion
         asked = [i for i, (label, _) in enumerate(preds)
-                 if label != fusion.OTHER and not (fused and max(boxes[i].w, boxes[i].h) < self.landmarks_only_px)]
+                 if label != fusion.OTHER and not (fused and self._is_small(boxes[i]))]
         if not asked:
             return preds
         p_app = self._appearance_of(rgb, [boxes[i] for i in asked])

@@ -34,6 +34,11 @@ class Box:
     def cy(self) -> float:
         return self.y + self.h / 2.0
 
+    @property
+    def side(self) -> float:
+        """The longer side: a hand's size whichever way it is turned."""
+        return max(self.w, self.h)
+
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.x, self.y, self.w, self.h)
 
@@ -91,7 +96,7 @@ def roi_window(
         raise ValueError(f"image size must be positive, got {image_size}")
     if scale <= 0 or min_side <= 0:
         raise ValueError("scale and min_side must be positive")
-    want = max(scale * max(box.w, box.h), float(min_side))
+    want = max(scale * box.side, float(min_side))
     side = int(min(round(want), width, height))
     x0 = round(box.cx - side / 2.0)
     y0 = round(box.cy - side / 2.0)
@@ -247,7 +252,7 @@ def person_box_from_pose(points_px: np.ndarray, visibility: np.ndarray | None = 
 def upscale_window(box: Box, image_size: tuple[int, int], *, scale: float, min_side: int) -> Window:
     """Like roi_window but never cut to the image: a small box near an edge keeps its full context side
     (the part outside the image is read as black by `crop_padded`)."""
-    side = round(max(scale * max(box.w, box.h), float(min_side)))
+    side = round(max(scale * box.side, float(min_side)))
     side = min(side, int(min(image_size)))
     return Window(round(box.cx - side / 2.0), round(box.cy - side / 2.0), side, side)
 

@@ -40,7 +40,7 @@ class VisualTracker:
         return self._tracker is not None
 
     def start(self, rgb: np.ndarray, hand: roi.Box) -> None:
-        side = max(CONTEXT * max(hand.w, hand.h), MIN_SIDE_PX)
+        side = max(CONTEXT * hand.side, MIN_SIDE_PX)
         self._ratio = side / max(hand.w, hand.h, 1e-6)
         self._scale = k = min(1.0, TRACK_PATCH_PX / side)
         x, y = hand.cx - side / 2.0, hand.cy - side / 2.0
