@@ -267,3 +267,36 @@ def test_the_appearance_check_turns_a_command_its_pixels_contradict_into_other()
     assert vetoed.count("other") == agreed.count("open_palm")
     with HandPipeline(TASK, roi_tracking=False) as unchecked:
         assert unchecked.appearance is None  # no check, no appearance model loaded
+
+
+def test_the_appearance_check_reads_the_landmark_box_grown_to_a_photo_box() -> None:
+    """The landmark box runs through the finger tips' centres; the appearance model learnt whole-hand photo boxes,
+    which are wider still than they are taller (the thumb's and little finger's sides): the check must crop that."""
+    from services.vision_worker.pipeline import LANDMARK_BOX_GROWTH
+
+    seen: list[tuple[float, float, float, float]] = []
+
+    class Recording:
+        def __init__(self, real: object) -> None:
+            self.labels = real.labels  # type: ignore[attr-defined]
+            self._real = real
+
+        def crop(self, rgb: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
+            seen.append(box)
+            return self._real.crop(rgb, box)  # type: ignore[attr-defined]
+
+        def probabilities(self, crops: np.ndarray) -> np.ndarray:
+            return self._real.probabilities(crops)  # type: ignore[attr-defined]
+
+    frames = [jpeg(paste(photo, 200)[0]) for photo in largest_palms(3)]
+    with HandPipeline(TASK, roi_tracking=False, appearance_check=0.05) as pipe:
+        pipe.appearance = Recording(pipe.appearance)  # type: ignore[assignment]
+        results = [pipe.process_jpeg(f) for f in frames]
+    hands = [r.hands[0] for r in results if r.hands and r.hands[0].gesture != "other"]
+    assert hands and len(seen) == len(hands)
+    fx, fy = LANDMARK_BOX_GROWTH
+    assert fx > fy > 1.0
+    for hand, (x, y, w, h) in zip(hands, seen, strict=True):
+        hx, hy, hw, hh = hand.box_px
+        assert w == pytest.approx(hw * fx) and h == pytest.approx(hh * fy)
+        assert x + w / 2 == pytest.approx(hx + hw / 2) and y + h / 2 == pytest.approx(hy + hh / 2)

@@ -55,11 +55,16 @@ class _Found:
     has_depth: bool = True  # False: z is a placeholder (landmarks given without depth), not MediaPipe's estimate
 
 
-LANDMARK_BOX_GROWTH = 1.2
+# The landmarks' bounding box runs through the finger tips' centres and the knuckles; a photo's hand box (what the
+# appearance classifier was trained on) is drawn around the whole hand. Median ratio of the two on training photos,
+# width and height (`bench/landmark_box.py`): the width grows more, as the thumb's and little finger's sides are
+# left out most. With 1.2 on both, a call whose little finger the landmarks fold in lost that finger's pixels too.
+LANDMARK_BOX_GROWTH = (1.36, 1.21)
 
 
-def _grown(box: roi.Box, factor: float) -> tuple[float, float, float, float]:
-    w, h = box.w * factor, box.h * factor
+def _grown(box: roi.Box, factor: float | tuple[float, float]) -> tuple[float, float, float, float]:
+    fx, fy = factor if isinstance(factor, tuple) else (factor, factor)
+    w, h = box.w * fx, box.h * fy
     return (box.cx - w / 2.0, box.cy - h / 2.0, w, h)
 
 
@@ -451,8 +456,6 @@ class HandPipeline:
     def _appearance_of(self, rgb: np.ndarray, landmark_boxes: list[roi.Box]) -> np.ndarray:
         """The appearance classifier's probabilities for hands placed by their landmarks."""
         assert self.appearance is not None
-        # The landmarks' bounding box runs through the finger tips' centres; the appearance model was trained on
-        # photo boxes drawn around the whole hand, a little larger.
         crops = np.stack([self.appearance.crop(rgb, _grown(b, LANDMARK_BOX_GROWTH)) for b in landmark_boxes])
         return self.appearance.probabilities(crops)
 
