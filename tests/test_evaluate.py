@@ -237,3 +237,16 @@ def test_prepare_crop_pads_to_a_square_with_replicated_edges() -> None:
     assert out.shape[0] == out.shape[1] == 300
     assert out[150, -1].tolist() == [255, 255, 255] and out[150, 0].tolist() == [0, 0, 0]
     assert cv2.cvtColor(out, cv2.COLOR_BGR2GRAY).shape == (300, 300)
+
+
+def test_small_hand_view_shrinks_the_photo_into_a_padded_window() -> None:
+    img = np.zeros((140, 100, 3), np.uint8)
+    img[:, :50] = 200  # left half light: the shrunk crop keeps it on the left, and padding extends it
+    out = ds.small_hand_view(img, 28)
+    # 28 px tall, so 20 wide, centred in a max(4 x 28, 160) = 160 px window.
+    assert out.shape == (160, 160, 3)
+    assert abs(int(out[80, 75, 0]) - 200) < 12 and int(out[80, 85, 0]) < 12
+    assert abs(int(out[80, 0, 0]) - 200) < 12 and int(out[80, -1, 0]) < 12
+    big = ds.small_hand_view(img, 46)
+    assert big.shape == (184, 184, 3)
+    assert ds.small_view_key(46) != ds.small_view_key(28) != ds.PREP_KEY

@@ -268,3 +268,21 @@ def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
     assert train.export_onnx(members[:1], 1.3, tmp_path / "a.onnx") == train.export_onnx(members[0], 1.3,
                                                                                           tmp_path / "b.onnx")
 
+
+
+def test_small_photo_copies_fall_in_their_photos_fold() -> None:
+    pytest.importorskip("torch")
+    from services.vision_worker import train
+
+    hashes = np.array([ds.content_hash(bytes([k])) for k in range(40)])
+    pts = np.stack([palm_px(0.1)] * 40)
+    pts[3] = np.nan  # no hand found: left out
+    full = {"hash": hashes, "cls": np.full(40, "palm"), "split": np.full(40, "train"),
+            "found": ~np.isnan(pts[:, 0, 0]), "points": pts}
+    small = {**full, "hash": hashes[::-1], "points": pts[::-1], "found": full["found"][::-1]}
+    a = train.photo_part(full, 5)
+    b = train.photo_part(small, 5, source="photo_small")
+    assert len(a.label) == len(b.label) == 39 and set(b.source.tolist()) == {"photo_small"}
+    fold_of = dict(zip(a.photo_hash.tolist(), a.fold.tolist(), strict=True))
+    assert len(set(a.fold.tolist())) > 1
+    assert all(fold_of[h] == f for h, f in zip(b.photo_hash.tolist(), b.fold.tolist(), strict=True))

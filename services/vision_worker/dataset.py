@@ -264,6 +264,32 @@ def prepare_crop(bgr: np.ndarray, hand_px: int, pad: float, mode: str = "replica
     return cv2.copyMakeBorder(img, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(120, 120, 120))
 
 
+# Small-hand copies of a photo, as the drone's camera shows a hand a few metres away: the crop shrunk so the hand is
+# `box_height` px tall (area interpolation), JPEG at quality 70 (the range protocol's), centred in a square window
+# of max(SMALL_WINDOW_SCALE x the height, SMALL_WINDOW_MIN_SIDE) px padded with its own edge pixels, about what
+# the long-range pipeline crops around a small hand. Landmarks of such hands are noisier than those of the 100 px
+# views above; training on them teaches the classifier that noise.
+SMALL_WINDOW_SCALE = 4.0
+SMALL_WINDOW_MIN_SIDE = 160
+
+
+def small_view_key(box_height: int) -> str:
+    return f"small:{box_height}:q70:{SMALL_WINDOW_SCALE:g}x/{SMALL_WINDOW_MIN_SIDE}:replicate"
+
+
+def small_hand_view(bgr: np.ndarray, box_height: int) -> np.ndarray:
+    s = box_height / bgr.shape[0]
+    img = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
+    ok, jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    if not ok:
+        raise DataError("JPEG encoding failed")
+    img = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    h, w = img.shape[:2]
+    side = max(round(SMALL_WINDOW_SCALE * box_height), SMALL_WINDOW_MIN_SIDE, h, w)
+    top, left = (side - h) // 2, (side - w) // 2
+    return cv2.copyMakeBorder(img, top, side - h - top, left, side - w - left, cv2.BORDER_REPLICATE)
+
+
 # -- scenes ----------------------------------------------------------------------------------------------------
 
 
@@ -342,16 +368,19 @@ def detect_points(landmarker, bgr: np.ndarray) -> np.ndarray | None:  # type: ig
 
 
 def extract_photo_landmarks(
-    photos: Sequence[Photo], cache_file: Path | None, task_path: str | Path | None = None, progress: bool = True
+    photos: Sequence[Photo], cache_file: Path | None, task_path: str | Path | None = None, progress: bool = True,
+    small_height: int | None = None, only_split: str | None = None,
 ) -> dict[str, np.ndarray]:
     """Landmarks of prepared photos, cached in an .npz keyed by each photo's content hash.
 
     Returns arrays: hash (n,), cls (n,), split (n,), found (n,) bool, points (n, 21, 3) pixels of the prepared
     image (NaN where no hand was found). The cache remembers the preparation settings; other settings re-extract.
+    With `small_height` each photo is shown as `small_hand_view` makes it (one attempt), not by PREP_CASCADE;
+    with `only_split` photos of the other split are left out of the result (and never extracted).
     """
     from tqdm import tqdm
 
-    key = PREP_KEY
+    key = PREP_KEY if small_height is None else small_view_key(small_height)
     cached: dict[str, np.ndarray] = {}
     if cache_file is not None and cache_file.is_file():
         with np.load(cache_file, allow_pickle=False) as z:
@@ -363,23 +392,30 @@ def extract_photo_landmarks(
     points: list[np.ndarray] = []
     landmarker = None
     new = 0
-    for ph in tqdm(photos, desc="landmarks from photos", unit="photo", disable=not progress):
+    desc = "landmarks from photos" + (f" shrunk to {small_height} px" if small_height is not None else "")
+    for ph in tqdm(photos, desc=desc, unit="photo", disable=not progress):
         data = ph.path.read_bytes()
+        split = photo_split(data)
+        if only_split is not None and split != only_split:
+            continue
         h = content_hash(data)
         if h not in cached:
             if landmarker is None:
                 landmarker = open_landmarker(task_path)
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            views = () if img is None else (
+                [prepare_crop(img, hand_px, pad) for hand_px, pad in PREP_CASCADE] if small_height is None
+                else [small_hand_view(img, small_height)])
             pts = None
-            for hand_px, pad in PREP_CASCADE if img is not None else ():
-                pts = detect_points(landmarker, prepare_crop(img, hand_px, pad))
+            for view in views:
+                pts = detect_points(landmarker, view)
                 if pts is not None:
                     break
             cached[h] = pts if pts is not None else np.full((21, 3), np.nan)
             new += 1
         hashes.append(h)
         classes.append(ph.hagrid_class)
-        splits.append(photo_split(data))
+        splits.append(split)
         points.append(cached[h])
     if landmarker is not None:
         landmarker.close()

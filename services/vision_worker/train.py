@@ -3,7 +3,9 @@
 Data (see dataset.py for the honesty rules):
 - `landmarks/landmarks_kz42.csv` (17 recorder groups) and
 - MediaPipe landmarks of the *train* part of `photos/` (about 12,000 HaGRID crops of thousands of people, padded and
-  run through MediaPipe exactly as `skyhand eval photos` does; cached under build/landmark_cache/).
+  run through MediaPipe exactly as `skyhand eval photos` does; cached under build/landmark_cache/); with
+  `--small-photos` also the same photos shrunk to far-hand sizes (46, 35, 28 px tall, JPEG q70:
+  dataset.small_hand_view), whose noisier landmarks are what the classifier sees at 3-5 m.
 `photos_wide/`, `scenes/` and the held-out part of `photos/` never train the model.
 
 Model (features.py explains why): the ONNX graph takes kz42+z rows [N, 64] (kz42, the landmarks' depth, a has-depth
@@ -119,6 +121,14 @@ class TrainConfig:
     synth_four: float = 0.5
     # Members per model: each an MLP from its own seed, their shape logits averaged (in the ONNX graph too).
     ensemble: int = 1
+    # Small-hand copies of the train photos (dataset.small_hand_view), one per height; `--small-photos` trains with
+    # SMALL_PHOTO_HEIGHTS. Off by default: measured, they did not beat the model without them at equal false actions
+    # on the range protocol (docs/numbers.md, "Recognition").
+    small_photo_heights: tuple[int, ...] = ()
+
+
+# A 0.19 m hand at 3, 4 and 5 m on the range camera.
+SMALL_PHOTO_HEIGHTS: tuple[int, ...] = (46, 35, 28)
 
 
 def _log(msg: str) -> None:
@@ -144,7 +154,7 @@ class TrainSet:
     feat: np.ndarray  # (n, F.N_INPUT) kz42+z (CSV rows: no depth, flag 0)
     shape: np.ndarray  # (n,) int index into the shapes (SHAPES, then the user classes)
     label: np.ndarray  # (n,) str: the label it is scored as (pointing_any kept)
-    source: np.ndarray  # (n,) "csv" | "extra" | "photo"
+    source: np.ndarray  # (n,) "csv" | "extra" | "photo" | "photo_small" | "synthetic"
     group: np.ndarray  # (n,) CSV group, or "photo"
     fold: np.ndarray  # (n,) int
     photo_hash: np.ndarray  # (n,) str ("" for CSV rows)
@@ -196,7 +206,7 @@ def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES
     )
 
 
-def photo_part(extracted: dict[str, np.ndarray], folds: int) -> TrainSet:
+def photo_part(extracted: dict[str, np.ndarray], folds: int, source: str = "photo") -> TrainSet:
     keep = (extracted["split"] == "train") & extracted["found"]
     pts = extracted["points"][keep]
     cls = extracted["cls"][keep]
@@ -210,8 +220,9 @@ def photo_part(extracted: dict[str, np.ndarray], folds: int) -> TrainSet:
         feat=feat,
         shape=np.array([sidx[HAGRID_SHAPE.get(c, "other")] for c in cls], dtype=np.int64),
         label=np.array([ds.hagrid_label(c) for c in cls]),
-        source=np.full(n, "photo"),
+        source=np.full(n, source),
         group=np.full(n, "photo"),
+        # By hash: a photo's small copies fall in its own fold.
         fold=np.array([int(h[8:16], 16) % folds for h in hashes], dtype=np.int64),
         photo_hash=hashes,
         needs_depth=np.array([c.endswith("_inverted") for c in cls], dtype=bool),
@@ -643,6 +654,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep-inconsistent", action="store_true",
                         help="also train on CSV rows whose geometry contradicts their label (dataset.py)")
     parser.add_argument("--no-photos", action="store_true", help="train on the landmark CSV only")
+    parser.add_argument("--small-photos", action="store_true",
+                        help="also train on the train photos shrunk to far-hand sizes "
+                        f"({', '.join(map(str, SMALL_PHOTO_HEIGHTS))} px tall; extracted once, then cached)")
     parser.add_argument("--no-cv", action="store_true", help="skip the validation folds (temperature stays 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -665,7 +679,8 @@ def main(argv: list[str] | None = None) -> int:
     cv_dir = args.cv_out if args.cv_out is not None else root / "build" / "cv_models"
     cache_dir = args.cache if args.cache is not None else root / "build" / "landmark_cache"
     cfg = TrainConfig(seed=args.seed, epochs=args.epochs,
-                      ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble)
+                      ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble,
+                      small_photo_heights=SMALL_PHOTO_HEIGHTS if args.small_photos and not args.no_photos else ())
     t_start = time.perf_counter()
 
     rows = ds.read_landmarks_csv(csv_path)
@@ -724,6 +739,24 @@ def main(argv: list[str] | None = None) -> int:
                                for c in sorted(set(ext["cls"].tolist()))},
         }
         _log(f"photos: {len(part.label)} train photos with a hand found")
+        small_found: dict[str, int] = {}
+        for height in cfg.small_photo_heights:
+            small = ds.extract_photo_landmarks(photos, cache_dir / f"photos_small{height}.npz", small_height=height,
+                                               only_split="train", progress=not args.quiet)
+            part = photo_part(small, cfg.folds, source="photo_small")
+            part.shape = np.array([shapes.index(SHAPES[k]) for k in part.shape], dtype=np.int64)
+            data = concat(data, part)
+            use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
+            small_found[str(height)] = len(part.label)
+            _log(f"photos shrunk to {height} px: a hand found in {len(part.label)} of {len(small['hash'])}")
+        if cfg.small_photo_heights:
+            photo_info["small_copies"] = {
+                "box_heights_px": list(cfg.small_photo_heights),
+                "preparation": [ds.small_view_key(h) for h in cfg.small_photo_heights],
+                "how": "dataset.small_hand_view: the train photo shrunk to that hand height, JPEG q70, one MediaPipe "
+                "attempt in a replicate-padded window; same fold as its photo",
+                "with_a_hand_found": small_found,
+            }
 
     n_real = len(data.label)
     synth = synthetic_four(TrainSet(*(getattr(data, f)[use] for f in TrainSet.__dataclass_fields__)),
@@ -776,6 +809,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                                         dtype=bool)])),
             ("extra_csv", data.source == "extra"),
             ("train_photos_landmarks", data.source == "photo"),
+            ("train_photos_small_landmarks", data.source == "photo_small"),
         )
         for name, sel in sets:
             if not sel.any():
@@ -788,7 +822,7 @@ def main(argv: list[str] | None = None) -> int:
         for k, model in enumerate(fold_models):
             fdir = cv_dir / f"fold{k}"
             write_model(fdir, model, temperature, classes)
-            groups = sorted(set(data.group[(data.fold == k) & (data.source != "photo")].tolist()))
+            groups = sorted(set(data.group[(data.fold == k) & np.isin(data.source, ("csv", "extra"))].tolist()))
             (fdir / "heldout_groups.json").write_text(json.dumps(groups) + "\n", encoding="utf-8")
         validation["cv_models"] = "written to build/cv_models/fold*/ (not committed)"
         np.savez_compressed(cv_dir / "oof.npz", logits=oof_logits[:n_real], feat=data.feat[:n_real],
