@@ -147,6 +147,33 @@ def test_missing_model_is_refused(tmp_path: Path) -> None:
         AppearanceClassifier(tmp_path / MODEL_FILE)
 
 
+@pytest.mark.parametrize(
+    ("input_name", "shape", "error"),
+    [
+        ("image", ["N", 3, 64, 48], "fixed S"),
+        ("image", ["N", 3, "S", "S"], "fixed S"),
+        ("pixels", ["N", 3, 64, 64], "expected one input named 'image'"),
+    ],
+)
+def test_a_model_with_the_wrong_input_is_refused(tmp_path: Path, input_name: str, shape: list, error: str) -> None:
+    pytest.importorskip("onnx", reason="building a test model needs onnx (pip install -e '.[train]')")
+    from onnx import TensorProto, helper
+
+    n = len(APPEARANCE_LABELS)
+    graph = helper.make_graph(
+        [helper.make_node("ReduceMean", [input_name], ["pooled"], axes=[2, 3], keepdims=0),
+         helper.make_node("Softmax", ["pooled"], ["probs"], axis=1)],
+        "wrong_input",
+        [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, shape)],
+        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, ["N", n])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], ir_version=8)
+    (tmp_path / MODEL_FILE).write_bytes(model.SerializeToString())
+    (tmp_path / LABELS_FILE).write_text(json.dumps(list(APPEARANCE_LABELS)))
+    with pytest.raises(ModelError, match=error):
+        AppearanceClassifier(tmp_path / MODEL_FILE)
+
+
 def test_corrupt_model_is_refused(tmp_path: Path) -> None:
     (tmp_path / MODEL_FILE).write_bytes(b"this is not an onnx file")
     (tmp_path / LABELS_FILE).write_text(json.dumps(list(APPEARANCE_LABELS)))

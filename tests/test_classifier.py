@@ -125,20 +125,28 @@ def test_refuses_labels_that_do_not_match(tmp_path: Path) -> None:
         GestureClassifier(model)
 
 
-def test_refuses_a_model_with_the_wrong_input_size(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("width", "input_name", "output_name", "last_op", "error"),
+    [
+        (40, "features", "probs", "Softmax", r"input must be \[N, 42\]"),
+        (42, "landmarks", "probs", "Softmax", "expected one input named 'features'"),
+        (42, "features", "scores", "Softmax", "no output named 'probs'"),
+        (42, "features", "probs", "Relu", "not a softmax"),
+    ],
+)
+def test_refuses_a_model_with_the_wrong_signature(tmp_path: Path, width: int, input_name: str, output_name: str,
+                                                  last_op: str, error: str) -> None:
     onnx = pytest.importorskip("onnx", reason="building a test model needs onnx (pip install -e '.[train]')")
     from onnx import TensorProto, helper, numpy_helper
 
-    w = numpy_helper.from_array(np.zeros((9, 40), dtype=np.float32), "w")
+    w = numpy_helper.from_array(np.zeros((9, width), dtype=np.float32), "w")
     b = numpy_helper.from_array(np.zeros(9, dtype=np.float32), "b")
+    last = helper.make_node(last_op, ["logits"], [output_name], **({"axis": 1} if last_op == "Softmax" else {}))
     graph = helper.make_graph(
-        [
-            helper.make_node("Gemm", ["features", "w", "b"], ["logits"], transB=1),
-            helper.make_node("Softmax", ["logits"], ["probs"], axis=1),
-        ],
-        "wrong_width",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", 40])],
-        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, ["N", 9])],
+        [helper.make_node("Gemm", [input_name, "w", "b"], ["logits"], transB=1), last],
+        "wrong_signature",
+        [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, ["N", width])],
+        [helper.make_tensor_value_info(output_name, TensorProto.FLOAT, ["N", 9])],
         initializer=[w, b],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8)
@@ -146,5 +154,5 @@ def test_refuses_a_model_with_the_wrong_input_size(tmp_path: Path) -> None:
     path.write_bytes(model.SerializeToString())
     (tmp_path / LABELS_FILE).write_text(json.dumps(EXPECTED_LABELS))
     assert onnx is not None
-    with pytest.raises(ModelError, match=r"input must be \[N, 42\]"):
+    with pytest.raises(ModelError, match=error):
         GestureClassifier(path)

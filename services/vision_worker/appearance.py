@@ -25,6 +25,7 @@ import numpy as np
 
 from services.vision_worker.classifier import (
     ModelError,
+    OnnxModelFile,
     best_labels,
     check_probe,
     default_models_dir,
@@ -137,7 +138,7 @@ def to_input(crops: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
 
 
-class AppearanceClassifier:
+class AppearanceClassifier(OnnxModelFile):
     """Loads `appearance_classifier.onnx` + `appearance_labels.json` and classifies hand crops (crop_for_appearance)."""
 
     def __init__(self, model_path: str | Path | None = None, labels_path: str | Path | None = None) -> None:
@@ -151,32 +152,16 @@ class AppearanceClassifier:
         self._check_signature()
 
     def _check_signature(self) -> None:
-        inputs = self._session.get_inputs()
-        if len(inputs) != 1 or inputs[0].name != INPUT_NAME:
-            raise ModelError(
-                f"{self.model_path}: expected one input named {INPUT_NAME!r}, got {[i.name for i in inputs]}"
-            )
-        shape = inputs[0].shape
+        shape = self._only_input(INPUT_NAME).shape
         if len(shape) != 4 or shape[1] != 3 or not isinstance(shape[2], int) or shape[2] != shape[3]:
             raise ModelError(f"{self.model_path}: input must be [N, 3, S, S] with a fixed S, got {shape}")
         self.input_size = int(shape[2])
-        names = [o.name for o in self._session.get_outputs()]
-        if OUTPUT_NAME not in names:
-            raise ModelError(f"{self.model_path}: no output named {OUTPUT_NAME!r} (outputs: {names})")
+        self._require_output(OUTPUT_NAME)
         # Run it once on a batch of two: checks the batch dimension is dynamic and learns the output width for sure.
         probe = self._session.run(
             [OUTPUT_NAME], {INPUT_NAME: np.zeros((2, 3, self.input_size, self.input_size), dtype=np.float32)}
         )[0]
         check_probe(probe, self.model_path, self.labels_path, len(self.labels), OUTPUT_NAME)
-
-    @property
-    def model_hash(self) -> str:
-        """First 12 hex digits of the ONNX file's sha256: names the model in messages and logs."""
-        return self._sha256[:12]
-
-    @property
-    def sha256(self) -> str:
-        return self._sha256
 
     def crop(self, rgb: np.ndarray, box_px: tuple[float, float, float, float], context: float = CONTEXT,
              fill: Fill = "replicate") -> np.ndarray:

@@ -84,7 +84,37 @@ def best_labels(probs: np.ndarray, labels: list[str]) -> list[tuple[str, float]]
     return [(labels[int(i)], float(probs[r, i])) for r, i in enumerate(best)]
 
 
-class GestureClassifier:
+class OnnxModelFile:
+    """What the project's ONNX classifiers share: the files they were loaded from, their session and their hash."""
+
+    model_path: Path
+    labels_path: Path
+    labels: list[str]
+    _session: ort.InferenceSession
+    _sha256: str
+
+    @property
+    def model_hash(self) -> str:
+        """First 12 hex digits of the ONNX file's sha256: names the model in messages and logs."""
+        return self._sha256[:12]
+
+    @property
+    def sha256(self) -> str:
+        return self._sha256
+
+    def _only_input(self, name: str) -> ort.NodeArg:
+        inputs = self._session.get_inputs()
+        if len(inputs) != 1 or inputs[0].name != name:
+            raise ModelError(f"{self.model_path}: expected one input named {name!r}, got {[i.name for i in inputs]}")
+        return inputs[0]
+
+    def _require_output(self, name: str) -> None:
+        names = [o.name for o in self._session.get_outputs()]
+        if name not in names:
+            raise ModelError(f"{self.model_path}: no output named {name!r} (outputs: {names})")
+
+
+class GestureClassifier(OnnxModelFile):
     """Loads `gesture_classifier.onnx` + `gesture_labels.json` and classifies (n, 42) kz42 features."""
 
     def __init__(
@@ -100,31 +130,14 @@ class GestureClassifier:
         self._check_signature()
 
     def _check_signature(self) -> None:
-        inputs = self._session.get_inputs()
-        outputs = self._session.get_outputs()
-        if len(inputs) != 1 or inputs[0].name != INPUT_NAME:
-            raise ModelError(
-                f"{self.model_path}: expected one input named {INPUT_NAME!r}, got {[i.name for i in inputs]}"
-            )
-        shape = inputs[0].shape
+        shape = self._only_input(INPUT_NAME).shape
         if len(shape) != 2 or shape[1] not in INPUT_WIDTHS:
             raise ModelError(f"{self.model_path}: input must be [N, {N_FEATURES}] or [N, {N_INPUT}], got {shape}")
         self.input_width = int(shape[1])
-        names = [o.name for o in outputs]
-        if OUTPUT_NAME not in names:
-            raise ModelError(f"{self.model_path}: no output named {OUTPUT_NAME!r} (outputs: {names})")
+        self._require_output(OUTPUT_NAME)
         # The output width may be symbolic in the graph, so run it once to learn it for sure.
         probe = self._session.run([OUTPUT_NAME], {INPUT_NAME: np.zeros((2, self.input_width), dtype=np.float32)})[0]
         check_probe(probe, self.model_path, self.labels_path, len(self.labels), OUTPUT_NAME)
-
-    @property
-    def model_hash(self) -> str:
-        """First 12 hex digits of the ONNX file's sha256: names the model in messages and logs."""
-        return self._sha256[:12]
-
-    @property
-    def sha256(self) -> str:
-        return self._sha256
 
     @property
     def uses_depth(self) -> bool:
