@@ -5,10 +5,11 @@ from __future__ import annotations
 # The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
 # Every pipeline checks the commands it reads from landmarks against the hand's pixels (HandPipeline's
-# appearance_check): a command the appearance classifier gives under 5 % is not a command. And in every pipeline a
+# appearance_check): a command the appearance classifier gives under 20 % is not a command (0.2: on the held-out
+# photos 25 false actions against 35 at 0.05, for 5 commands lost; docs/numbers.md). And in every pipeline a
 # hand under 48 px needs a score of 0.9 to count as a command (small_hand_floor): a hand too small to read gives
 # no command rather than a wrong one.
-_CHECKED: dict[str, object] = {"appearance_check": 0.05, "small_hand_floor": 0.9}
+_CHECKED: dict[str, object] = {"appearance_check": 0.2, "small_hand_floor": 0.9}
 _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 # A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of
 # 6x a 46-69 px hand (2-3 m) is about 32 px there and read right less often; at 3x some near hands were missed on
