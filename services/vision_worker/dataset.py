@@ -403,9 +403,10 @@ def extract_photo_landmarks(
             if landmarker is None:
                 landmarker = open_landmarker(task_path)
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            # A generator: a later attempt is prepared only if the earlier ones found no hand.
             views = () if img is None else (
-                [prepare_crop(img, hand_px, pad) for hand_px, pad in PREP_CASCADE] if small_height is None
-                else [small_hand_view(img, small_height)])
+                (prepare_crop(img, hand_px, pad) for hand_px, pad in PREP_CASCADE) if small_height is None
+                else (small_hand_view(img, small_height),))
             pts = None
             for view in views:
                 pts = detect_points(landmarker, view)

@@ -6,7 +6,7 @@ from __future__ import annotations
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
 # Every pipeline checks the commands it reads from landmarks against the hand's pixels (HandPipeline's
 # appearance_check): a command the appearance classifier gives under 20 % is not a command (0.2: on the held-out
-# photos 25 false actions against 35 at 0.05, for 5 commands lost; docs/numbers.md). And in every pipeline a
+# photos 25 false actions against 35 at 0.05, for 14 commands read as other; docs/numbers.md). And in every pipeline a
 # hand under 48 px needs a score of 0.9 to count as a command (small_hand_floor): a hand too small to read gives
 # no command rather than a wrong one.
 _CHECKED: dict[str, object] = {"appearance_check": 0.2, "small_hand_floor": 0.9}

@@ -206,12 +206,13 @@ def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES
     )
 
 
-def photo_part(extracted: dict[str, np.ndarray], folds: int, source: str = "photo") -> TrainSet:
+def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, ...] = SHAPES,
+               source: str = "photo") -> TrainSet:
     keep = (extracted["split"] == "train") & extracted["found"]
     pts = extracted["points"][keep]
     cls = extracted["cls"][keep]
     hashes = extracted["hash"][keep]
-    sidx = {s: i for i, s in enumerate(SHAPES)}
+    sidx = {s: i for i, s in enumerate(shapes)}
     # Photos are ordinary (unmirrored) camera pictures, like the drone's: the same x flip as the pipeline, and
     # MediaPipe's depth, as the pipeline gives it.
     feat = F.hand_batch(list(pts), mirrored=False)
@@ -719,8 +720,7 @@ def main(argv: list[str] | None = None) -> int:
         photos_dir = data_dir / PHOTOS_REL
         photos = ds.list_photos(photos_dir)
         ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=not args.quiet)
-        part = photo_part(ext, cfg.folds)
-        part.shape = np.array([shapes.index(SHAPES[k]) for k in part.shape], dtype=np.int64)
+        part = photo_part(ext, cfg.folds, shapes)
         data = concat(data, part)
         use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
         is_train = ext["split"] == "train"
@@ -743,8 +743,7 @@ def main(argv: list[str] | None = None) -> int:
         for height in cfg.small_photo_heights:
             small = ds.extract_photo_landmarks(photos, cache_dir / f"photos_small{height}.npz", small_height=height,
                                                only_split="train", progress=not args.quiet)
-            part = photo_part(small, cfg.folds, source="photo_small")
-            part.shape = np.array([shapes.index(SHAPES[k]) for k in part.shape], dtype=np.int64)
+            part = photo_part(small, cfg.folds, shapes, source="photo_small")
             data = concat(data, part)
             use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
             small_found[str(height)] = len(part.label)
