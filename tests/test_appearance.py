@@ -233,3 +233,12 @@ def test_committed_model_predicts_a_label_with_probabilities(clf: AppearanceClas
     assert clf.probabilities(np.zeros((0, clf.input_size, clf.input_size, 3), dtype=np.uint8)).shape == (0, 7)
     with pytest.raises(ValueError):
         clf.probabilities(np.zeros((1, clf.input_size + 1, clf.input_size + 1, 3), dtype=np.uint8))
+
+
+@pytest.mark.parametrize("hand_px", ["48,5", "0,20", "5", "five,ten"])
+def test_training_refuses_a_bad_hand_size_range(hand_px: str, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("torch")
+    from services.vision_worker.train_appearance import main
+
+    assert main(["--hand-px", hand_px, "--quiet"]) == 2
+    assert "--hand-px" in capsys.readouterr().err

@@ -12,8 +12,8 @@ pixels (BORDER_REPLICATE; AppearanceClassifier's default fill="replicate" does t
 the box is moved by up to ±15 % of its size and scaled ±10 % (a detector's localisation error), the window
 (context × the moved box's longer side) is cut out rotated by up to ±15°, flipped half the time (left and right
 hands), its brightness and contrast jittered, then shrunk (INTER_AREA) so the *true* hand box is h px tall, h drawn
-log-uniform from 5–48 px (a fist at 15 m is under 5 px: too small to read, taught so it comes out unsure), JPEG
-encoded at quality 70 and decoded (as the drone's frames are), and resized to the model input.
+log-uniform from 5–48 px (`--hand-px`; a fist at 15 m is under 5 px: too small to read, taught so it comes out
+unsure), JPEG encoded at quality 70 and decoded (as the drone's frames are), and resized to the model input.
 
 Model: conv3×3-BN-ReLU stages with 2×2 max pooling, global average pooling and a linear layer; class-weighted
 cross-entropy (inverse class frequency ^ 0.5: HaGRID's `other` is half the photos), AdamW with a one-cycle rate.
@@ -394,7 +394,7 @@ def val_scores(probs: np.ndarray, y: np.ndarray, hand_px: np.ndarray, labels: Se
         false_act = (p != other) & (p != y)
         out[f"floor{floor}"] = {"accuracy": round(float(right.mean()), 4),
                                 "false_action_rate": round(float(false_act.mean()), 4)}
-    bands = ((5, 8), (8, 12), (12, 18), (18, 28), (28, 49))
+    bands = ((5, 8), (8, 12), (12, 18), (18, 28), (28, 49), (49, 80), (80, 161))
     out["accuracy_by_hand_px"] = {
         f"{lo}-{hi}": round(float((pred[(hand_px >= lo) & (hand_px < hi)] == y[(hand_px >= lo) & (hand_px < hi)])
                                   .mean()), 4)
@@ -510,6 +510,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="box centre jitter, a fraction of the box side (boxes from a tracker are off by more)")
     p.add_argument("--box-scale", type=float, default=AppearanceConfig.box_scale,
                    help="box size jitter, a fraction of the box side")
+    p.add_argument("--hand-px", default=f"{AppearanceConfig.hand_px_min:g},{AppearanceConfig.hand_px_max:g}",
+                   help="the range of hand box heights trained on, MIN,MAX px (drawn log-uniform)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (one line per epoch instead)")
     return p
 
@@ -536,8 +538,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0.0 <= args.shift < 1.0 or not 0.0 <= args.box_scale < 1.0:
         _log("error: --shift and --box-scale must be in [0, 1)")
         return 2
+    try:
+        hand_px_min, hand_px_max = (float(v) for v in args.hand_px.split(","))
+    except ValueError:
+        _log(f"error: --hand-px must be MIN,MAX in pixels, got {args.hand_px!r}")
+        return 2
+    if not 1.0 <= hand_px_min < hand_px_max:
+        _log(f"error: --hand-px needs 1 <= MIN < MAX, got {args.hand_px!r}")
+        return 2
     cfg = AppearanceConfig(seed=args.seed, epochs=args.epochs, input_size=args.input_size, context=args.context,
-                           channels=channels, shift=args.shift, box_scale=args.box_scale)
+                           channels=channels, shift=args.shift, box_scale=args.box_scale,
+                           hand_px_min=hand_px_min, hand_px_max=hand_px_max)
     data = resolve_data_dir(args.data)
     photos_dir = data / PHOTOS_REL
     out_dir = args.out if args.out is not None else Path(models_dir())
