@@ -269,7 +269,6 @@ def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
                                                                                           tmp_path / "b.onnx")
 
 
-
 def test_small_photo_copies_fall_in_their_photos_fold() -> None:
     pytest.importorskip("torch")
     from services.vision_worker import train

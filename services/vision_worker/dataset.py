@@ -264,6 +264,19 @@ def prepare_crop(bgr: np.ndarray, hand_px: int, pad: float, mode: str = "replica
     return cv2.copyMakeBorder(img, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(120, 120, 120))
 
 
+# The range protocol's JPEG quality: the frames of `skyhand eval range` and the training crops of far hands are
+# encoded with it, as the drone's camera stream is.
+RANGE_JPEG_QUALITY = 70
+
+
+def jpeg_roundtrip(img: np.ndarray, quality: int = RANGE_JPEG_QUALITY) -> np.ndarray:
+    """`img` (BGR uint8) encoded as JPEG at `quality` and decoded again: the compression a frame goes through."""
+    ok, jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+
+
 # Small-hand copies of a photo, as the drone's camera shows a hand a few metres away: the crop shrunk so the hand is
 # `box_height` px tall (area interpolation), JPEG at quality 70 (the range protocol's), centred in a square window
 # of max(SMALL_WINDOW_SCALE x the height, SMALL_WINDOW_MIN_SIDE) px padded with its own edge pixels, about what
@@ -274,16 +287,12 @@ SMALL_WINDOW_MIN_SIDE = 160
 
 
 def small_view_key(box_height: int) -> str:
-    return f"small:{box_height}:q70:{SMALL_WINDOW_SCALE:g}x/{SMALL_WINDOW_MIN_SIDE}:replicate"
+    return f"small:{box_height}:q{RANGE_JPEG_QUALITY}:{SMALL_WINDOW_SCALE:g}x/{SMALL_WINDOW_MIN_SIDE}:replicate"
 
 
 def small_hand_view(bgr: np.ndarray, box_height: int) -> np.ndarray:
     s = box_height / bgr.shape[0]
-    img = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC)
-    ok, jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 70])
-    if not ok:
-        raise DataError("JPEG encoding failed")
-    img = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    img = jpeg_roundtrip(cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_CUBIC))
     h, w = img.shape[:2]
     side = max(round(SMALL_WINDOW_SCALE * box_height), SMALL_WINDOW_MIN_SIDE, h, w)
     top, left = (side - h) // 2, (side - w) // 2

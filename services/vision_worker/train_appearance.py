@@ -55,7 +55,7 @@ from services.vision_worker.train import TRAIN_PHOTOS_FILE, file_sha256, resolve
 
 CARD_FILE = "appearance_model_card.json"
 PHOTOS_REL = Path("photos")
-JPEG_QUALITY = 70
+JPEG_QUALITY = ds.RANGE_JPEG_QUALITY
 # Normalisation inside the graph: x' = (x - MEAN) / STD, x in [0, 1].
 MEAN, STD = 0.5, 0.25
 
@@ -189,10 +189,7 @@ def synth_crop(
     if work != side1:
         win = cv2.resize(win, (side1, side1), interpolation=cv2.INTER_AREA)
     if jpeg_quality is not None:
-        ok, buf = cv2.imencode(".jpg", win, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-        if not ok:
-            raise RuntimeError("JPEG encoding failed")
-        win = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        win = ds.jpeg_roundtrip(win, jpeg_quality)
     return cv2.cvtColor(resize_to_input(win, size), cv2.COLOR_BGR2RGB)
 
 
