@@ -300,3 +300,19 @@ def test_the_appearance_check_reads_the_landmark_box_grown_to_a_photo_box() -> N
         hx, hy, hw, hh = hand.box_px
         assert w == pytest.approx(hw * fx) and h == pytest.approx(hh * fy)
         assert x + w / 2 == pytest.approx(hx + hw / 2) and y + h / 2 == pytest.approx(hy + hh / 2)
+
+
+def test_the_mirror_view_reports_the_hand_where_it_is_in_the_frame_as_taken() -> None:
+    frame, (x, _, w, _) = paste(largest_palms(1)[0], 200, centre=(420, 360))
+    with HandPipeline(TASK, roi_tracking=False, two_views=True) as two:
+        mirrored, upright = two.process_bgr(frame), two.process_bgr(frame)  # after a reset: the mirror view first
+    assert mirrored.hands and upright.hands
+    a, b = mirrored.hands[0], upright.hands[0]
+    side = max(b.box_px[2], b.box_px[3])
+    assert abs((a.box_px[0] + a.box_px[2] / 2) - (b.box_px[0] + b.box_px[2] / 2)) < 0.1 * side
+    assert abs((a.box_px[1] + a.box_px[3] / 2) - (b.box_px[1] + b.box_px[3] / 2)) < 0.1 * side
+    assert x - 0.2 * w < b.box_px[0] + b.box_px[2] / 2 < x + 1.2 * w
+    thumb_tip = 4
+    assert abs(a.landmarks[thumb_tip][0] - b.landmarks[thumb_tip][0]) * FRAME_W < 0.1 * side  # not the mirror image
+    assert a.handedness == b.handedness
+    assert a.gesture == b.gesture == "open_palm"

@@ -299,10 +299,15 @@ def eval_landmarks(args: argparse.Namespace) -> dict:
 # -- photos ------------------------------------------------------------------------------------------------------
 
 
-def classify_photo(pipeline, bgr: np.ndarray) -> tuple[str, float, int]:  # type: ignore[no-untyped-def]
-    """Run the pipeline on the prepared crop (dataset.PREP_CASCADE, first attempt that finds a hand)."""
+def classify_photo(pipeline, bgr: np.ndarray, frames: int = 2) -> tuple[str, float, int]:  # type: ignore[no-untyped-def]
+    """Run the pipeline on the prepared crop (dataset.PREP_CASCADE, first attempt that finds a hand), shown as a
+    still stream of `frames` frames and scored on the last: with two views, the mirror view and then the photo as
+    taken (services/vision_worker/views.py)."""
     for attempt, (hand_px, pad) in enumerate(ds.PREP_CASCADE):
-        r = pipeline.process_bgr(ds.prepare_crop(bgr, hand_px, pad))
+        prepared = ds.prepare_crop(bgr, hand_px, pad)
+        pipeline.reset()
+        for _ in range(frames):
+            r = pipeline.process_bgr(prepared)
         if r.hands:
             return r.gesture, r.score, attempt
     return NO_HAND, 0.0, -1
@@ -351,7 +356,7 @@ def eval_photos(args: argparse.Namespace) -> dict:
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise DataError(f"{ph.path} is not a readable image")
-            g, s, a = classify_photo(pipeline, img)
+            g, s, a = classify_photo(pipeline, img, args.frames)
             truths.append(ph.label)
             preds.append(g)
             scores.append(s)
@@ -360,7 +365,7 @@ def eval_photos(args: argparse.Namespace) -> dict:
     report = score(truths, preds, scores)
     report.update({"command": "photos", "input": str(args.dir), "models": [model_info(pipeline.classifier)],
                    "excluded_training_photos": excluded, "preparation": ds.PREP_KEY,
-                   "limit_per_class": args.limit_per_class, "seed": args.seed})
+                   "limit_per_class": args.limit_per_class, "seed": args.seed, "frames_per_photo": args.frames})
     cls = np.array(classes)
     report["per_hagrid_class"] = {
         c: {"n": int((cls == c).sum()),
@@ -585,6 +590,9 @@ def build_parser() -> argparse.ArgumentParser:
     ph.add_argument("--limit-per-class", type=int, default=0, metavar="N")
     ph.add_argument("--seed", type=int, default=0, metavar="S")
     ph.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
+    ph.add_argument("--frames", type=_positive_int, default=2, metavar="N",
+                    help="show each photo as a still stream of N frames and score the last (default 2: the "
+                    "pipeline reads frames alternately mirrored and as taken, and pools the two views of a hand)")
     ph.add_argument("--include-training", action="store_true",
                     help="also score photos the model was trained on (listed in models/gesture_train_photos.txt)")
     rg = sub.add_parser("range", parents=[common], help="DIR/boxes.csv + DIR/images/ (scenes layout)")

@@ -16,6 +16,7 @@ from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions,
 from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier, best_labels
 from services.vision_worker.features import FRONT_ONLY, N_LANDMARKS, hand_batch, palm_faces_camera
+from services.vision_worker.views import ViewPooler, ViewReading
 
 NO_HAND = "none"
 TASK_FILE = "hand_landmarker.task"
@@ -53,6 +54,7 @@ class _Found:
     handedness: str
     handedness_score: float
     has_depth: bool = True  # False: z is a placeholder (landmarks given without depth), not MediaPipe's estimate
+    mirrored: bool = False  # found on the mirror image of the frame (points mapped back to the frame as taken)
 
 
 # The landmarks' bounding box runs through the finger tips' centres and the knuckles; a photo's hand box (what the
@@ -60,6 +62,9 @@ class _Found:
 # width and height (`bench/landmark_box.py`): the width grows more, as the thumb's and little finger's sides are
 # left out most. With 1.2 on both, a call whose little finger the landmarks fold in lost that finger's pixels too.
 LANDMARK_BOX_GROWTH = (1.36, 1.21)
+
+
+_MIRRORED_HAND = {"Left": "Right", "Right": "Left"}
 
 
 def _grown(box: roi.Box, factor: float | tuple[float, float]) -> tuple[float, float, float, float]:
@@ -109,6 +114,7 @@ class HandPipeline:
         back_of_hand_rule: bool = True,
         small_hand_floor: float = 0.0,
         appearance_check: float = 0.0,
+        two_views: bool = False,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -192,6 +198,10 @@ class HandPipeline:
         # Hands under landmarks_only_px read as `other` below this score: a hand too small to read surely must
         # give no command rather than a wrong one (on the range protocol most misreadings at 3-4 m score < 0.9).
         self.small_hand_floor = small_hand_floor
+        # Frames read alternately as taken and mirrored, each hand's reading pooled with the other view's on the
+        # frame before (services/vision_worker/views.py).
+        self._views = ViewPooler() if two_views else None
+        self._mirrored_frame = False
 
     # -- public API -----------------------------------------------------------------------------------------
 
@@ -245,6 +255,8 @@ class HandPipeline:
         self._visual_box = None
         if self._visual is not None:
             self._visual.stop()
+        if self._views is not None:
+            self._views.reset()
 
     def track_hint(self, boxes_px: Sequence[tuple[float, float, float, float]]) -> None:
         """Search around these boxes (x, y, w, h in pixels) first on the next frame, e.g. from a person detector.
@@ -273,6 +285,7 @@ class HandPipeline:
     def _process_rgb(self, rgb: np.ndarray, decode_ms: float) -> Recognition:
         height, width = rgb.shape[:2]
         t0 = time.perf_counter()
+        self._mirrored_frame = self._views.next_view() if self._views is not None else False
         found: list[_Found] = []
         guesses: list[roi.Box] = []  # hands placed by the pose only (no landmarks): read by appearance alone
         roi_used = False
@@ -382,33 +395,46 @@ class HandPipeline:
     def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:
         """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels."""
         h, w = rgb.shape[:2]
-        image = Image(image_format=ImageFormat.SRGB, data=np.ascontiguousarray(rgb))
+        mirrored = self._mirrored_frame
+        image = Image(image_format=ImageFormat.SRGB, data=np.ascontiguousarray(rgb[:, ::-1] if mirrored else rgb))
         result = self._landmarker.detect(image)
         frame_window = window if window is not None else roi.Window(0, 0, w, h)
         out: list[_Found] = []
         for i, marks in enumerate(result.hand_landmarks):
             norm = np.array([(m.x, m.y, m.z) for m in marks], dtype=np.float64)
+            if mirrored:
+                norm[:, 0] = 1.0 - norm[:, 0]
             pts = roi.crop_to_frame(norm, frame_window)
             cats = result.handedness[i] if i < len(result.handedness) else []
             label = cats[0].category_name if cats else "unknown"
+            if mirrored:
+                label = _MIRRORED_HAND.get(label, label)
             score = float(cats[0].score) if cats else 0.0
-            out.append(_Found(points_px=pts, handedness=label or "unknown", handedness_score=score))
+            out.append(_Found(points_px=pts, handedness=label or "unknown", handedness_score=score, mirrored=mirrored))
         return out
 
     def _classify(self, found: list[_Found], image_size: tuple[int, int],
                   rgb: np.ndarray | None = None) -> list[HandResult]:
         if not found:
+            if self._views is not None:
+                self._views.pool([])  # the hand must be seen on consecutive frames for its views to pool
             return []
         # The drone camera is not mirrored; the features flip x to the mirrored convention of the training data.
         # kz42 + MediaPipe's depth (features.hand_features): depth tells the palm from the back of the hand. A
         # classifier whose model takes kz42 only uses the first 42 values.
         feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
         boxes = [roi.box_from_points(f.points_px[:, :2]) for f in found]
-        if self.appearance_fusion and rgb is not None:
-            probs = self.classifier.probabilities(feats)
-            preds = self._fuse_small(best_labels(probs, self.classifier.labels), probs, boxes, rgb)
-        else:
+        fuse = self.appearance_fusion and rgb is not None
+        if self._views is None and not fuse:
             preds = self.classifier.predict(feats)
+        else:
+            probs = self.classifier.probabilities(feats)
+            if self._views is not None:
+                probs = np.stack(self._views.pool([ViewReading(box, p, f.mirrored)
+                                                   for f, box, p in zip(found, boxes, probs, strict=True)]))
+            preds = best_labels(probs, self.classifier.labels)
+            if fuse:
+                preds = self._fuse_small(preds, probs, boxes, rgb)
         if self.appearance_check > 0 and rgb is not None:
             preds = self._check_by_appearance(preds, boxes, rgb)
         hands: list[HandResult] = []

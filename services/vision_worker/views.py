@@ -1,0 +1,72 @@
+"""Two views of one hand: frames are read alternately as taken and mirrored, and each hand's landmark reading is
+pooled with the other view's reading of it on the frame before.
+
+MediaPipe's landmark model is not mirror-symmetric: the mirror image of a hand is a second, partly independent
+look at it. Where it folds a call's little finger in on one view, it often finds it on the other. Averaging the
+classifier's probabilities over both views (test-time augmentation) reads more commands right and fewer wrong.
+It costs no extra landmark pass: the view alternates from frame to frame, and the other view comes from the
+frame before (docs/numbers.md, "Recognition").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.vision_worker import roi
+
+
+@dataclass(frozen=True, slots=True)
+class ViewReading:
+    """One hand's landmark-classifier probabilities on one frame, and the view they were read in."""
+
+    box: roi.Box
+    probabilities: np.ndarray
+    mirrored: bool
+
+
+def same_hand(a: roi.Box, b: roi.Box) -> bool:
+    """Boxes of one hand on consecutive frames: centres within half the larger box's side, sizes within 1.5x."""
+    side = max(a.side, b.side)
+    if min(a.side, b.side) * 1.5 < side:
+        return False
+    return abs(a.cx - b.cx) <= side / 2.0 and abs(a.cy - b.cy) <= side / 2.0
+
+
+class ViewPooler:
+    """Alternates the view frame by frame and pools each hand's reading with the other view's, one frame back.
+
+    Pure: the pipeline asks `next_view()` once per frame, mirrors what it hands to the landmarker accordingly, and
+    passes every frame's readings through `pool()` (an empty list on a frame without a hand, so that a hand must be
+    seen on consecutive frames to be pooled).
+    """
+
+    def __init__(self) -> None:
+        self._previous: list[ViewReading] = []
+        self._mirror_next = True
+
+    def reset(self) -> None:
+        """After a reset the first frame is read mirrored: a still image shown twice is scored on its upright view,
+        with the mirror view of the frame before pooled in."""
+        self._previous = []
+        self._mirror_next = True
+
+    def next_view(self) -> bool:
+        """Whether this frame is read mirrored; call once per frame."""
+        mirrored, self._mirror_next = self._mirror_next, not self._mirror_next
+        return mirrored
+
+    def pool(self, readings: list[ViewReading]) -> list[np.ndarray]:
+        """Each reading's probabilities averaged with the other view's reading of the same hand on the frame before,
+        where there is one; otherwise as they are."""
+        pooled: list[np.ndarray] = []
+        for reading in readings:
+            partner = next((p for p in self._previous
+                            if p.mirrored != reading.mirrored and same_hand(p.box, reading.box)), None)
+            if partner is None:
+                pooled.append(reading.probabilities)
+            else:
+                pooled.append((reading.probabilities + partner.probabilities) / 2.0)
+        self._previous = list(readings)
+        return pooled

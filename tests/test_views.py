@@ -1,0 +1,55 @@
+"""Two views of a hand: the view alternates frame by frame and each hand's reading pools with the other view's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.vision_worker.roi import Box
+from services.vision_worker.views import ViewPooler, ViewReading, same_hand
+
+HAND = Box(100.0, 100.0, 40.0, 60.0)
+P_UP = np.array([0.8, 0.2])
+P_MIRROR = np.array([0.2, 0.8])
+
+
+def test_the_view_alternates_and_a_reset_starts_on_the_mirror_view() -> None:
+    views = ViewPooler()
+    assert [views.next_view() for _ in range(4)] == [True, False, True, False]
+    views.next_view()
+    views.reset()
+    assert views.next_view() is True
+
+
+def test_a_reading_pools_with_the_other_view_of_the_same_hand_on_the_frame_before() -> None:
+    views = ViewPooler()
+    first = views.pool([ViewReading(HAND, P_MIRROR, mirrored=True)])
+    np.testing.assert_allclose(first[0], P_MIRROR)  # nothing before it: as it is
+    moved = Box(106.0, 96.0, 42.0, 58.0)
+    second = views.pool([ViewReading(moved, P_UP, mirrored=False)])
+    np.testing.assert_allclose(second[0], [0.5, 0.5])
+    # the pool uses the raw readings of the frame before, not pooled ones
+    third = views.pool([ViewReading(HAND, P_MIRROR, mirrored=True)])
+    np.testing.assert_allclose(third[0], [0.5, 0.5])
+
+
+def test_no_pooling_within_one_view_across_a_frame_without_the_hand_or_with_another_hand() -> None:
+    views = ViewPooler()
+    views.pool([ViewReading(HAND, P_MIRROR, mirrored=True)])
+    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_UP, mirrored=True)])[0], P_UP)  # same view
+    views.pool([])  # the hand was not found on this frame
+    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_MIRROR, mirrored=False)])[0], P_MIRROR)
+    far = Box(400.0, 100.0, 40.0, 60.0)
+    np.testing.assert_allclose(views.pool([ViewReading(far, P_UP, mirrored=True)])[0], P_UP)
+    views.reset()
+    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_UP, mirrored=False)])[0], P_UP)
+
+
+@pytest.mark.parametrize(("other", "same"), [
+    (Box(115.0, 110.0, 40.0, 60.0), True),   # moved a quarter of a hand
+    (Box(135.0, 100.0, 40.0, 60.0), False),  # moved more than half a hand
+    (Box(100.0, 100.0, 20.0, 30.0), False),  # half the size: another, farther hand
+])
+def test_same_hand(other: Box, same: bool) -> None:
+    assert same_hand(HAND, other) is same
+    assert same_hand(other, HAND) is same
