@@ -305,7 +305,8 @@ def test_the_appearance_check_reads_the_landmark_box_grown_to_a_photo_box() -> N
 def test_the_mirror_view_reports_the_hand_where_it_is_in_the_frame_as_taken() -> None:
     frame, (x, _, w, _) = paste(largest_palms(1)[0], 200, centre=(420, 360))
     with HandPipeline(TASK, roi_tracking=False, two_views=True) as two:
-        mirrored, upright = two.process_bgr(frame), two.process_bgr(frame)  # after a reset: the mirror view first
+        upright = two.process_bgr(frame)
+        mirrored = two.process_bgr(frame)  # a near hand was found as taken: the next frame is read mirrored
     assert mirrored.hands and upright.hands
     a, b = mirrored.hands[0], upright.hands[0]
     side = max(b.box_px[2], b.box_px[3])

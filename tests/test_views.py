@@ -13,12 +13,22 @@ P_UP = np.array([0.8, 0.2])
 P_MIRROR = np.array([0.2, 0.8])
 
 
-def test_the_view_alternates_and_a_reset_starts_on_the_mirror_view() -> None:
-    views = ViewPooler()
-    assert [views.next_view() for _ in range(4)] == [True, False, True, False]
-    views.next_view()
+def test_the_view_alternates_only_while_a_near_hand_is_in_view() -> None:
+    views = ViewPooler(min_side=48.0)
+    small = Box(100.0, 100.0, 20.0, 30.0)
+
+    def frame(box: Box | None) -> bool:
+        mirrored = views.next_view()
+        views.pool([ViewReading(box, P_UP, mirrored)] if box is not None else [])
+        return mirrored
+
+    assert [frame(HAND) for _ in range(5)] == [False, True, False, True, False]
+    # the frame after a near hand seen as taken is mirrored; with only a small hand in view, as taken
+    assert [frame(small) for _ in range(3)] == [True, False, False]
+    assert [frame(None), frame(HAND), frame(HAND)] == [False, False, True]
+    frame(HAND)
     views.reset()
-    assert views.next_view() is True
+    assert views.next_view() is False  # a reset forgets the hand
 
 
 def test_a_reading_pools_with_the_other_view_of_the_same_hand_on_the_frame_before() -> None:

@@ -299,10 +299,10 @@ def eval_landmarks(args: argparse.Namespace) -> dict:
 # -- photos ------------------------------------------------------------------------------------------------------
 
 
-def classify_photo(pipeline, bgr: np.ndarray, frames: int = 2) -> tuple[str, float, int]:  # type: ignore[no-untyped-def]
+def classify_photo(pipeline, bgr: np.ndarray, frames: int = 3) -> tuple[str, float, int]:  # type: ignore[no-untyped-def]
     """Run the pipeline on the prepared crop (dataset.PREP_CASCADE, first attempt that finds a hand), shown as a
-    still stream of `frames` frames and scored on the last: with two views, the mirror view and then the photo as
-    taken (services/vision_worker/views.py)."""
+    still stream of `frames` frames and scored on the last. With two views (services/vision_worker/views.py) 3
+    frames are read as taken, mirrored, as taken: the last, scored, pools the mirror view of the one before."""
     for attempt, (hand_px, pad) in enumerate(ds.PREP_CASCADE):
         prepared = ds.prepare_crop(bgr, hand_px, pad)
         pipeline.reset()
@@ -590,9 +590,9 @@ def build_parser() -> argparse.ArgumentParser:
     ph.add_argument("--limit-per-class", type=int, default=0, metavar="N")
     ph.add_argument("--seed", type=int, default=0, metavar="S")
     ph.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
-    ph.add_argument("--frames", type=_positive_int, default=2, metavar="N",
-                    help="show each photo as a still stream of N frames and score the last (default 2: the "
-                    "pipeline reads frames alternately mirrored and as taken, and pools the two views of a hand)")
+    ph.add_argument("--frames", type=_positive_int, default=3, metavar="N",
+                    help="show each photo as a still stream of N frames and score the last (default 3: the "
+                    "pipeline reads a near hand as taken, mirrored, as taken, and pools the two views)")
     ph.add_argument("--include-training", action="store_true",
                     help="also score photos the model was trained on (listed in models/gesture_train_photos.txt)")
     rg = sub.add_parser("range", parents=[common], help="DIR/boxes.csv + DIR/images/ (scenes layout)")

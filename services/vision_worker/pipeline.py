@@ -198,9 +198,9 @@ class HandPipeline:
         # Hands under landmarks_only_px read as `other` below this score: a hand too small to read surely must
         # give no command rather than a wrong one (on the range protocol most misreadings at 3-4 m score < 0.9).
         self.small_hand_floor = small_hand_floor
-        # Frames read alternately as taken and mirrored, each hand's reading pooled with the other view's on the
-        # frame before (services/vision_worker/views.py).
-        self._views = ViewPooler() if two_views else None
+        # While a near hand is in view, frames are read alternately as taken and mirrored, each hand's reading
+        # pooled with the other view's on the frame before (services/vision_worker/views.py).
+        self._views = ViewPooler(min_side=landmarks_only_px) if two_views else None
         self._mirrored_frame = False
 
     # -- public API -----------------------------------------------------------------------------------------

@@ -9,8 +9,8 @@ from __future__ import annotations
 # photos 25 false actions against 35 at 0.05, for 14 commands read as other; docs/numbers.md). And in every pipeline a
 # hand under 48 px needs a score of 0.9 to count as a command (small_hand_floor): a hand too small to read gives
 # no command rather than a wrong one.
-# Frames are read alternately as taken and mirrored, and each hand's landmark reading is pooled with the other view's
-# on the frame before (two_views, services/vision_worker/views.py).
+# While a hand of 48 px or more is in view, frames are read alternately as taken and mirrored, and each hand's landmark
+# reading is pooled with the other view's on the frame before (two_views, services/vision_worker/views.py).
 _CHECKED: dict[str, object] = {"appearance_check": 0.2, "small_hand_floor": 0.9, "two_views": True}
 _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 # A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of

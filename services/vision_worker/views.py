@@ -1,11 +1,13 @@
-"""Two views of one hand: frames are read alternately as taken and mirrored, and each hand's landmark reading is
-pooled with the other view's reading of it on the frame before.
+"""Two views of one hand: while a near hand is in view, frames are read alternately as taken and mirrored, and each
+hand's landmark reading is pooled with the other view's reading of it on the frame before.
 
 MediaPipe's landmark model is not mirror-symmetric: the mirror image of a hand is a second, partly independent
 look at it. Where it folds a call's little finger in on one view, it often finds it on the other. Averaging the
 classifier's probabilities over both views (test-time augmentation) reads more commands right and fewer wrong.
 It costs no extra landmark pass: the view alternates from frame to frame, and the other view comes from the
-frame before (docs/numbers.md, "Recognition").
+frame before (docs/numbers.md, "Recognition"). Only near hands: on small hands (under 48 px on the range protocol,
+3-8 m) pooling the views read fewer commands right and made more false actions, so while no near hand is in view
+every frame is read as taken.
 """
 
 from __future__ import annotations
@@ -35,26 +37,28 @@ def same_hand(a: roi.Box, b: roi.Box) -> bool:
 
 
 class ViewPooler:
-    """Alternates the view frame by frame and pools each hand's reading with the other view's, one frame back.
+    """Picks each frame's view and pools each hand's reading with the other view's, one frame back.
 
-    Pure: the pipeline asks `next_view()` once per frame, mirrors what it hands to the landmarker accordingly, and
-    passes every frame's readings through `pool()` (an empty list on a frame without a hand, so that a hand must be
-    seen on consecutive frames to be pooled).
+    A frame is read mirrored when the frame before was read as taken and had a hand of at least `min_side` px, so a
+    near hand is seen as taken, mirrored, as taken, ...; with no such hand every frame is read as taken. Pure: the
+    pipeline asks `next_view()` once per frame, mirrors what it hands to the landmarker accordingly, and passes every
+    frame's readings through `pool()` (an empty list on a frame without a hand, so that a hand must be seen on
+    consecutive frames to be pooled).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, min_side: float = 48.0) -> None:
+        self.min_side = min_side
         self._previous: list[ViewReading] = []
-        self._mirror_next = True
+        self._last_mirrored = False
 
     def reset(self) -> None:
-        """After a reset the first frame is read mirrored: a still image shown twice is scored on its upright view,
-        with the mirror view of the frame before pooled in."""
         self._previous = []
-        self._mirror_next = True
+        self._last_mirrored = False
 
     def next_view(self) -> bool:
-        """Whether this frame is read mirrored; call once per frame."""
-        mirrored, self._mirror_next = self._mirror_next, not self._mirror_next
+        """Whether this frame is read mirrored; call once per frame, before its `pool()`."""
+        mirrored = not self._last_mirrored and any(r.box.side >= self.min_side for r in self._previous)
+        self._last_mirrored = mirrored
         return mirrored
 
     def pool(self, readings: list[ViewReading]) -> list[np.ndarray]:
