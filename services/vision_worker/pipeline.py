@@ -434,7 +434,7 @@ class HandPipeline:
                 probs = np.stack(self._views.pool([ViewReading(box, p, f.mirrored)
                                                    for f, box, p in zip(found, boxes, probs, strict=True)]))
             preds = best_labels(probs, self.classifier.labels)
-            if fuse:
+            if fuse and rgb is not None:
                 preds = self._fuse_small(preds, probs, boxes, rgb)
         if self.appearance_check > 0 and rgb is not None:
             preds = self._check_by_appearance(preds, boxes, rgb)
