@@ -425,8 +425,8 @@ class HandPipeline:
         # classifier whose model takes kz42 only uses the first 42 values.
         feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
         boxes = [roi.box_from_points(f.points_px[:, :2]) for f in found]
-        fuse = self.appearance_fusion and rgb is not None
-        if self._views is None and not fuse:
+        fusion_rgb = rgb if self.appearance_fusion else None  # the image small hands' pixels are read from
+        if self._views is None and fusion_rgb is None:
             preds = self.classifier.predict(feats)
         else:
             probs = self.classifier.probabilities(feats)
@@ -434,8 +434,8 @@ class HandPipeline:
                 probs = np.stack(self._views.pool([ViewReading(box, p, f.mirrored)
                                                    for f, box, p in zip(found, boxes, probs, strict=True)]))
             preds = best_labels(probs, self.classifier.labels)
-            if fuse and rgb is not None:
-                preds = self._fuse_small(preds, probs, boxes, rgb)
+            if fusion_rgb is not None:
+                preds = self._fuse_small(preds, probs, boxes, fusion_rgb)
         if self.appearance_check > 0 and rgb is not None:
             preds = self._check_by_appearance(preds, boxes, rgb)
         hands: list[HandResult] = []
