@@ -317,3 +317,37 @@ def test_the_mirror_view_reports_the_hand_where_it_is_in_the_frame_as_taken() ->
     assert abs(a.landmarks[thumb_tip][0] - b.landmarks[thumb_tip][0]) * FRAME_W < 0.1 * side  # not the mirror image
     assert a.handedness == b.handedness
     assert a.gesture == b.gesture == "open_palm"
+
+
+def test_with_two_views_the_appearance_check_pools_both_views_readings() -> None:
+    from services.vision_worker.appearance import APPEARANCE_LABELS
+
+    class SeesPalmThenFist:
+        """An appearance classifier whose readings alternate: sure of a palm, then sure of a fist, ..."""
+
+        labels = APPEARANCE_LABELS
+
+        def __init__(self, real: object) -> None:
+            self.crop = real.crop  # type: ignore[attr-defined]
+            self.calls = 0
+
+        def probabilities(self, crops: np.ndarray) -> np.ndarray:
+            out = np.zeros((len(crops), len(self.labels)), dtype=np.float32)
+            out[:, self.labels.index("open_palm" if self.calls % 2 == 0 else "fist")] = 1.0
+            self.calls += 1
+            return out
+
+    frame = paste(largest_palms(1)[0], 200)[0]
+
+    def read(two_views: bool) -> tuple[list[str], int]:
+        with HandPipeline(TASK, roi_tracking=False, appearance_check=0.3, two_views=two_views) as pipe:
+            fake = SeesPalmThenFist(pipe.appearance)
+            pipe.appearance = fake  # type: ignore[assignment]
+            return [pipe.process_bgr(frame).gesture for _ in range(4)], fake.calls
+
+    one_view, calls = read(False)
+    assert one_view == ["open_palm", "other", "open_palm", "other"] and calls == 4
+    # Two views: from the second frame on, each frame's reading (1.0 or 0.0 palm) is averaged with the other view's
+    # on the frame before, 0.5: above the check, so the palm stands.
+    two, calls = read(True)
+    assert two == ["open_palm"] * 4 and calls == 4

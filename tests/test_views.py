@@ -34,25 +34,41 @@ def test_the_view_alternates_only_while_a_near_hand_is_in_view() -> None:
 def test_a_reading_pools_with_the_other_view_of_the_same_hand_on_the_frame_before() -> None:
     views = ViewPooler()
     first = views.pool([ViewReading(HAND, P_MIRROR, mirrored=True)])
-    np.testing.assert_allclose(first[0], P_MIRROR)  # nothing before it: as it is
+    np.testing.assert_allclose(first[0].probabilities, P_MIRROR)  # nothing before it: as it is
     moved = Box(106.0, 96.0, 42.0, 58.0)
     second = views.pool([ViewReading(moved, P_UP, mirrored=False)])
-    np.testing.assert_allclose(second[0], [0.5, 0.5])
+    np.testing.assert_allclose(second[0].probabilities, [0.5, 0.5])
+    assert second[0].box == moved and second[0].mirrored is False  # the pooled reading is this frame's hand
     # the pool uses the raw readings of the frame before, not pooled ones
     third = views.pool([ViewReading(HAND, P_MIRROR, mirrored=True)])
-    np.testing.assert_allclose(third[0], [0.5, 0.5])
+    np.testing.assert_allclose(third[0].probabilities, [0.5, 0.5])
 
 
 def test_no_pooling_within_one_view_across_a_frame_without_the_hand_or_with_another_hand() -> None:
     views = ViewPooler()
     views.pool([ViewReading(HAND, P_MIRROR, mirrored=True)])
-    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_UP, mirrored=True)])[0], P_UP)  # same view
+    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_UP, mirrored=True)])[0].probabilities, P_UP)  # same view
     views.pool([])  # the hand was not found on this frame
-    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_MIRROR, mirrored=False)])[0], P_MIRROR)
+    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_MIRROR, mirrored=False)])[0].probabilities, P_MIRROR)
     far = Box(400.0, 100.0, 40.0, 60.0)
-    np.testing.assert_allclose(views.pool([ViewReading(far, P_UP, mirrored=True)])[0], P_UP)
+    np.testing.assert_allclose(views.pool([ViewReading(far, P_UP, mirrored=True)])[0].probabilities, P_UP)
     views.reset()
-    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_UP, mirrored=False)])[0], P_UP)
+    np.testing.assert_allclose(views.pool([ViewReading(HAND, P_UP, mirrored=False)])[0].probabilities, P_UP)
+
+
+def test_appearance_readings_pool_where_both_views_have_one() -> None:
+    views = ViewPooler()
+    app_a, app_b = np.array([0.9, 0.1]), np.array([0.3, 0.7])
+    views.pool([ViewReading(HAND, P_MIRROR, mirrored=True, appearance=app_a)])
+    both = views.pool([ViewReading(HAND, P_UP, mirrored=False, appearance=app_b)])[0]
+    np.testing.assert_allclose(both.appearance, [0.6, 0.4])
+    np.testing.assert_allclose(both.probabilities, [0.5, 0.5])
+    # the frame before had no appearance reading (e.g. the hand was not checked): this frame's stands alone
+    one = views.pool([ViewReading(HAND, P_MIRROR, mirrored=True, appearance=None)])[0]
+    assert one.appearance is None
+    again = views.pool([ViewReading(HAND, P_UP, mirrored=False, appearance=app_b)])[0]
+    np.testing.assert_allclose(again.appearance, app_b)
+    np.testing.assert_allclose(again.probabilities, [0.5, 0.5])
 
 
 @pytest.mark.parametrize(("other", "same"), [

@@ -426,18 +426,26 @@ class HandPipeline:
         feats = hand_batch([f.points_px if f.has_depth else f.points_px[:, :2] for f in found], mirrored=False)
         boxes = [roi.box_from_points(f.points_px[:, :2]) for f in found]
         fusion_rgb = rgb if self.appearance_fusion else None  # the image small hands' pixels are read from
+        check_rgb = rgb if self.appearance_check > 0 else None  # the image commands are checked against
+        checked_by_appearance: list[np.ndarray | None] | None = None  # per hand, where read before the check
         if self._views is None and fusion_rgb is None:
             preds = self.classifier.predict(feats)
         else:
             probs = self.classifier.probabilities(feats)
             if self._views is not None:
-                probs = np.stack(self._views.pool([ViewReading(box, p, f.mirrored)
-                                                   for f, box, p in zip(found, boxes, probs, strict=True)]))
+                # With two views the check pools too, so every checked hand is read by appearance on every frame
+                # (not only those the landmarks read as a command): the next frame's other view needs this one's.
+                appearance = (self._appearance_for_check(boxes, check_rgb) if check_rgb is not None
+                              else [None] * len(found))
+                pooled = self._views.pool([ViewReading(box, p, f.mirrored, a)
+                                           for f, box, p, a in zip(found, boxes, probs, appearance, strict=True)])
+                probs = np.stack([r.probabilities for r in pooled])
+                checked_by_appearance = [r.appearance for r in pooled]
             preds = best_labels(probs, self.classifier.labels)
             if fusion_rgb is not None:
                 preds = self._fuse_small(preds, probs, boxes, fusion_rgb)
-        if self.appearance_check > 0 and rgb is not None:
-            preds = self._check_by_appearance(preds, boxes, rgb)
+        if check_rgb is not None:
+            preds = self._check_by_appearance(preds, boxes, check_rgb, checked_by_appearance)
         hands: list[HandResult] = []
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             if self.back_of_hand_rule and label in FRONT_ONLY and palm_faces_camera(f.points_px, f.handedness) is False:
@@ -486,25 +494,40 @@ class HandPipeline:
         crops = np.stack([self.appearance.crop(rgb, _grown(b, LANDMARK_BOX_GROWTH)) for b in landmark_boxes])
         return self.appearance.probabilities(crops)
 
-    def _check_by_appearance(self, preds: list[tuple[str, float]], boxes: list[roi.Box],
-                             rgb: np.ndarray) -> list[tuple[str, float]]:
+    def _is_checked(self, box: roi.Box) -> bool:
+        """Whether the appearance check applies to this hand. Where the appearance classifier is fused in, hands under
+        landmarks_only_px are left out: its say is in their reading already."""
+        return not (self.appearance_fusion and self._is_small(box))
+
+    def _appearance_for_check(self, boxes: list[roi.Box], rgb: np.ndarray) -> list[np.ndarray | None]:
+        """The appearance classifier's reading of every hand the check applies to (None for the others)."""
+        checked = [i for i, b in enumerate(boxes) if self._is_checked(b)]
+        out: list[np.ndarray | None] = [None] * len(boxes)
+        if checked:
+            for row, p in zip(checked, self._appearance_of(rgb, [boxes[i] for i in checked]), strict=True):
+                out[row] = p
+        return out
+
+    def _check_by_appearance(self, preds: list[tuple[str, float]], boxes: list[roi.Box], rgb: np.ndarray,
+                             known: list[np.ndarray | None] | None = None) -> list[tuple[str, float]]:
         """Commands read from landmarks become `other` where the appearance classifier gives that command less than
-        appearance_check. Where the appearance classifier is fused in, hands under landmarks_only_px are left out:
-        its say is in their reading already."""
+        appearance_check. `known` holds readings already made (pooled over two views); the other commands are read
+        here."""
         assert self.appearance is not None
-        fused = self.appearance_fusion
-        asked = [i for i, (label, _) in enumerate(preds)
-                 if label != fusion.OTHER and not (fused and self._is_small(boxes[i]))]
+        asked = [i for i, (label, _) in enumerate(preds) if label != fusion.OTHER and self._is_checked(boxes[i])]
         if not asked:
             return preds
-        p_app = self._appearance_of(rgb, [boxes[i] for i in asked])
+        readings = {i: known[i] for i in asked if known is not None and known[i] is not None}
+        unread = [i for i in asked if i not in readings]
+        if unread:
+            readings.update(zip(unread, self._appearance_of(rgb, [boxes[i] for i in unread]), strict=True))
         index = {name: k for k, name in enumerate(self.appearance.labels)}
         out = list(preds)
-        for row, i in enumerate(asked):
+        for i in asked:
             label, score = preds[i]
             k = index.get(label)
             # A command the appearance model has no class for (sideways pointing) is left to the landmarks.
-            if k is not None and float(p_app[row, k]) < self.appearance_check:
+            if k is not None and float(readings[i][k]) < self.appearance_check:
                 out[i] = (fusion.OTHER, score)
         return out
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 # The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
 # Every pipeline checks the commands it reads from landmarks against the hand's pixels (HandPipeline's
-# appearance_check): a command the appearance classifier gives under 20 % is not a command (0.2: on the held-out
-# photos 25 false actions against 35 at 0.05, for 14 commands read as other; docs/numbers.md). And in every pipeline a
+# appearance_check): a command the appearance classifier gives under 30 % is not a command. And in every pipeline a
 # hand under 48 px needs a score of 0.9 to count as a command (small_hand_floor): a hand too small to read gives
 # no command rather than a wrong one.
-# While a hand of 48 px or more is in view, frames are read alternately as taken and mirrored, and each hand's landmark
-# reading is pooled with the other view's on the frame before (two_views, services/vision_worker/views.py).
-_CHECKED: dict[str, object] = {"appearance_check": 0.2, "small_hand_floor": 0.9, "two_views": True}
+# While a hand of 48 px or more is in view, frames are read alternately as taken and mirrored, and each hand's
+# reading (landmark classifier and appearance check) is pooled with the other view's on the frame before (two_views,
+# services/vision_worker/views.py). The check's 0.3 is the most accurate level, with the views pooled, that makes no
+# more false actions on the training photos than the 0.2 of one view did (docs/numbers.md, "Recognition").
+_CHECKED: dict[str, object] = {"appearance_check": 0.3, "small_hand_floor": 0.9, "two_views": True}
 _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 # A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of
 # 6x a 46-69 px hand (2-3 m) is about 32 px there and read right less often; at 3x some near hands were missed on

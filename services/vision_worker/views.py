@@ -1,9 +1,10 @@
 """Two views of one hand: while a near hand is in view, frames are read alternately as taken and mirrored, and each
-hand's landmark reading is pooled with the other view's reading of it on the frame before.
+hand's reading is pooled with the other view's reading of it on the frame before.
 
 MediaPipe's landmark model is not mirror-symmetric: the mirror image of a hand is a second, partly independent
 look at it. Where it folds a call's little finger in on one view, it often finds it on the other. Averaging the
-classifier's probabilities over both views (test-time augmentation) reads more commands right and fewer wrong.
+classifier's probabilities over both views (test-time augmentation) reads more commands right and fewer wrong; the
+appearance check's readings of the hand's pixels, in the box each view's landmarks give, are averaged the same way.
 It costs no extra landmark pass: the view alternates from frame to frame, and the other view comes from the
 frame before (docs/numbers.md, "Recognition"). Only near hands: on small hands (under 48 px on the range protocol,
 3-8 m) pooling the views read fewer commands right and made more false actions, so while no near hand is in view
@@ -12,7 +13,7 @@ every frame is read as taken.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,11 +22,16 @@ from services.vision_worker import roi
 
 @dataclass(frozen=True, slots=True)
 class ViewReading:
-    """One hand's landmark-classifier probabilities on one frame, and the view they were read in."""
+    """One hand's classifier probabilities on one frame, and the view they were read in.
+
+    `appearance` is the appearance classifier's reading of the hand's pixels (always from the frame as taken, in the
+    box this view's landmarks give), where the pipeline checks commands by appearance; None elsewhere.
+    """
 
     box: roi.Box
     probabilities: np.ndarray
     mirrored: bool
+    appearance: np.ndarray | None = None
 
 
 def same_hand(a: roi.Box, b: roi.Box) -> bool:
@@ -61,16 +67,20 @@ class ViewPooler:
         self._last_mirrored = mirrored
         return mirrored
 
-    def pool(self, readings: list[ViewReading]) -> list[np.ndarray]:
-        """Each reading's probabilities averaged with the other view's reading of the same hand on the frame before,
-        where there is one; otherwise as they are."""
-        pooled: list[np.ndarray] = []
+    def pool(self, readings: list[ViewReading]) -> list[ViewReading]:
+        """Each reading with its probabilities (and appearance, where both have one) averaged with the other view's
+        reading of the same hand on the frame before, where there is one; otherwise as it is."""
+        pooled: list[ViewReading] = []
         for reading in readings:
             partner = next((p for p in self._previous
                             if p.mirrored != reading.mirrored and same_hand(p.box, reading.box)), None)
             if partner is None:
-                pooled.append(reading.probabilities)
-            else:
-                pooled.append((reading.probabilities + partner.probabilities) / 2.0)
+                pooled.append(reading)
+                continue
+            appearance = reading.appearance
+            if appearance is not None and partner.appearance is not None:
+                appearance = (appearance + partner.appearance) / 2.0
+            pooled.append(replace(reading, probabilities=(reading.probabilities + partner.probabilities) / 2.0,
+                                  appearance=appearance))
         self._previous = list(readings)
         return pooled
