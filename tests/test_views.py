@@ -71,6 +71,21 @@ def test_appearance_readings_pool_where_both_views_have_one() -> None:
     np.testing.assert_allclose(again.probabilities, [0.5, 0.5])
 
 
+def test_readings_can_pool_unless_no_frame_next_to_this_one_is_read_in_the_other_view() -> None:
+    views = ViewPooler(min_side=48.0)
+    small = Box(100.0, 100.0, 20.0, 30.0)
+    assert views.next_view() is False
+    assert views.can_pool([small]) is False  # as taken, after as taken, no near hand: the next frame is as taken too
+    near = HAND  # 60 px tall
+    assert views.can_pool([near]) is True  # the next frame is read mirrored
+    views.pool([ViewReading(near, P_UP, mirrored=False)])
+    assert views.next_view() is True
+    assert views.can_pool([small]) is True  # mirrored: the next frame is read as taken
+    views.pool([ViewReading(near, P_MIRROR, mirrored=True)])
+    assert views.next_view() is False
+    assert views.can_pool([small]) is True  # the frame before was read mirrored: this one pools with it
+
+
 @pytest.mark.parametrize(("other", "same"), [
     (Box(115.0, 110.0, 40.0, 60.0), True),   # moved a quarter of a hand
     (Box(135.0, 100.0, 40.0, 60.0), False),  # moved more than half a hand

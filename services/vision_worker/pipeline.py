@@ -433,10 +433,11 @@ class HandPipeline:
         else:
             probs = self.classifier.probabilities(feats)
             if self._views is not None:
-                # With two views the check pools too, so every checked hand is read by appearance on every frame
-                # (not only those the landmarks read as a command): the next frame's other view needs this one's.
-                appearance = (self._appearance_for_check(boxes, check_rgb) if check_rgb is not None
-                              else [None] * len(found))
+                # With two views the check pools too, so every checked hand is read by appearance wherever its
+                # reading can pool (not only those the landmarks read as a command): the next frame's other view
+                # needs this one's. Elsewhere the check reads the commands alone, as with one view.
+                appearance = (self._appearance_for_check(boxes, check_rgb)
+                              if check_rgb is not None and self._views.can_pool(boxes) else [None] * len(found))
                 pooled = self._views.pool([ViewReading(box, p, f.mirrored, a)
                                            for f, box, p, a in zip(found, boxes, probs, appearance, strict=True)])
                 probs = np.stack([r.probabilities for r in pooled])

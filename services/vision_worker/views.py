@@ -63,9 +63,20 @@ class ViewPooler:
 
     def next_view(self) -> bool:
         """Whether this frame is read mirrored; call once per frame, before its `pool()`."""
-        mirrored = not self._last_mirrored and any(r.box.side >= self.min_side for r in self._previous)
+        mirrored = not self._last_mirrored and self._has_near_hand([r.box for r in self._previous])
         self._last_mirrored = mirrored
         return mirrored
+
+    def can_pool(self, boxes: list[roi.Box]) -> bool:
+        """Whether readings of this frame's hands can pool, with the frame before or the next: not on a frame read
+        as taken after one read as taken and with no near hand, since the next frame is read as taken too. Lets the
+        pipeline skip reading ahead what no frame will pool (call between `next_view()` and `pool()`)."""
+        mirrored = self._last_mirrored
+        return (mirrored or self._has_near_hand(boxes)
+                or any(p.mirrored != mirrored for p in self._previous))
+
+    def _has_near_hand(self, boxes: list[roi.Box]) -> bool:
+        return any(b.side >= self.min_side for b in boxes)
 
     def pool(self, readings: list[ViewReading]) -> list[ViewReading]:
         """Each reading with its probabilities (and appearance, where both have one) averaged with the other view's
