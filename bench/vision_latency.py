@@ -161,6 +161,7 @@ def run(pipe: HandPipeline, shots: list[Shot], warmup: int) -> dict[str, np.ndar
     pipe.reset()
     rows = []
     found = roi_used = 0
+    followed_before = pipe.frames_followed
     for s in shots:
         t0 = time.perf_counter()
         r = pipe.process_jpeg(s.jpeg)
@@ -174,6 +175,7 @@ def run(pipe: HandPipeline, shots: list[Shot], warmup: int) -> dict[str, np.ndar
         **{stage: arr[:, i] for i, stage in enumerate(STAGES)},
         "found_pct": 100.0 * found / max(1, hand_frames),
         "roi_pct": 100.0 * roi_used / len(shots),
+        "followed_pct": 100.0 * (pipe.frames_followed - followed_before) / len(shots),
         "no_hand": np.array([s.label == "none" for s in shots]),
     }
 
@@ -234,10 +236,10 @@ def main(argv: list[str] | None = None) -> int:
         f"scenes: whole people at {args.distances} m; {cpus} CPU(s) used, model {classifier.model_hash}"
     )
     header = f"{'stream':<8}{'pipeline':<13}" + "".join(f"{s + ' p50':>15}{s + ' p99':>15}" for s in STAGES)
-    print(header + f"{'hands found':>13}{'ROI used':>10}")
+    print(header + f"{'hands found':>13}{'ROI used':>10}{'followed':>10}")
     for (src, mode), r in results.items():
         cells = "".join(f"{pct(r[s], 50):>12.2f} ms{pct(r[s], 99):>12.2f} ms" for s in STAGES)
-        print(f"{src:<8}{mode:<13}{cells}{r['found_pct']:>12.0f}%{r['roi_pct']:>9.0f}%")
+        print(f"{src:<8}{mode:<13}{cells}{r['found_pct']:>12.0f}%{r['roi_pct']:>9.0f}%{r['followed_pct']:>9.0f}%")
 
     w, t = results[("photos", "whole-frame")], results[("photos", "tracking")]
     nh = w["no_hand"]
@@ -249,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             f"no-hand frames {none_w:.2f} ms (ROI {none_t:.2f}: the crop, then the whole frame)"
         )
     lr, lr_scenes = results[("photos", "long-range")], results[("scenes", "long-range")]
+    lra, lra_scenes = results[("photos", "long-range-appearance")], results[("scenes", "long-range-appearance")]
     kv = {
         "vision_p50_ms": pct(w["total"], 50),
         "vision_p99_ms": pct(w["total"], 99),
@@ -262,9 +265,14 @@ def main(argv: list[str] | None = None) -> int:
         "lr_vision_p99_ms": pct(lr["total"], 99),
         "lr_scenes_p50_ms": pct(lr_scenes["total"], 50),
         "lr_scenes_p99_ms": pct(lr_scenes["total"], 99),
+        "lra_vision_p50_ms": pct(lra["total"], 50),
+        "lra_vision_p99_ms": pct(lra["total"], 99),
+        "lra_scenes_p50_ms": pct(lra_scenes["total"], 50),
+        "lra_scenes_p99_ms": pct(lra_scenes["total"], 99),
         "hands_found_pct": w["found_pct"],
         "roi_hands_found_pct": t["found_pct"],
         "roi_used_pct": t["roi_pct"],
+        "roi_followed_pct": t["followed_pct"],
     }
     print(
         " ".join(f"{k}={v:.2f}" if "pct" not in k else f"{k}={v:.0f}" for k, v in kv.items())

@@ -115,6 +115,36 @@ def test_roi_tracking_maps_landmarks_back(whole: HandPipeline, tracked: HandPipe
     assert tracked.tracked_boxes == []
 
 
+def test_a_held_hand_is_followed_in_its_window_without_a_palm_detection_and_a_moved_one_found_again(
+    whole: HandPipeline,
+) -> None:
+    """In the tracking window the landmarker follows the hand from frame to frame (VIDEO mode): once each view has
+    started on the window, every frame is a following pass, and the reading stays what IMAGE mode gives. A hand
+    that jumps across the frame is outside the window: the window moves and the hand is found again."""
+    for photo in largest_palms(8):
+        frame = jpeg(paste(photo, 200, centre=(900, 300))[0])
+        if whole.process_jpeg(frame).gesture == "open_palm":
+            break
+    else:
+        pytest.fail("no palm photo read as open_palm at 200 px")
+    with HandPipeline(TASK, roi_tracking=True, two_views=True) as pipe:
+        readings = [pipe.process_jpeg(frame) for _ in range(8)]
+        assert all(r.gesture == "open_palm" for r in readings[1:]), [r.gesture for r in readings]
+        # Frame 1 searches, frames 2 and 3 start one view each on the window, frames 4-8 follow.
+        assert pipe.frames_followed == 5
+        generation = pipe._anchor.generation
+        moved = jpeg(paste(photo, 200, centre=(300, 420))[0])
+        # The old window misses for the grace frames, the search finds the hand, a new window is placed on it.
+        for _ in range(pipe.track_grace_frames + 8):
+            last = pipe.process_jpeg(moved)
+            if last.roi_used:
+                break
+        assert last.roi_used and last.gesture == "open_palm"
+        assert pipe._anchor.generation > generation
+        box = last.hands[0].box_px
+        assert abs(box[0] + box[2] / 2 - 300) < 60 and abs(box[1] + box[3] / 2 - 420) < 60
+
+
 def test_roi_finds_a_small_hand_the_whole_frame_misses(whole: HandPipeline, tracked: HandPipeline) -> None:
     """At 60 px MediaPipe's whole-frame detector (a 192 px downscale) misses the hand; a window around where
     the hand is expected finds it."""

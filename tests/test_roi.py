@@ -145,3 +145,27 @@ def test_upscale_window_keeps_its_side_at_the_edge_and_crop_pads_black():
     assert (inside == 200).all()
     assert (crop[: -w.y] == 0).all() and (crop[:, 1280 - w.x :] == 0).all()
     assert upscale_window(Box(600, 300, 40, 40), SIZE, scale=6.0, min_side=64).w == 240
+
+
+def test_window_anchor_stays_while_the_hand_is_well_inside_and_moves_when_it_nears_an_edge_or_resizes():
+    from services.vision_worker.roi import WindowAnchor
+
+    anchor = WindowAnchor(scale=3.0, min_side=256, margin=0.1, max_resize=1.5)
+    first = anchor.place(Box(600, 300, 100, 100), SIZE)
+    assert first == roi_window(Box(600, 300, 100, 100), SIZE) and anchor.generation == 1
+    # A small shift and a small change of size: the same window, the same generation.
+    assert anchor.place(Box(630, 280, 110, 105), SIZE) == first and anchor.generation == 1
+    # The hand's edge within 10 % of the window's edge: a new window centred on it.
+    near_edge = Box(first.x + first.w - 0.05 * first.w - 100, 300, 100, 100)
+    moved = anchor.place(near_edge, SIZE)
+    assert moved == roi_window(near_edge, SIZE) and moved != first and anchor.generation == 2
+    # The hand grew by more than 1.5x against the window: a new window, though it is still inside.
+    grown = Box(moved.x + moved.w / 2 - 80, moved.y + moved.h / 2 - 80, 160, 160)
+    assert anchor.place(grown, SIZE).w == 480 and anchor.generation == 3
+    anchor.reset()
+    assert anchor.window is None
+    assert anchor.place(grown, SIZE).w == 480 and anchor.generation == 4  # a reset always starts a new window
+    with pytest.raises(ValueError):
+        WindowAnchor(margin=0.5)
+    with pytest.raises(ValueError):
+        WindowAnchor(max_resize=0.9)

@@ -91,7 +91,7 @@ def test_pipeline_alternates_visual_tracker_and_detector_while_following():
     frame = frame_with_patch(300, 150, rng.integers(0, 255, size=(40, 40, 3), dtype=np.uint8))
     with HandPipeline(**pipeline_options("long-range-appearance")) as pipe:
         calls: list[str] = []
-        pipe._detect = lambda rgb, window: calls.append("detector") or []  # the hand is too small to detect
+        pipe._detect = lambda rgb, window, **_: calls.append("detector") or []  # the hand is too small to detect
         assert pipe._visual is not None
         update = pipe._visual.update
         pipe._visual.update = lambda rgb: calls.append("tracker") or update(rgb)

@@ -17,6 +17,7 @@ from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier, best_labels
 from services.vision_worker.features import FRONT_ONLY, N_LANDMARKS, hand_batch, palm_faces_camera
 from services.vision_worker.views import ViewPooler, ViewReading
+from services.vision_worker.window_landmarks import WindowLandmarkers
 
 NO_HAND = "none"
 TASK_FILE = "hand_landmarker.task"
@@ -115,6 +116,7 @@ class HandPipeline:
         small_hand_floor: float = 0.0,
         appearance_check: float = 0.0,
         two_views: bool = False,
+        follow_in_window: bool = True,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -130,17 +132,30 @@ class HandPipeline:
         self.roi_tracking = roi_tracking
         self.roi_scale = roi_scale
         self.roi_min_side = roi_min_side
-        options = HandLandmarkerOptions(
-            base_options=BaseOptions(model_asset_path=str(self.task_path)),
-            # IMAGE mode: every call is independent, so a crop one frame and the whole frame the next is fine
-            # (VIDEO mode's own tracking assumes one fixed image geometry and monotonic timestamps).
-            running_mode=RunningMode.IMAGE,
-            num_hands=num_hands,
-            min_hand_detection_confidence=min_hand_detection_confidence,
-            min_hand_presence_confidence=min_hand_presence_confidence,
-            min_tracking_confidence=min_tracking_confidence,
-        )
-        self._landmarker = HandLandmarker.create_from_options(options)
+        task = str(self.task_path)
+
+        # Not a method, and no reference to self: the followers keep this factory, and a cycle through the pipeline
+        # would leave its landmarkers to the garbage collector, whose close() at an arbitrary moment (in the middle
+        # of an import) can deadlock MediaPipe's dispatcher.
+        def landmarker(mode: RunningMode) -> HandLandmarker:
+            return HandLandmarker.create_from_options(HandLandmarkerOptions(
+                base_options=BaseOptions(model_asset_path=task),
+                running_mode=mode,
+                num_hands=num_hands,
+                min_hand_detection_confidence=min_hand_detection_confidence,
+                min_hand_presence_confidence=min_hand_presence_confidence,
+                min_tracking_confidence=min_tracking_confidence,
+            ))
+
+        # IMAGE mode for the search and the person windows: every call is independent, so a tile one frame and
+        # the whole frame the next is fine. The tracking window is read in VIDEO mode (window_landmarks.py), which
+        # follows the hand from the last frame's landmarks in a window that stays put (roi.WindowAnchor).
+        self._landmarker = landmarker(RunningMode.IMAGE)
+        self.follow_in_window = follow_in_window and roi_tracking
+        self._anchor = roi.WindowAnchor(scale=roi_scale, min_side=roi_min_side)
+        # One set per view: a follower must see the hand the same way round on every frame it reads.
+        self._followers = ({view: WindowLandmarkers(lambda: landmarker(RunningMode.VIDEO)) for view in (False, True)}
+                           if self.follow_in_window else {})
         self._track: list[roi.Box] = []
         self.search_tile_side = search_tile_side
         self.track_grace_frames = track_grace_frames
@@ -248,6 +263,9 @@ class HandPipeline:
     def reset(self) -> None:
         """Forget the tracked hands and person and restart the search (the stream restarts or the camera changes)."""
         self._track, self._misses = [], 0
+        self._anchor.reset()
+        for followers in self._followers.values():
+            followers.forget()
         self._person, self._person_misses = None, 0
         self._hand_guesses = []
         self._search = None
@@ -269,8 +287,15 @@ class HandPipeline:
     def tracked_boxes(self) -> list[tuple[float, float, float, float]]:
         return [b.as_tuple() for b in self._track]
 
+    @property
+    def frames_followed(self) -> int:
+        """Landmark passes so far that followed a hand in its window with no palm detection (for benchmarks)."""
+        return sum(f.followed for f in self._followers.values())
+
     def close(self) -> None:
         self._landmarker.close()
+        for followers in self._followers.values():
+            followers.close()
         if self._pose is not None:
             self._pose.close()
 
@@ -292,15 +317,23 @@ class HandPipeline:
         if self.roi_tracking and self._track:
             # One detector pass per frame: the window around the tracked hand. A miss keeps the window for a
             # few frames (one missed frame rarely means the hand left); then the search takes over.
-            window = roi.roi_window(
-                roi.union_box(self._track), (width, height), scale=self.roi_scale, min_side=self.roi_min_side
-            )
+            # The landmarker follows the hand in a window that stays put while the detector holds it. While the
+            # visual tracker holds a lost hand instead, the detector's window is re-centred on the tracker's box
+            # every turn and read afresh: following there cost up to twice as much a frame and read fewer 5 m
+            # hands right on the range protocol (docs/numbers.md, "Following the hand").
+            follow = self.follow_in_window and self._visual_box is None
+            if follow:
+                window = self._anchor.place(roi.union_box(self._track), (width, height))
+            else:
+                self._anchor.reset()
+                window = roi.roi_window(roi.union_box(self._track), (width, height), scale=self.roi_scale,
+                                        min_side=self.roi_min_side)
             # While the visual tracker follows a lost hand, the tracker and the detector (trying to find the hand
             # again) take turns: both on one frame would cost about 35 ms, past the per-frame budget.
             # (a box from the tracker means it is following: it stops itself when it loses the hand)
             tracker_turn = self._visual_box is not None and self._tracker_turn_next
             self._tracker_turn_next = not tracker_turn
-            found = [] if tracker_turn else self._detect(window.crop(rgb), window)
+            found = [] if tracker_turn else self._detect(window.crop(rgb), window, follow=follow)
             roi_used = bool(found)
             self._misses = 0 if found else self._misses + 1
             if found:
@@ -314,6 +347,7 @@ class HandPipeline:
                 guesses, self._track, self._misses = [followed], [followed], 0
             elif self._misses > self.track_grace_frames:
                 self._track, self._misses = [], 0
+                self._anchor.reset()
         elif self._person is not None:
             found, pose_guesses = self._follow_person(rgb)
             guesses = pose_guesses if self.read_pose_guesses else []
@@ -392,13 +426,17 @@ class HandPipeline:
             found += self._detect(roi.crop_padded(rgb, hand_window), hand_window)
         return found, guesses
 
-    def _detect(self, rgb: np.ndarray, window: roi.Window | None) -> list[_Found]:
-        """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels."""
+    def _detect(self, rgb: np.ndarray, window: roi.Window | None, *, follow: bool = False) -> list[_Found]:
+        """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels.
+        `follow`: `window` is the anchored tracking window, read by this view's VIDEO-mode followers."""
         h, w = rgb.shape[:2]
         mirrored = self._mirrored_frame
         # cv2.flip: a numpy copy of the reversed view costs about 8 ms on a whole 720p frame, cv2.flip 0.2 ms.
         image = Image(image_format=ImageFormat.SRGB, data=cv2.flip(rgb, 1) if mirrored else np.ascontiguousarray(rgb))
-        result = self._landmarker.detect(image)
+        if follow:
+            result = self._followers[mirrored].detect(image, self._anchor.generation)
+        else:
+            result = self._landmarker.detect(image)
         frame_window = window if window is not None else roi.Window(0, 0, w, h)
         out: list[_Found] = []
         for i, marks in enumerate(result.hand_landmarks):

@@ -105,6 +105,54 @@ def roi_window(
     return Window(x0, y0, side, side)
 
 
+class WindowAnchor:
+    """Keeps the tracking window where it is while the tracked hand stays well inside it.
+
+    Why: the landmarker can follow a hand from one frame's landmarks to the next (MediaPipe's VIDEO mode) instead of
+    running the palm detector on every frame, which is most of a frame's cost; but it follows in the coordinates of
+    its input image, so the window it is given must not move under the hand. The window moves (and the landmarker
+    starts again from a palm detection) only when the hand nears its edge or its size has changed by more than
+    `max_resize` against the window's; `generation` counts the moves, so a follower can tell its window has gone.
+    """
+
+    def __init__(self, *, scale: float = DEFAULT_SCALE, min_side: int = DEFAULT_MIN_SIDE, margin: float = 0.1,
+                 max_resize: float = 1.5) -> None:
+        if not 0.0 <= margin < 0.5 or max_resize < 1.0:
+            raise ValueError("margin in [0, 0.5) and max_resize >= 1")
+        self.scale = scale
+        self.min_side = min_side
+        self.margin = margin
+        self.max_resize = max_resize
+        self.generation = 0
+        self._window: Window | None = None
+
+    @property
+    def window(self) -> Window | None:
+        return self._window
+
+    def reset(self) -> None:
+        """The track is gone: the next `place` starts a new window."""
+        self._window = None
+
+    def place(self, box: Box, image_size: tuple[int, int]) -> Window:
+        """The window for a hand now at `box`: the current one if it still holds the hand well, else a new one
+        centred on it (as `roi_window`)."""
+        wanted = roi_window(box, image_size, scale=self.scale, min_side=self.min_side)
+        current = self._window
+        if current is None or not self._holds(current, box, wanted):
+            self._window = wanted
+            self.generation += 1
+        assert self._window is not None
+        return self._window
+
+    def _holds(self, window: Window, box: Box, wanted: Window) -> bool:
+        if not window.w / self.max_resize <= wanted.w <= window.w * self.max_resize:
+            return False
+        inset = self.margin * window.w
+        return (box.x >= window.x + inset and box.y >= window.y + inset
+                and box.x + box.w <= window.x + window.w - inset and box.y + box.h <= window.y + window.h - inset)
+
+
 def crop_to_frame(points_norm: np.ndarray | Sequence[Sequence[float]], window: Window) -> np.ndarray:
     """Map landmarks normalised to the crop (0..1, as MediaPipe returns them) to full-frame pixels.
 
