@@ -46,6 +46,21 @@ def test_garbage_and_wrong_labels_are_refused(tmp_path):
         load_offered(offer(MODEL.read_bytes(), ["only", "two"]), keep_dir=tmp_path)
 
 
+def test_a_refused_model_leaves_no_files_behind(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with pytest.raises(ModelError):
+        load_offered(offer(b"definitely not onnx", ["a", "b"]))  # no cache folder: a temporary one
+    assert list(tmp_path.iterdir()) == []
+    cache = tmp_path / "cache"
+    with pytest.raises(ModelError):
+        load_offered(offer(b"not onnx either", ["a", "b"]), keep_dir=cache)
+    assert list(cache.iterdir()) == []
+    good = load_offered(offer_from_files(MODEL, None, "sky1", "t", 0, 1), keep_dir=cache)
+    assert good.model_path.is_file()  # an accepted model stays where the worker loads it from
+
+
 @pytest.mark.skipif(not (models_dir() / "hand_landmarker.task").is_file(), reason="run `make models` first")
 def test_running_worker_swaps_a_good_model_and_keeps_it_on_a_bad_one(tmp_path):
     port = free_port()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -21,14 +22,21 @@ def load_offered(update: ModelUpdate, keep_dir: Path | None = None) -> GestureCl
     digest = hashlib.sha256(update.onnx).hexdigest()
     if digest != update.sha256:
         raise ModelError(f"checksum mismatch: the bytes hash to {digest[:12]}, the offer says {update.sha256[:12]}")
-    folder = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="skyhand-model-"))
-    folder = folder / update.sha256[:12]
+    root = Path(keep_dir) if keep_dir else Path(tempfile.mkdtemp(prefix="skyhand-model-"))
+    folder = root / update.sha256[:12]
+    existed = folder.is_dir()
     folder.mkdir(parents=True, exist_ok=True)
     model_path = folder / "gesture_classifier.onnx"
     labels_path = folder / "gesture_labels.json"
     model_path.write_bytes(update.onnx)
     labels_path.write_text(json.dumps(update.labels))
-    return GestureClassifier(model_path, labels_path)
+    try:
+        return GestureClassifier(model_path, labels_path)
+    except ModelError:
+        # A refused model leaves nothing behind: a worker offered many bad files must not fill its disk.
+        if not existed:
+            shutil.rmtree(folder if keep_dir else root, ignore_errors=True)
+        raise
 
 
 def offer_from_files(model_path: Path, labels_path: Path | None, drone: str, sender: str, seq: int,
