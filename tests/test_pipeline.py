@@ -143,6 +143,10 @@ def test_a_held_hand_is_followed_in_its_window_without_a_palm_detection_and_a_mo
         assert pipe._anchor.generation > generation
         box = last.hands[0].box_px
         assert abs(box[0] + box[2] / 2 - 300) < 60 and abs(box[1] + box[3] / 2 - 420) < 60
+    # A hand under follow_min_px is read afresh every frame (a palm detection in a re-centred window).
+    with HandPipeline(TASK, roi_tracking=True, two_views=True, follow_min_px=1000.0) as afresh:
+        readings = [afresh.process_jpeg(frame) for _ in range(6)]
+        assert all(r.gesture == "open_palm" for r in readings[1:]) and afresh.frames_followed == 0
 
 
 def test_roi_finds_a_small_hand_the_whole_frame_misses(whole: HandPipeline, tracked: HandPipeline) -> None:

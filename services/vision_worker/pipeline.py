@@ -117,6 +117,7 @@ class HandPipeline:
         appearance_check: float = 0.0,
         two_views: bool = False,
         follow_in_window: bool = True,
+        follow_min_px: float = 0.0,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -152,6 +153,7 @@ class HandPipeline:
         # follows the hand from the last frame's landmarks in a window that stays put (roi.WindowAnchor).
         self._landmarker = landmarker(RunningMode.IMAGE)
         self.follow_in_window = follow_in_window and roi_tracking
+        self.follow_min_px = follow_min_px  # hands smaller than this are read afresh in a re-centred window
         self._anchor = roi.WindowAnchor(scale=roi_scale, min_side=roi_min_side)
         # One set per view: a follower must see the hand the same way round on every frame it reads.
         self._followers = ({view: WindowLandmarkers(lambda: landmarker(RunningMode.VIDEO)) for view in (False, True)}
@@ -321,7 +323,8 @@ class HandPipeline:
             # visual tracker holds a lost hand instead, the detector's window is re-centred on the tracker's box
             # every turn and read afresh: following there cost up to twice as much a frame and read fewer 5 m
             # hands right on the range protocol (docs/numbers.md, "Following the hand").
-            follow = self.follow_in_window and self._visual_box is None
+            follow = (self.follow_in_window and self._visual_box is None
+                      and roi.union_box(self._track).side >= self.follow_min_px)
             if follow:
                 window = self._anchor.place(roi.union_box(self._track), (width, height))
             else:

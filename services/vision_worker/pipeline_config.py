@@ -13,6 +13,8 @@ from __future__ import annotations
 # services/vision_worker/views.py). The check's 0.3 is the most accurate level, with the views pooled, that makes no
 # more false actions on the training photos than the 0.2 of one view did (docs/numbers.md, "Recognition").
 _CHECKED: dict[str, object] = {"appearance_check": 0.3, "small_hand_floor": 0.9, "two_views": True}
+# With ROI tracking the landmarker follows the tracked hand in its window from frame to frame, without a palm
+# detection (HandPipeline's follow_in_window, on by default; services/vision_worker/window_landmarks.py).
 _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 # A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of
 # 6x a 46-69 px hand (2-3 m) is about 32 px there and read right less often; at 3x some near hands were missed on
@@ -27,7 +29,9 @@ PIPELINES: dict[str, dict[str, object]] = {
     "long-range": _LONG_RANGE,
     # + the appearance classifier fused in for hands under 48 px, and a visual (CSRT) tracker that keeps a small
     # hand's box once the detector loses it, so the appearance classifier can still read it.
-    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True},
+    # Hands under 48 px are not followed here: following found more of them, and their pixels, fused in, then read
+    # backs of victory signs and three-finger hands as victory (false actions at 4 and 8 m on the range protocol).
+    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True, "follow_min_px": 48.0},
 }
 DEFAULT_PIPELINE = "tracking"
 
