@@ -323,14 +323,13 @@ class HandPipeline:
             # visual tracker holds a lost hand instead, the detector's window is re-centred on the tracker's box
             # every turn and read afresh: following there cost up to twice as much a frame and read fewer 5 m
             # hands right on the range protocol (docs/numbers.md, "Following the hand").
-            follow = (self.follow_in_window and self._visual_box is None
-                      and roi.union_box(self._track).side >= self.follow_min_px)
+            tracked = roi.union_box(self._track)
+            follow = self.follow_in_window and self._visual_box is None and tracked.side >= self.follow_min_px
             if follow:
-                window = self._anchor.place(roi.union_box(self._track), (width, height))
+                window = self._anchor.place(tracked, (width, height))
             else:
                 self._anchor.reset()
-                window = roi.roi_window(roi.union_box(self._track), (width, height), scale=self.roi_scale,
-                                        min_side=self.roi_min_side)
+                window = roi.roi_window(tracked, (width, height), scale=self.roi_scale, min_side=self.roi_min_side)
             # While the visual tracker follows a lost hand, the tracker and the detector (trying to find the hand
             # again) take turns: both on one frame would cost about 35 ms, past the per-frame budget.
             # (a box from the tracker means it is following: it stops itself when it loses the hand)

@@ -54,7 +54,6 @@ class WindowLandmarkers:
     def __init__(self, make: Callable[[], HandLandmarker], size: int = 2) -> None:
         if size < 1:
             raise ValueError("size must be at least 1")
-        self.size = size
         self._followers = [_Follower(make()) for _ in range(size)]
         self.followed = 0  # calls answered by following (no palm detection), for tests and benchmarks
         self.emptied = 0
