@@ -192,6 +192,30 @@ def test_augment_keeps_depth_where_the_label_needs_it() -> None:
     assert np.abs(out[:, : F.N_FEATURES]).max(axis=1) == pytest.approx(np.ones(4))  # still kz42-normalised
 
 
+def test_out_of_plane_turn_is_a_rotation_of_hands_with_depth() -> None:
+    pytest.importorskip("torch")
+    from services.vision_worker import train
+
+    with_depth = np.stack([F.hand_features(palm_px(z), mirrored=False) for z in (-0.4, -0.2, 0.0, 0.3)])
+    flat = F.pad_to_input(row(OPEN_PALM_ROW)[None, :])
+    f = np.concatenate([with_depth, flat])
+    out = train.turn_out_of_plane(f, 40.0, np.random.default_rng(1))
+    np.testing.assert_array_equal(out[-1], f[-1])  # no depth: nothing to turn
+    assert np.abs(out[:-1, : F.N_FEATURES]).max(axis=1) == pytest.approx(np.ones(4))  # kz42-normalised again
+
+    def xyz(rows: np.ndarray) -> np.ndarray:
+        return np.concatenate([rows[:, : F.N_FEATURES].reshape(-1, 21, 2),
+                               rows[:, F.N_FEATURES : F.N_FEATURES + F.N_Z, None]], axis=2)
+
+    before, after = xyz(f[:-1].astype(np.float64)), xyz(out[:-1])
+    # A rotation about the wrist keeps every landmark's distance from it, up to the one new divisor per hand.
+    r_before, r_after = np.linalg.norm(before, axis=2), np.linalg.norm(after, axis=2)
+    np.testing.assert_allclose(r_after / r_after[:, 12:13], r_before / r_before[:, 12:13], rtol=1e-4)
+    # ... and really turns the hand: the picture changes.
+    assert not np.allclose(after[..., :2] / r_after[..., 12:13, None], before[..., :2] / r_before[..., 12:13, None],
+                           atol=1e-2)
+
+
 def test_synthetic_four_puts_the_thumb_inside_the_palm() -> None:
     pytest.importorskip("torch")
     from services.vision_worker import train

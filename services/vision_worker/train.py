@@ -125,6 +125,9 @@ class TrainConfig:
     # SMALL_PHOTO_HEIGHTS. Off by default: measured, they did not beat the model without them at equal false actions
     # on the range protocol (docs/numbers.md, "Recognition").
     small_photo_heights: tuple[int, ...] = ()
+    # Out-of-plane turns of the hands that have depth: each augmented copy of such a row is turned about the image's
+    # vertical and horizontal axes by up to this many degrees each (uniform), then seen from the front again.
+    view_tilt_deg: float = 0.0
 
 
 # A 0.19 m hand at 3, 4 and 5 m on the range camera.
@@ -244,6 +247,8 @@ def augment(feat: np.ndarray, cfg: TrainConfig, rng: np.random.Generator,
     path that palms are sometimes no command."""
     f = F.pad_to_input(feat).astype(np.float64)
     n = len(f)
+    if cfg.view_tilt_deg > 0.0:
+        f = turn_out_of_plane(f, cfg.view_tilt_deg, rng)
     pts = f[:, : F.N_FEATURES].reshape(-1, 21, 2)
     sc = 1 + rng.uniform(-cfg.scale_jitter, cfg.scale_jitter, (n, 1, 2))
     pts = pts * sc + rng.normal(0, cfg.noise_std, pts.shape)
@@ -260,6 +265,27 @@ def augment(feat: np.ndarray, cfg: TrainConfig, rng: np.random.Generator,
     peak[peak == 0.0] = 1.0
     out = np.concatenate([pts.reshape(n, -1) / peak, z / peak * flag, flag], axis=1)
     return out.astype(np.float32)
+
+
+def turn_out_of_plane(feat: np.ndarray, max_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """kz42+z rows with depth turned about the wrist by a random yaw and pitch (each within max_deg) and seen
+    from the front again (orthographic: the turned x, y; the turned z as depth); rows without depth unchanged."""
+    f = np.array(feat, dtype=np.float64, copy=True)
+    has = f[:, -1] > 0.5
+    if not has.any():
+        return f
+    n = int(has.sum())
+    xy = f[has, : F.N_FEATURES].reshape(n, 21, 2)
+    z = f[has, F.N_FEATURES : F.N_FEATURES + F.N_Z]
+    x, y = xy[..., 0], xy[..., 1]
+    yaw, pitch = (np.radians(rng.uniform(-max_deg, max_deg, (n, 1))) for _ in range(2))
+    x, z = x * np.cos(yaw) + z * np.sin(yaw), -x * np.sin(yaw) + z * np.cos(yaw)
+    y, z = y * np.cos(pitch) - z * np.sin(pitch), y * np.sin(pitch) + z * np.cos(pitch)
+    peak = np.maximum(np.abs(x).max(axis=1, keepdims=True), np.abs(y).max(axis=1, keepdims=True))
+    peak[peak == 0.0] = 1.0
+    f[has, : F.N_FEATURES] = (np.stack([x, y], axis=-1) / peak[:, :, None]).reshape(n, -1)
+    f[has, F.N_FEATURES : F.N_FEATURES + F.N_Z] = z / peak
+    return f
 
 
 def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> TrainSet:
@@ -658,6 +684,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--small-photos", action="store_true",
                         help="also train on the train photos shrunk to far-hand sizes "
                         f"({', '.join(map(str, SMALL_PHOTO_HEIGHTS))} px tall; extracted once, then cached)")
+    parser.add_argument("--view-tilt", type=float, default=TrainConfig.view_tilt_deg, metavar="DEG",
+                        help="turn augmented copies of hands with depth out of the image plane by up to DEG degrees "
+                        f"about each axis (default {TrainConfig.view_tilt_deg:g})")
     parser.add_argument("--no-cv", action="store_true", help="skip the validation folds (temperature stays 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -679,7 +708,7 @@ def main(argv: list[str] | None = None) -> int:
     out_dir = args.out if args.out is not None else root / "models"
     cv_dir = args.cv_out if args.cv_out is not None else root / "build" / "cv_models"
     cache_dir = args.cache if args.cache is not None else root / "build" / "landmark_cache"
-    cfg = TrainConfig(seed=args.seed, epochs=args.epochs,
+    cfg = TrainConfig(seed=args.seed, epochs=args.epochs, view_tilt_deg=args.view_tilt,
                       ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble,
                       small_photo_heights=SMALL_PHOTO_HEIGHTS if args.small_photos and not args.no_photos else ())
     t_start = time.perf_counter()

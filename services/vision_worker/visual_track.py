@@ -44,8 +44,12 @@ class VisualTracker:
         self._ratio = side / max(hand.w, hand.h, 1e-6)
         self._scale = k = min(1.0, TRACK_PATCH_PX / side)
         x, y = hand.cx - side / 2.0, hand.cy - side / 2.0
-        # CSRT's defaults: fewer scales or ADMM iterations halve the cost but lose a receding hand's scale.
-        tracker = cv2.TrackerCSRT_create()
+        # CSRT's defaults but for the colour segmentation of the patch, which costs about 8 ms an update and changed
+        # nothing on the range protocol; fewer scales or ADMM iterations halve the cost but lose a receding hand's
+        # scale.
+        params = cv2.TrackerCSRT_Params()
+        params.use_segmentation = False
+        tracker = cv2.TrackerCSRT_create(params)
         tracker.init(self._shrink(rgb), (round(x * k), round(y * k), round(side * k), round(side * k)))
         self._tracker, self._frames = tracker, 0
 
@@ -66,7 +70,9 @@ class VisualTracker:
     def _shrink(self, rgb: np.ndarray) -> np.ndarray:
         if self._scale >= 1.0:
             return rgb
-        return cv2.resize(rgb, None, fx=self._scale, fy=self._scale, interpolation=cv2.INTER_AREA)
+        # Linear, not area, interpolation: area costs 4-12 ms on a 720p frame at a factor that is not 1/n (1.3-1.8 ms
+        # for linear) and read the range protocol's hands no differently.
+        return cv2.resize(rgb, None, fx=self._scale, fy=self._scale, interpolation=cv2.INTER_LINEAR)
 
     def stop(self) -> None:
         self._tracker, self._frames = None, 0
