@@ -88,3 +88,42 @@ def test_operator_distance_from_the_hand_size_on_the_range_protocol() -> None:
     errors.sort()
     assert abs(errors[len(errors) // 2]) < 0.15, errors  # the median estimate within 15 %
     assert sum(abs(e) < 0.35 for e in errors) >= 0.8 * len(errors), errors
+
+
+def pose_passes_after_a_near_hand(pause: int, blank_frames: int = 24) -> list[int]:
+    """The blank frames (0-based) on which the long-range pipeline made a pose pass after a 1 m hand left."""
+    import cv2
+    import numpy as np
+
+    (sample,) = range_samples(ds.read_scenes(SCENES)[:1], [1.0])
+    ok, blank = cv2.imencode(".jpg", np.zeros((720, 1280, 3), dtype=np.uint8))
+    assert ok
+    with HandPipeline(num_hands=1, near_pose_pause_frames=pause, **pipeline_options("long-range")) as pipe:
+        for _ in range(8):
+            near = pipe.process_jpeg(sample.jpeg)
+        assert near.hands and near.hands[0].box_px[3] >= 48
+        locate = pipe._pose.locate
+        calls = 0
+
+        def counted(*args, **kwargs):
+            nonlocal calls
+            calls += 1
+            return locate(*args, **kwargs)
+
+        pipe._pose.locate = counted
+        frames = []
+        for frame in range(blank_frames):
+            before = calls
+            pipe.process_jpeg(blank.tobytes())
+            if calls > before:
+                frames.append(frame)
+    return frames
+
+
+def test_after_a_near_hand_is_lost_the_search_pauses_its_pose_passes() -> None:
+    """A 1 m hand held, then gone: the next near_pose_pause_frames frames of search make no pose pass (a near
+    operator is found by the hand passes; a pose pass costs a frame's budget on its own), later ones do."""
+    grace = pipeline_options("long-range").get("track_grace_frames", 2)
+    unpaused, paused = pose_passes_after_a_near_hand(0), pose_passes_after_a_near_hand(12)
+    assert any(f < 12 for f in unpaused), unpaused
+    assert paused and min(paused) >= 12 + grace, paused

@@ -46,3 +46,19 @@ def test_person_first_schedule_alternates_pose_and_hand_tiles():
     # next() still gives only hand passes
     hand_only = SearchSchedule((1280, 720), tile_side=256, pose_tile_side=320)
     assert all(w is None or w.w == 256 for w in (hand_only.next() for _ in range(12)))
+
+
+def test_pose_steps_can_be_skipped_and_their_rotation_waits():
+    schedule = SearchSchedule((1280, 720), tile_side=256, whole_every=3, pose_tile_side=320)
+    free = SearchSchedule((1280, 720), tile_side=256, whole_every=3, pose_tile_side=320)
+    skipped = [schedule.next_step(pose=False) for _ in range(6)]
+    assert [s.kind for s in skipped] == ["hand"] * 6
+    assert [s.window is None for s in skipped] == [True, False, False, True, False, False]
+    # The pose rotation starts where it was left: the centre tile first.
+    assert [s.kind for s in (schedule.next_step() for _ in range(3))] == ["hand", "pose", "hand"]
+    first_pose = next(s for s in (free.next_step() for _ in range(3)) if s.kind == "pose")
+    schedule.reset()
+    resumed = [schedule.next_step() for _ in range(3)]
+    assert resumed[1].kind == "pose" and resumed[1].window != first_pose.window  # the second pose tile
+    pose_only = SearchSchedule((1280, 720), tile_side=0, pose_tile_side=320)
+    assert [(s.kind, s.window) for s in (pose_only.next_step(pose=False) for _ in range(3))] == [("hand", None)] * 3

@@ -118,6 +118,7 @@ class HandPipeline:
         two_views: bool = False,
         follow_in_window: bool = True,
         follow_min_px: float = 0.0,
+        near_pose_pause_frames: int = 15,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
@@ -177,6 +178,11 @@ class HandPipeline:
         self._person: roi.Box | None = None
         self._person_misses = 0
         self._hand_guesses: list[roi.Box] = []  # from the last pose pass, searched on the next frame
+        # After a near hand (landmarks_only_px or more) is lost, the search skips its pose steps for this many
+        # frames: the operator is near, where the hand tiles and the whole frame find the hand, and a pose pass
+        # costs 35-75 ms, past the per-frame budget on its own (docs/numbers.md, "Per-frame cost").
+        self.near_pose_pause_frames = near_pose_pause_frames
+        self._pose_pause = 0
         # Small hands: the appearance classifier on the hand's pixels, fused with the landmark one by hand size
         # (services/vision_worker/fusion.py). True loads models/appearance_classifier.onnx; a path, that file.
         self.appearance = None
@@ -270,6 +276,7 @@ class HandPipeline:
             followers.forget()
         self._person, self._person_misses = None, 0
         self._hand_guesses = []
+        self._pose_pause = 0
         self._search = None
         self._last_good = None
         self._visual_box = None
@@ -348,6 +355,7 @@ class HandPipeline:
             if followed is not None:
                 guesses, self._track, self._misses = [followed], [followed], 0
             elif self._misses > self.track_grace_frames:
+                self._pose_pause = self.near_pose_pause_frames if tracked.side >= self.landmarks_only_px else 0
                 self._track, self._misses = [], 0
                 self._anchor.reset()
         elif self._person is not None:
@@ -357,7 +365,9 @@ class HandPipeline:
         else:
             # Nothing tracked: the whole frame or, on most frames, the next full-resolution tile, so a small hand
             # (or, with person search, a small person) is found within a cycle without raising the per-frame cost.
-            step = self._search_schedule(width, height).next_step() if self.roi_tracking else None
+            pose_allowed = self._pose_pause == 0
+            self._pose_pause = max(0, self._pose_pause - 1)
+            step = self._search_schedule(width, height).next_step(pose=pose_allowed) if self.roi_tracking else None
             if step is not None and step.kind == "pose":
                 assert self._pose is not None
                 person = self._pose.locate(rgb, step.window)

@@ -235,11 +235,17 @@ class SearchSchedule:
             step = self.next_step()
         return step.window
 
-    def next_step(self) -> SearchStep:
+    def next_step(self, pose: bool = True) -> SearchStep:
+        """The next step; with ``pose`` False a pose step's turn goes to the next hand tile instead (the pose
+        rotation waits where it was)."""
         frame, self._frame = self._frame, self._frame + 1
         if frame % self.whole_every == 0 or not (self.tiles or self.pose_tiles):
             return SearchStep("hand", None)
         use_pose = bool(self.pose_tiles) and (not self.tiles or (frame - frame // self.whole_every) % 2 == 1)
+        if use_pose and not pose:
+            if not self.tiles:
+                return SearchStep("hand", None)
+            use_pose = False
         if use_pose:
             tile = self.pose_tiles[self._next_pose % len(self.pose_tiles)]
             self._next_pose += 1
