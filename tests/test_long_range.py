@@ -63,6 +63,8 @@ def test_a_near_hand_stays_found_in_the_long_range_tracking_window() -> None:
 def test_long_range_needs_the_pose_model(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="pose landmarker"):
         HandPipeline(person_search=True, pose_task_path=tmp_path / "missing.task")
+    with pytest.raises(ValueError, match="near_pose_pause_frames"):
+        HandPipeline(person_search=True, near_pose_pause_frames=-1)
 
 
 def test_unknown_pipeline_name_is_refused() -> None:

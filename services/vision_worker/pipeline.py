@@ -122,6 +122,8 @@ class HandPipeline:
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
+        if near_pose_pause_frames < 0:
+            raise ValueError("near_pose_pause_frames must be 0 or more")
         if task_path is None:
             from shared.config import models_dir
 
