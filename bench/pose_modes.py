@@ -2,12 +2,12 @@
 """What a pose pass costs in MediaPipe's IMAGE mode (what person-first search runs now) and in VIDEO mode.
 
 In IMAGE mode the pose landmarker runs its person detector on every call; in VIDEO mode it takes the body's region
-from the last call's landmarks and runs the detector only when it holds no body. For every k-th labelled scene
-hand, the frame is built as `skyhand eval range` builds it at `--distance`, a window of `--window` px is cut around
-the hand (about where person-first search looks once it has found the operator) and both landmarkers read it
-`--calls` times in a row, on one core. The VIDEO-mode landmarker is made afresh for each scene (not timed), its
-clock 33 ms a call: its first call runs the detector, the later ones follow the body it found, as a follower of an
-operator whose window stays put would.
+from the last call's landmarks and runs the detector only when it holds no body. For every k-th labelled scene hand,
+the frame is scaled and placed as `skyhand eval range` does at `--distance` (without its JPEG round trip), a window
+of `--window` px is cut around the hand (about where person-first search looks once it has found the operator) and
+both landmarkers read it `--calls` times in a row, on one core. The VIDEO-mode landmarker is made afresh for each
+scene (not timed), its clock 33 ms a call: its first call runs the detector, the later ones follow the body it
+found, as a follower of an operator whose window stays put would.
 
 Usage: .venv/bin/python bench/pose_modes.py [--data DIR] [--every 10] [--calls 5] [--distance 5] [--window 400]
 The last line printed is key=value pairs (units in the keys).

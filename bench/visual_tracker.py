@@ -3,9 +3,9 @@
 
 The long-range-appearance pipeline hands a small hand that the palm detector lost to a CSRT tracker, and on the
 tracker's turns the update is most of the frame. For every k-th labelled scene hand and each distance, the frame is
-built as `skyhand eval range` builds it (evaluate.range_scale / range_frame), the tracker is started on the scaled
-labelled box, then updated on `--updates` frames shifted by a pixel each (the hand moving a little). Timed: the
-update call alone, on one core.
+scaled and placed as `skyhand eval range` does (evaluate.range_scale / range_frame, without its JPEG round trip),
+the tracker is started on the scaled labelled box, then updated on `--updates` frames shifted by a pixel each (the
+hand moving a little). Timed: the update call alone, on one core.
 
 Usage: .venv/bin/python bench/visual_tracker.py [--data DIR] [--every 6] [--updates 6] [--distances 3,5,8,10]
 The last line printed is key=value pairs (units in the keys).

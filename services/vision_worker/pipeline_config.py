@@ -19,7 +19,6 @@ _TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
 # A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of
 # 6x a 46-69 px hand (2-3 m) is about 32 px there and read right less often; at 3x some near hands were missed on
 # most frames (docs/numbers.md, "Long range").
-# (HandPipeline's near_pose_pause_frames: after a near hand is lost the search skips its pose passes for 15 frames.)
 _LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 4.0, "roi_min_side": 160}
 PIPELINES: dict[str, dict[str, object]] = {
     # The palm detector on the whole (downscaled) frame, every frame: the common MediaPipe set-up.
