@@ -12,8 +12,15 @@ distance (the drone hovering before it flies out), are not scored.
 Columns per distance band: commands read right (command hands whose gesture was read), false-action rate (share of
 all frames, command or not, read as a command other than the truth) and frames where a hand was reported at the box.
 
+What flies the drone is not a frame but the commander's decision over a slot of frames (services/commander/voting.py).
+A second table replays each hand's frames, in slots of --slot-frames (15: the paper's 1 s at this stream's 15 fps;
+one slot from every start frame, so every alignment of the slots counts), through the commander's DecisionWindow
+with its default settings. Cells: command slots decided right / slots decided as a wrong command (of all slots), by
+the band of the slot's middle frame. --replay JSON re-scores the frames saved by an earlier --json run without
+running a pipeline.
+
 Usage: .venv/bin/python bench/receding.py [--pipelines tracking,long-range-appearance] [--start 2 --end 12
---step 0.05] [--lead-in 15] [--every 1] [--one-core] [--json OUT]
+--step 0.05] [--lead-in 15] [--every 1] [--slot-frames 15] [--one-core] [--json OUT] [--replay JSON]
 The last line is key=value pairs for machines to read.
 """
 
@@ -29,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.commander.voting import DecisionWindow, Vote
 from services.vision_worker import dataset as ds
 from services.vision_worker import evaluate as ev
 from services.vision_worker.dataset import NON_ACTION
@@ -53,19 +61,23 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     frame_ms: list[float] = []
     false_by_class: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))  # HaGRID class -> read as
+    readings: list[dict] = []  # per hand, every scored frame: (distance, gesture, score), for the slot replay
     t0 = time.perf_counter()
     # A given appearance model goes only to the pipelines that use one.
     model = appearance_model if pipeline_options(name).get("appearance") else None
     with ev.open_pipeline(None, None, num_hands=2, pipeline=name, appearance_model=model) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()
+            frames: list[tuple[float, str, float]] = []
+            readings.append({"class": sb.hagrid_class, "label": sb.label, "frames": frames})
             for i, smp in enumerate(ev.range_samples([sb], distances)):
                 # The drone hovers at the start for a moment before it flies out: those frames are not scored.
                 for _ in range(lead_in if i == 0 else 0):
                     pipe.process_jpeg(smp.jpeg)
                 result = pipe.process_jpeg(smp.jpeg)
                 frame_ms.append(sum(result.timings_ms.values()))
-                gesture, _ = ev.nearest_hand(result.hands, smp.centre, smp.box_px[3])
+                gesture, score = ev.nearest_hand(result.hands, smp.centre, smp.box_px[3])
+                frames.append((smp.distance_m, gesture, round(float(score), 4)))
                 t = tally[band_of(smp.distance_m)]
                 truth = sb.label
                 t["frames"] += 1
@@ -93,7 +105,44 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     p50, p99 = (float(np.percentile(frame_ms, q)) for q in (50, 99))
     worst = sorted(false_by_class.items(), key=lambda kv: -sum(kv[1].values()))
     return {"pipeline": name, "per_band": per_band, "frame_p50_ms": round(p50, 2), "frame_p99_ms": round(p99, 2),
-            "false_actions_by_class": {c: dict(v) for c, v in worst}, "seconds": round(time.perf_counter() - t0, 1)}
+            "false_actions_by_class": {c: dict(v) for c, v in worst}, "seconds": round(time.perf_counter() - t0, 1),
+            "readings": readings}
+
+
+def slot_decisions(frames: list[tuple[float, str, float]], slot_frames: int) -> list[tuple[float, str | None]]:
+    """(distance of the slot's middle frame, the commander's decision) for every whole slot of a hand's frames.
+
+    Every start frame gives a slot (they overlap): where a slot boundary falls is chance, so each is as likely.
+    """
+    window = DecisionWindow()
+    out = []
+    for start in range(len(frames) - slot_frames + 1):
+        slot = frames[start:start + slot_frames]
+        for seq, (_, gesture, score) in enumerate(slot, start):
+            window.add(Vote(frame_seq=seq, gesture=gesture, score=score, stamp_ns=seq, received_ns=seq))
+        out.append((slot[len(slot) // 2][0], window.close().gesture))
+    return out
+
+
+def slot_table(readings: list[dict], slot_frames: int) -> dict[int, dict]:
+    """Per band: command slots decided right, and slots decided as a wrong command."""
+    tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    for hand in readings:
+        truth = hand["label"]
+        for distance, decided in slot_decisions(hand["frames"], slot_frames):
+            t = tally[band_of(distance)]
+            reading = decided if decided is not None else "other"  # an unclear slot: the drone holds
+            t["slots"] += 1
+            t["false_action"] += ev.is_false_action(truth, reading)
+            if truth not in NON_ACTION:
+                t["command_slots"] += 1
+                t["command_right"] += ev.is_correct(truth, reading)
+    return {b: {"slots": t["slots"],
+                "commands_decided_right": round(t["command_right"] / t["command_slots"], 4) if t["command_slots"]
+                else None,
+                "false_action_slots": round(t["false_action"] / t["slots"], 4),
+                "false_actions": t["false_action"]}
+            for b, t in sorted(tally.items()) if t["slots"]}
 
 
 def band_label(b: int) -> str:
@@ -115,7 +164,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--appearance-model", type=Path, default=None,
                     help="appearance ONNX for the pipelines that use one (default: models/appearance_classifier.onnx)")
     ap.add_argument("--one-core", action="store_true", help="pin the process to one CPU (the per-frame budget's terms)")
+    ap.add_argument("--slot-frames", type=int, default=15,
+                    help="frames per decision slot in the slot replay (15 = 1 s at this stream's 15 fps)")
+    ap.add_argument("--replay", type=Path, default=None,
+                    help="re-score the frames saved by an earlier --json run (no pipeline is run)")
     args = ap.parse_args(argv)
+    if args.slot_frames < 1:
+        ap.error("--slot-frames must be at least 1")
+    if args.replay is not None:
+        return replay(args.replay, args.slot_frames)
     if args.one_core:
         os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
     names = [n.strip() for n in args.pipelines.split(",") if n.strip()]
@@ -152,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         if worst:
             print(f"{r['pipeline']}: false actions by shown class (read as): " + "; ".join(
                 f"{c} {sum(v.values())} ({', '.join(f'{g} {k}' for g, k in v.items())})" for c, v in worst))
+    for r in results:
+        r["slots"] = slot_table(r["readings"], args.slot_frames)
+    print_slots(results, args.slot_frames)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"hands": len(boxes), "distances": distances, "results": results},
@@ -167,7 +227,48 @@ def main(argv: list[str] | None = None) -> int:
         kv.append(f"{key}_frame_p50_ms={r['frame_p50_ms']}")
         kv.append(f"{key}_frame_p99_ms={r['frame_p99_ms']}")
         kv.append(f"{key}_seconds={r['seconds']}")
+        kv.extend(slot_keys(r))
     print(" ".join(kv))
+    return 0
+
+
+def print_slots(results: list[dict], slot_frames: int) -> None:
+    print(f"\nThe commander's decisions over slots of {slot_frames} frames: command slots decided right / slots "
+          "decided as a wrong command")
+    print("| pipeline | " + " | ".join(band_label(b) for b in BANDS) + " |")
+    print("|" + "---|" * (len(BANDS) + 1))
+    for r in results:
+        cells = []
+        for b in BANDS:
+            c = r["slots"].get(b)
+            right = c and c["commands_decided_right"]
+            cells.append("–" if c is None else f"{'–' if right is None else f'{right:.2f}'} / "
+                         f"{c['false_action_slots']:.3f}")
+        print(f"| {r['pipeline']} | " + " | ".join(cells) + " |")
+
+
+def slot_keys(result: dict) -> list[str]:
+    key = result["pipeline"].replace("-", "_")
+    kv = [f"{key}_slot_cmd@{b}m={c['commands_decided_right']}" for b, c in result["slots"].items()]
+    kv.append(f"{key}_slot_false_actions={sum(c['false_actions'] for c in result['slots'].values())}")
+    kv.append(f"{key}_slot_far_max={max((c['false_action_slots'] for c in result['slots'].values()), default=0.0)}")
+    return kv
+
+
+def replay(path: Path, slot_frames: int) -> int:
+    if not path.is_file():
+        print(f"--replay: {path} not found (write one with --json)", file=sys.stderr)
+        return 2
+    saved = json.loads(path.read_text())
+    results = [r for r in saved["results"] if "readings" in r]
+    if not results:
+        print(f"{path}: no per-frame readings (written by an older receding.py?)", file=sys.stderr)
+        return 2
+    for r in results:
+        r["slots"] = slot_table(r["readings"], slot_frames)
+    print_slots(results, slot_frames)
+    print(" ".join([f"hands={saved['hands']}", f"slot_frames={slot_frames}"]
+                   + [k for r in results for k in slot_keys(r)]))
     return 0
 
 

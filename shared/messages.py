@@ -84,8 +84,11 @@ class Hand(BaseModel):
     landmarks: list[tuple[float, float, float]]
 
 
+NO_HAND = "none"  # Gesture.gesture of a frame in which no hand was found
+
+
 class Gesture(Message):
-    """One processed frame. ``gesture`` is ``none`` when no hand was found."""
+    """One processed frame. ``gesture`` is ``none`` (NO_HAND) when no hand was found."""
 
     kind: Literal["gesture"] = "gesture"
     frame_seq: int

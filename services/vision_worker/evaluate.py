@@ -36,8 +36,8 @@ from services.vision_worker.classifier import ModelError
 from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
 from services.vision_worker.pipeline_config import PIPELINES
 from services.vision_worker.ranging import FIST_LENGTH_M, HAND_LENGTH_M, focal_px
+from shared.messages import NO_HAND
 
-NO_HAND = "none"
 CONF_FLOOR = 0.6
 THRESHOLDS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.9)
 
