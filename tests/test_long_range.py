@@ -129,3 +129,60 @@ def test_after_a_near_hand_is_lost_the_search_pauses_its_pose_passes() -> None:
     unpaused, paused = pose_passes_after_a_near_hand(0), pose_passes_after_a_near_hand(12)
     assert any(f < 12 for f in unpaused), unpaused
     assert paused and min(paused) >= 12 + grace, paused
+
+
+
+def test_the_hand_window_at_a_wrist_alternates_its_view() -> None:
+    """Person-first search reads the window at a raised wrist as taken, then mirrored, in turn
+    (pipeline.PERSON_HAND_VIEWS): the palm detector is not mirror-symmetric, so the mirror image is another look."""
+    from services.vision_worker.pipeline import PERSON_HAND_VIEWS
+
+    looks: list[list[bool]] = []  # per stream, the view of each wrist window read
+    with HandPipeline(num_hands=1, **pipeline_options("long-range")) as pipe:  # one wrist window a frame
+        detect, follow = pipe._detect, pipe._follow_person
+        in_person_window = False
+
+        def recorded(rgb, window, *, follow=False, mirrored=None):
+            if in_person_window:
+                looks[-1].append(bool(mirrored))
+            return detect(rgb, window, follow=follow, mirrored=mirrored)
+
+        def following(rgb):
+            nonlocal in_person_window
+            in_person_window = True
+            try:
+                return follow(rgb)
+            finally:
+                in_person_window = False
+
+        pipe._detect, pipe._follow_person = recorded, following
+        for sample in range_samples(ds.read_scenes(SCENES)[::7][:8], [10.0]):  # hands too small to be found
+            pipe.reset()
+            looks.append([])
+            for _ in range(FRAMES):
+                pipe.process_jpeg(sample.jpeg)
+    cycle = list(PERSON_HAND_VIEWS)
+    assert max(map(len, looks)) > len(cycle), looks  # the cycle came round again
+    for stream in looks:  # in turn, from the first window after a reset
+        assert stream == (cycle * len(stream))[: len(stream)], looks
+    assert any(True in stream and False in stream for stream in looks), looks
+
+
+def test_a_hand_found_in_the_mirror_image_is_placed_where_it_is_in_the_frame() -> None:
+    import cv2
+    import numpy as np
+
+    from services.vision_worker import roi
+
+    (sample,) = range_samples(ds.read_scenes(SCENES)[:1], [2.0])
+    rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(sample.jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    box_h = sample.box_px[3]
+    side = round(4 * box_h)
+    window = roi.Window(round(sample.centre[0] - side / 2), round(sample.centre[1] - side / 2), side, side)
+    with HandPipeline(num_hands=1, **pipeline_options("long-range")) as pipe:
+        (as_taken,) = pipe._detect(roi.crop_padded(rgb, window), window, mirrored=False)
+        (mirror,) = pipe._detect(roi.crop_padded(rgb, window), window, mirrored=True)
+    assert mirror.mirrored and not as_taken.mirrored
+    gap = np.hypot(*(mirror.points_px[:, :2] - as_taken.points_px[:, :2]).T)
+    assert float(np.median(gap)) < 0.15 * box_h, gap  # the same points, not their mirror images
+    assert math.dist(mirror.points_px[:, :2].mean(axis=0), sample.centre) < box_h

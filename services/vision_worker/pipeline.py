@@ -18,9 +18,14 @@ from services.vision_worker.classifier import GestureClassifier, best_labels
 from services.vision_worker.features import FRONT_ONLY, N_LANDMARKS, hand_batch, palm_faces_camera
 from services.vision_worker.views import ViewPooler, ViewReading
 from services.vision_worker.window_landmarks import WindowLandmarkers
+from shared.messages import NO_HAND
 
-NO_HAND = "none"
 TASK_FILE = "hand_landmarker.task"
+# Person-first search reads the hand window at a raised wrist as taken and mirrored in turn (False: as taken).
+# The palm detector is not mirror-symmetric, so the mirror image is a second look: in a window of 6x a 5 m hand of
+# the range protocol, centred on it, the detector finds 77 % of the hands as taken and 82 % in either view
+# (docs/numbers.md, "Long range").
+PERSON_HAND_VIEWS: tuple[bool, ...] = (False, True)
 
 class FrameDecodeError(ValueError):
     """The bytes handed to process_jpeg are not a decodable image."""
@@ -180,6 +185,7 @@ class HandPipeline:
         self._person: roi.Box | None = None
         self._person_misses = 0
         self._hand_guesses: list[roi.Box] = []  # from the last pose pass, searched on the next frame
+        self._hand_looks = 0  # hand windows read at wrists so far (which of PERSON_HAND_VIEWS comes next)
         # After a near hand (landmarks_only_px or more) is lost, the search skips its pose steps for this many
         # frames: the operator is near, where the hand tiles and the whole frame find the hand, and a pose pass
         # costs 35-75 ms, past the per-frame budget on its own (docs/numbers.md, "Per-frame cost").
@@ -278,6 +284,7 @@ class HandPipeline:
             followers.forget()
         self._person, self._person_misses = None, 0
         self._hand_guesses = []
+        self._hand_looks = 0
         self._pose_pause = 0
         self._search = None
         self._last_good = None
@@ -435,16 +442,20 @@ class HandPipeline:
             return [], list(self._hand_guesses)
         found: list[_Found] = []
         guesses, self._hand_guesses = self._hand_guesses, []
+        mirrored = PERSON_HAND_VIEWS[self._hand_looks % len(PERSON_HAND_VIEWS)]
+        self._hand_looks += 1
         for box in guesses:
             hand_window = roi.upscale_window(box, (width, height), scale=6.0, min_side=self.hand_window_min_side)
-            found += self._detect(roi.crop_padded(rgb, hand_window), hand_window)
+            found += self._detect(roi.crop_padded(rgb, hand_window), hand_window, mirrored=mirrored)
         return found, guesses
 
-    def _detect(self, rgb: np.ndarray, window: roi.Window | None, *, follow: bool = False) -> list[_Found]:
+    def _detect(self, rgb: np.ndarray, window: roi.Window | None, *, follow: bool = False,
+                mirrored: bool | None = None) -> list[_Found]:
         """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels.
-        `follow`: `window` is the anchored tracking window, read by this view's VIDEO-mode followers."""
+        `follow`: `window` is the anchored tracking window, read by this view's VIDEO-mode followers.
+        `mirrored`: read the mirror image (None: as this frame's view says)."""
         h, w = rgb.shape[:2]
-        mirrored = self._mirrored_frame
+        mirrored = self._mirrored_frame if mirrored is None else mirrored
         # cv2.flip: a numpy copy of the reversed view costs about 8 ms on a whole 720p frame, cv2.flip 0.2 ms.
         image = Image(image_format=ImageFormat.SRGB, data=cv2.flip(rgb, 1) if mirrored else np.ascontiguousarray(rgb))
         if follow:
