@@ -62,3 +62,16 @@ def test_pose_steps_can_be_skipped_and_their_rotation_waits():
     assert resumed[1].kind == "pose" and resumed[1].window != first_pose.window  # the second pose tile
     pose_only = SearchSchedule((1280, 720), tile_side=0, pose_tile_side=320)
     assert [(s.kind, s.window) for s in (pose_only.next_step(pose=False) for _ in range(3))] == [("hand", None)] * 3
+
+
+def test_every_other_time_round_the_search_reads_the_mirror_image():
+    schedule = SearchSchedule((1280, 720), tile_side=256, whole_every=3)
+    steps = [schedule.next_step() for _ in range(3 * 2 * len(schedule.tiles))]
+    whole = [s.mirrored for s in steps if s.window is None]
+    assert whole[:4] == [False, True, False, True]
+    tiles = [s for s in steps if s.window is not None]
+    first, second = tiles[: len(schedule.tiles)], tiles[len(schedule.tiles): 2 * len(schedule.tiles)]
+    assert [s.window for s in first] == [s.window for s in second] == schedule.tiles  # the same tiles, in turn
+    assert not any(s.mirrored for s in first) and all(s.mirrored for s in second)
+    person_first = SearchSchedule((1280, 720), tile_side=256, whole_every=3, pose_tile_side=320)
+    assert not any(s.mirrored for s in (person_first.next_step() for _ in range(60)) if s.kind == "pose")

@@ -383,7 +383,8 @@ class HandPipeline:
                 self._person, self._person_misses = (person.box if person else None), 0
             else:
                 window = step.window if step is not None else None
-                found = self._detect(window.crop(rgb) if window else rgb, window)
+                found = self._detect(window.crop(rgb) if window else rgb, window,
+                                     mirrored=step.mirrored if step is not None else None)
         if found and self.roi_tracking:
             self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found]
             if self._visual is not None:

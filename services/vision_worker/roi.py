@@ -205,16 +205,21 @@ def search_tiles(image_size: tuple[int, int], side: int) -> list[Window]:
 
 @dataclass(frozen=True, slots=True)
 class SearchStep:
-    """One detector pass of the search: which model ("hand" or "pose") on which window (None: the whole frame)."""
+    """One detector pass of the search: which model ("hand" or "pose") on which window (None: the whole frame), and
+    whether the hand pass reads the mirror image."""
 
     kind: str
     window: Window | None
+    mirrored: bool = False
 
 
 class SearchSchedule:
     """What to search on a frame when nothing is tracked: the whole frame every ``whole_every`` frames, else the
     next tile in rotation — hand tiles, alternating with pose tiles when ``pose_tile_side`` is set (person-first
-    search). Pure and deterministic; ``reset`` starts over (e.g. after a track is found)."""
+    search). Hand passes read the mirror image every other time round: every other whole-frame pass, and every other
+    cycle of the tiles. The palm detector is not mirror-symmetric, so a hand it missed as taken may be found in the
+    mirror image (docs/numbers.md, "Long range"). Pure and deterministic; ``reset`` starts over (e.g. after a track
+    is found)."""
 
     def __init__(self, image_size: tuple[int, int], tile_side: int = 256, whole_every: int = 3,
                  pose_tile_side: int = 0) -> None:
@@ -227,6 +232,7 @@ class SearchSchedule:
         self._frame = 0
         self._next_tile = 0
         self._next_pose = 0
+        self._whole_passes = 0
 
     def next(self) -> Window | None:
         """The window of the next hand pass (None: the whole frame); pose steps are skipped."""
@@ -240,19 +246,23 @@ class SearchSchedule:
         rotation waits where it was)."""
         frame, self._frame = self._frame, self._frame + 1
         if frame % self.whole_every == 0 or not (self.tiles or self.pose_tiles):
-            return SearchStep("hand", None)
+            return self._whole_frame()
         use_pose = bool(self.pose_tiles) and (not self.tiles or (frame - frame // self.whole_every) % 2 == 1)
         if use_pose and not pose:
             if not self.tiles:
-                return SearchStep("hand", None)
+                return self._whole_frame()
             use_pose = False
         if use_pose:
             tile = self.pose_tiles[self._next_pose % len(self.pose_tiles)]
             self._next_pose += 1
             return SearchStep("pose", tile)
-        tile = self.tiles[self._next_tile % len(self.tiles)]
+        cycle, index = divmod(self._next_tile, len(self.tiles))
         self._next_tile += 1
-        return SearchStep("hand", tile)
+        return SearchStep("hand", self.tiles[index], mirrored=cycle % 2 == 1)
+
+    def _whole_frame(self) -> SearchStep:
+        passes, self._whole_passes = self._whole_passes, self._whole_passes + 1
+        return SearchStep("hand", None, mirrored=passes % 2 == 1)
 
     def reset(self) -> None:
         self._frame = 0
