@@ -60,6 +60,23 @@ def test_a_near_hand_stays_found_in_the_long_range_tracking_window() -> None:
     assert found >= 25, f"the tracked hand was found in the window on {found} of 30 frames"
 
 
+def test_long_range_appearance_follows_a_3_m_hand_and_reads_a_5_m_hand_afresh() -> None:
+    """long-range-appearance follows a found hand in its window (VIDEO mode, no palm detection) from 32 px of
+    landmarks on: a 3 m hand's landmarks span about 38 px. A 5 m hand (about 23 px) is found afresh in a re-centred
+    window every frame: following hands that small, their pixels fused in, read more non-commands as commands."""
+    scenes = [s for s in ds.read_scenes(SCENES) if s.label not in ("other", "fist")][::6][:6]
+    followed: dict[float, int] = {}
+    with HandPipeline(num_hands=2, **pipeline_options("long-range-appearance")) as pipe:
+        for distance in (3.0, 5.0):
+            before = pipe.frames_followed
+            for sample in range_samples(scenes, [distance]):
+                pipe.reset()
+                for _ in range(FRAMES):
+                    pipe.process_jpeg(sample.jpeg)
+            followed[distance] = pipe.frames_followed - before
+    assert followed[3.0] >= len(scenes) and followed[5.0] == 0, followed
+
+
 def test_long_range_needs_the_pose_model(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="pose landmarker"):
         HandPipeline(person_search=True, pose_task_path=tmp_path / "missing.task")

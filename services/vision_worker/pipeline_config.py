@@ -29,9 +29,11 @@ PIPELINES: dict[str, dict[str, object]] = {
     "long-range": _LONG_RANGE,
     # + the appearance classifier fused in for hands under 48 px, and a visual (CSRT) tracker that keeps a small
     # hand's box once the detector loses it, so the appearance classifier can still read it.
-    # Hands under 48 px are not followed here: following found more of them, and their pixels, fused in, then read
-    # backs of victory signs and three-finger hands as victory (false actions at 4 and 8 m on the range protocol).
-    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True, "follow_min_px": 48.0},
+    # Hands under 32 px (their landmarks' longer side) are not followed here: following every hand found more of
+    # them, and their pixels, fused in, then read backs of victory signs, rock and three-finger hands as commands
+    # (false actions at 4 and 8 m on the range protocol; at 4 m from 28 px down). From 32 px, 3 m hands (about
+    # 38 px) are followed, and read right more often than when found afresh every frame (docs/numbers.md).
+    "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True, "follow_min_px": 32.0},
 }
 DEFAULT_PIPELINE = "tracking"
 
