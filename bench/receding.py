@@ -32,13 +32,16 @@ import os
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from services.commander.main import CommanderSettings
 from services.commander.voting import DecisionWindow, Vote
 from services.vision_worker import dataset as ds
 from services.vision_worker import evaluate as ev
+from services.vision_worker import ranging
 from services.vision_worker.dataset import NON_ACTION
 from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
 from shared.config import data_dir
@@ -61,7 +64,8 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     frame_ms: list[float] = []
     false_by_class: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))  # HaGRID class -> read as
-    readings: list[dict] = []  # per hand, every scored frame: (distance, gesture, score), for the slot replay
+    # Per hand, every scored frame: (distance, gesture, score, farthest estimate), for the slot replay.
+    readings: list[dict] = []
     t0 = time.perf_counter()
     # A given appearance model goes only to the pipelines that use one.
     model = appearance_model if pipeline_options(name).get("appearance") else None
@@ -76,8 +80,13 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                     pipe.process_jpeg(smp.jpeg)
                 result = pipe.process_jpeg(smp.jpeg)
                 frame_ms.append(sum(result.timings_ms.values()))
-                gesture, score = ev.nearest_hand(result.hands, smp.centre, smp.box_px[3])
-                frames.append((smp.distance_m, gesture, round(float(score), 4)))
+                hand = ev.nearest(result.hands, smp.centre, smp.box_px[3])
+                gesture, score = (ev.NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
+                # What the worker tells the commander's slot vote: the farthest the operator can be.
+                estimate = (None if hand is None else
+                            ranging.hand_distance_m(hand, ev.FRAME_W, ev.HFOV_DEG, as_open_hand=True))
+                frames.append((smp.distance_m, gesture, round(float(score), 4),
+                               None if estimate is None else round(estimate, 3)))
                 t = tally[band_of(smp.distance_m)]
                 truth = sb.label
                 t["frames"] += 1
@@ -109,17 +118,26 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
             "readings": readings}
 
 
-def slot_decisions(frames: list[tuple[float, str, float]], slot_frames: int) -> list[tuple[float, str | None]]:
+def commander_window() -> DecisionWindow:
+    """A decision window with the commander's default settings."""
+    return CommanderSettings().decision_window()
+
+
+def slot_decisions(frames: list[Sequence], slot_frames: int) -> list[tuple[float, str | None]]:
     """(distance of the slot's middle frame, the commander's decision) for every whole slot of a hand's frames.
 
     Every start frame gives a slot (they overlap): where a slot boundary falls is chance, so each is as likely.
+    A frame is (distance, gesture, score[, the farthest the operator can be, from the hand's size]): runs saved
+    before the estimate was recorded replay without it.
     """
-    window = DecisionWindow()
+    window = commander_window()
     out = []
     for start in range(len(frames) - slot_frames + 1):
         slot = frames[start:start + slot_frames]
-        for seq, (_, gesture, score) in enumerate(slot, start):
-            window.add(Vote(frame_seq=seq, gesture=gesture, score=score, stamp_ns=seq, received_ns=seq))
+        for seq, frame in enumerate(slot, start):
+            estimate = frame[3] if len(frame) > 3 else None
+            window.add(Vote(frame_seq=seq, gesture=frame[1], score=frame[2], stamp_ns=seq, received_ns=seq,
+                            distance_m=estimate))
         out.append((slot[len(slot) // 2][0], window.close().gesture))
     return out
 

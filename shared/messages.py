@@ -103,6 +103,9 @@ class Gesture(Message):
     model_hash: str = ""
     # Camera–operator distance estimated from the first hand's size (None: no hand), for the commander's range guard.
     operator_distance_m: float | None = None
+    # The same as if that hand were an open one whatever it was read as: the farthest the operator can be (a hand
+    # misread as a fist reads about half as far), for the commander's rules that trust a near operator.
+    operator_distance_max_m: float | None = None
 
 
 class Action(StrEnum):

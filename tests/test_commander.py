@@ -144,3 +144,66 @@ def test_early_stop_only_for_moves():
     policy = CommandPolicy(load_map(), early_stop_frames=2)
     policy.on_slot(decision("open_palm"), FLYING)
     assert [policy.on_vote("none") for _ in range(4)] == [None] * 4
+
+
+def near_votes(pairs, distance_m):
+    return [Vote(frame_seq=i, gesture=g, score=s, stamp_ns=1000 + i, received_ns=2000 + i, distance_m=distance_m)
+            for i, (g, s) in enumerate(pairs)]
+
+
+def decide_near(pairs, distance_m, **kw):
+    window = DecisionWindow(near_share=0.4, near_range_m=4.0, **kw)
+    for v in near_votes(pairs, distance_m):
+        window.add(v)
+    return window.close()
+
+
+def test_near_operator_lower_share_decides_the_only_command():
+    slot = [("victory", 0.95)] * 6 + [("other", 0.8)] * 5 + [("none", 0.0)] * 4  # 40 % victory
+    near = decide_near(slot, 2.5)
+    assert near.gesture == "victory" and "the only command" in near.reason
+    assert near.share == pytest.approx(0.4)
+    # The same slot farther out, without an estimate, or with the near rule off: the majority rule holds.
+    assert decide_near(slot, 4.5).gesture is None
+    assert decide_near(slot, None).gesture is None
+    assert decide(slot).gesture is None
+
+
+def test_near_rule_needs_the_share_and_gives_way_to_a_second_command():
+    assert decide_near([("victory", 0.95)] * 5 + [("none", 0.0)] * 10, 2.0).gesture is None  # 33 %
+    # A second command read confidently: no near decision, and the majority rule finds none either.
+    mixed = [("victory", 0.95)] * 7 + [("pointing_up", 0.9)] + [("other", 0.8)] * 7
+    assert decide_near(mixed, 2.0).gesture is None
+    # Unsure readings of another command do not count against it.
+    unsure = [("victory", 0.95)] * 7 + [("pointing_up", 0.3)] * 3 + [("other", 0.8)] * 5
+    assert decide_near(unsure, 2.0).gesture == "victory"
+    # Rejection shapes are never decided by the near rule; their majority still is.
+    assert decide_near([("other", 0.9)] * 7 + [("none", 0.0)] * 8, 2.0).gesture is None
+    assert decide_near([("other", 0.9)] * 10 + [("none", 0.0)] * 5, 2.0).gesture == "other"
+
+
+def test_near_rule_uses_the_median_estimate_of_the_slot():
+    window = DecisionWindow(near_share=0.4, near_range_m=4.0)
+    slot = [("victory", 0.95)] * 6 + [("other", 0.8)] * 9
+    for i, (g, s) in enumerate(slot):
+        # One far outlier among near estimates, and frames without a hand, do not move the median past 4 m.
+        d = 9.0 if i == 0 else (None if i % 5 == 0 else 3.0)
+        window.add(Vote(i, g, s, 1000 + i, 2000 + i, d))
+    assert window.close().gesture == "victory"
+
+
+def test_near_rule_settings_are_checked():
+    with pytest.raises(ValueError):
+        DecisionWindow(min_share=0.6, near_share=0.7)
+    with pytest.raises(ValueError):
+        DecisionWindow(near_share=0.4, near_range_m=-1.0)
+
+
+def test_commander_settings_give_the_near_rule_and_check_it():
+    from services.commander.main import CommanderSettings
+
+    window = CommanderSettings().decision_window(["other", "none", "rock"])
+    assert window.near_share == 0.4 and window.near_range_m == 4.5 and "rock" in window.non_commands
+    assert CommanderSettings(near_share=None).decision_window().near_share is None
+    with pytest.raises(ValueError, match="near_share"):
+        CommanderSettings(near_share=0.7)

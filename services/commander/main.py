@@ -5,9 +5,10 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.commander.mapping import CommandSpec, load_map
 from services.commander.policy import CommandPolicy, RateLimiter
@@ -27,6 +28,11 @@ class CommanderSettings(BaseModel):
     slot_s: float = Field(1.0, gt=0.05, le=10.0, description="decision slot (the paper uses 1 s)")
     confidence_floor: float = Field(0.6, ge=0.0, le=1.0)
     min_share: float = Field(0.6, gt=0.0, le=1.0)
+    near_share: float | None = Field(
+        0.4, gt=0.0, le=1.0, description="share of a slot's frames that decides its only command while the "
+        "operator is estimated within near_range_m (null: min_share everywhere)")
+    near_range_m: float = Field(4.5, ge=0.0, description="the farthest the operator may be (median of the slot's "
+                                "estimates) for near_share to apply")
     min_votes: int = Field(3, ge=1)
     early_stop_frames: int = Field(6, ge=0, description="frames without the moving gesture that stop a move "
                                    "before the slot ends (0: only at slot ends)")
@@ -38,10 +44,21 @@ class CommanderSettings(BaseModel):
         7.0, gt=0.0, description="refuse moves away from the operator once they are estimated this far away "
         "(the distance recognition still holds; docs/numbers.md); null: no limit")
 
+    @model_validator(mode="after")
+    def _near_share_not_above_min_share(self) -> CommanderSettings:
+        if self.near_share is not None and self.near_share > self.min_share:
+            raise ValueError(f"near_share ({self.near_share}) must not exceed min_share ({self.min_share})")
+        return self
+
+    def decision_window(self, non_commands: Iterable[str] = ("other", "none")) -> DecisionWindow:
+        """The slot vote these settings describe; ``non_commands``: the gesture map's rejection list."""
+        return DecisionWindow(self.confidence_floor, self.min_share, self.min_votes, near_share=self.near_share,
+                              near_range_m=self.near_range_m, non_commands=non_commands)
+
 
 def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event) -> None:
     gesture_map = load_map(settings.map_path)
-    window = DecisionWindow(settings.confidence_floor, settings.min_share, settings.min_votes)
+    window = settings.decision_window(gesture_map.rejection)
     guard = RangeGuard(settings.max_range_m) if settings.max_range_m is not None else None
     policy = CommandPolicy(gesture_map, settings.slot_s, early_stop_frames=settings.early_stop_frames,
                            range_guard=guard)
@@ -78,7 +95,7 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
             stale += 1
             return
         with lock:
-            window.add(Vote(g.frame_seq, g.gesture, g.score, g.stamp_ns, received))
+            window.add(Vote(g.frame_seq, g.gesture, g.score, g.stamp_ns, received, g.operator_distance_max_m))
             if guard is not None:
                 guard.observe(g.operator_distance_m)
             vote = g.gesture if g.score >= settings.confidence_floor else "unclear"

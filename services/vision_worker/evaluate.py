@@ -43,7 +43,8 @@ THRESHOLDS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 # Range protocol: the DJI Tello camera, 1280×720 with 82.6° horizontal field of view.
 FRAME_W, FRAME_H = 1280, 720
-FOCAL_PX = focal_px(FRAME_W, 82.6)
+HFOV_DEG = 82.6
+FOCAL_PX = focal_px(FRAME_W, HFOV_DEG)
 FIST_HEIGHT_M = FIST_LENGTH_M
 HAND_HEIGHT_M = HAND_LENGTH_M
 MAX_UPSCALE = 3.0
@@ -455,18 +456,23 @@ def range_samples(boxes: Iterable[ds.SceneBox], distances: Sequence[float],
             yield RangeSample(sb, d, s, buf.tobytes(), centre)
 
 
-def nearest_hand(hands, centre: tuple[float, float], box_h: float) -> tuple[str, float]:  # type: ignore[no-untyped-def]
-    """Gesture of the hand whose box centre is nearest the labelled box centre; a hand farther than one box height
-    away is another hand, so then it is "none"."""
-    best: tuple[float, str, float] | None = None
+def nearest(hands, centre: tuple[float, float], box_h: float):  # type: ignore[no-untyped-def]
+    """The hand whose box centre is nearest the labelled box centre, or None; a hand farther than one box height
+    away is another hand."""
+    best = None
+    best_d = math.inf
     for h in hands:
         x, y, w, hh = h.box_px
         d = math.hypot(x + w / 2 - centre[0], y + hh / 2 - centre[1])
-        if best is None or d < best[0]:
-            best = (d, h.gesture, h.score)
-    if best is None or best[0] > max(box_h, 8.0):
-        return NO_HAND, 0.0
-    return best[1], best[2]
+        if d < best_d:
+            best, best_d = h, d
+    return best if best is not None and best_d <= max(box_h, 8.0) else None
+
+
+def nearest_hand(hands, centre: tuple[float, float], box_h: float) -> tuple[str, float]:  # type: ignore[no-untyped-def]
+    """Gesture and score of the hand `nearest` picks; "none" when there is none."""
+    hand = nearest(hands, centre, box_h)
+    return (NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
 
 
 def eval_range(args: argparse.Namespace) -> dict:

@@ -104,8 +104,10 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
             except FrameDecodeError as exc:
                 bus.drops.drop(bus.key(Topic.CAMERA), str(exc))
                 continue
-            distance = (ranging.hand_distance_m(result.hands[0], frame.width, frame.hfov_deg)
-                        if result.hands else None)
+            distance = farthest = None
+            if result.hands:
+                distance = ranging.hand_distance_m(result.hands[0], frame.width, frame.hfov_deg)
+                farthest = ranging.hand_distance_m(result.hands[0], frame.width, frame.hfov_deg, as_open_hand=True)
             hands = [Hand(gesture=h.gesture, score=h.score, handedness=h.handedness, box_px=h.box_px,
                           landmarks=h.landmarks) for h in result.hands]
             gestures.put(Gesture(
@@ -114,6 +116,7 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
                 received_ns=received, publish_ns=now_ns(), timings_ms=result.timings_ms, worker=ctx.instance,
                 model_hash=pipeline.classifier.model_hash,
                 operator_distance_m=round(distance, 2) if distance is not None else None,
+                operator_distance_max_m=round(farthest, 2) if farthest is not None else None,
             ))
             seq += 1
             processed += 1

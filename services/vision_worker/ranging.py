@@ -28,10 +28,15 @@ def focal_px(width_px: int, hfov_deg: float) -> float:
     return (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
 
 
-def hand_distance_m(hand: HandResult, width_px: int, hfov_deg: float) -> float | None:
-    """Distance of a hand from the camera, or None when its box is degenerate."""
+def hand_distance_m(hand: HandResult, width_px: int, hfov_deg: float, *, as_open_hand: bool = False) -> float | None:
+    """Distance of a hand from the camera, or None when its box is degenerate.
+
+    `as_open_hand`: the distance as if the hand were an open one (0.19 m) whatever it was read as. That is the
+    farthest the operator can be: a hand misread as a fist (0.10 m) would otherwise put them at about half their
+    distance, and a rule that trusts the operator to be near must not be fooled by that.
+    """
     length_px = max(hand.box_px[2], hand.box_px[3]) / LANDMARK_BOX_FRACTION
     if length_px <= 1.0:
         return None
-    real = FIST_LENGTH_M if hand.gesture == "fist" else HAND_LENGTH_M
+    real = FIST_LENGTH_M if hand.gesture == "fist" and not as_open_hand else HAND_LENGTH_M
     return focal_px(width_px, hfov_deg) * real / length_px
