@@ -20,6 +20,8 @@ if PALMS is None or not PALMS.is_dir():
 if not TASK.is_file():
     pytest.skip("models/hand_landmarker.task missing: run `make models`", allow_module_level=True)
 
+from mediapipe.tasks.python.vision import HandLandmarkerResult  # noqa: E402
+
 from services.vision_worker.pipeline import FrameDecodeError, HandPipeline  # noqa: E402
 
 FRAME_W, FRAME_H = 1280, 720
@@ -34,15 +36,16 @@ def largest_palms(n: int) -> list[np.ndarray]:
     return [im for _, im in imgs[:n]]
 
 
-def paste(photo: np.ndarray, hand_px: int, centre: tuple[int, int] = (640, 360)) -> tuple[np.ndarray, tuple]:
+def paste(photo: np.ndarray, hand_px: int, centre: tuple[int, int] = (640, 360),
+          onto: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
     """The crop scaled to hand_px tall, padded with its own edge pixels (a bare tight crop gives the detector no
-    wrist or background), on a plain grey frame. Returns the frame and the crop's box (x, y, w, h)."""
+    wrist or background), on a plain grey frame (or a copy of `onto`). Returns the frame and the crop's box."""
     s = hand_px / photo.shape[0]
     img = cv2.resize(photo, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC if s > 1 else cv2.INTER_AREA)
     h, w = img.shape[:2]
     border = int(0.3 * hand_px)
     padded = cv2.copyMakeBorder(img, border, border, border, border, cv2.BORDER_REPLICATE)
-    frame = np.full((FRAME_H, FRAME_W, 3), (118, 122, 126), dtype=np.uint8)
+    frame = np.full((FRAME_H, FRAME_W, 3), (118, 122, 126), dtype=np.uint8) if onto is None else onto.copy()
     ph, pw = padded.shape[:2]
     x0, y0 = centre[0] - pw // 2, centre[1] - ph // 2
     frame[y0 : y0 + ph, x0 : x0 + pw] = padded
@@ -147,6 +150,57 @@ def test_a_held_hand_is_followed_in_its_window_without_a_palm_detection_and_a_mo
     with HandPipeline(TASK, roi_tracking=True, two_views=True, follow_min_px=1000.0) as afresh:
         readings = [afresh.process_jpeg(frame) for _ in range(6)]
         assert all(r.gesture == "open_palm" for r in readings[1:]) and afresh.frames_followed == 0
+
+
+class _BlindLandmarker:
+    """An IMAGE-mode landmarker that finds no hand, counting its calls."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def detect(self, image: object) -> HandLandmarkerResult:
+        self.calls += 1
+        return HandLandmarkerResult(handedness=[], hand_landmarks=[], hand_world_landmarks=[])
+
+
+def test_one_tracked_hand_is_followed_for_one_hand_and_a_second_hand_raised_into_the_window_is_found(
+    whole: HandPipeline,
+) -> None:
+    """With num_hands=2, one tracked hand is followed by landmarkers made for one (a landmarker made for two runs
+    the palm detector on every frame it holds only one), and every other_hand_look_frames-th read is a fresh pass
+    that looks for two, so a second hand raised next to the first is found within that many frames and then
+    followed with it."""
+    palms = [p for p in largest_palms(8) if whole.process_jpeg(jpeg(paste(p, 150)[0])).gesture == "open_palm"]
+    assert len(palms) >= 2, "fewer than two palm photos read as open_palm at 150 px"
+    one, _ = paste(palms[0], 150, centre=(560, 360))
+    two, _ = paste(palms[1], 150, centre=(760, 360), onto=one)
+    with HandPipeline(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2, other_hand_look_frames=5) as pipe:
+        readings = [pipe.process_jpeg(jpeg(one)) for _ in range(8)]
+        assert all(len(r.hands) == 1 and r.gesture == "open_palm" for r in readings[1:])
+        # Frame 1 searches, frame 2 starts a one-hand follower, the 5th read looks for two (and finds one).
+        assert pipe.frames_followed_by_hands[1] >= 5 and pipe.frames_followed_by_hands[2] == 0
+        counts = [len(pipe.process_jpeg(jpeg(two)).hands) for _ in range(6)]
+        assert 2 in counts[:5], counts
+        assert counts[-1] == 2, counts
+        assert pipe.frames_followed_by_hands[2] >= 1
+    # Without the look, the one-hand followers keep the first hand alone.
+    with HandPipeline(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2, other_hand_look_frames=1000) as pipe:
+        for _ in range(8):
+            pipe.process_jpeg(jpeg(one))
+        assert [len(pipe.process_jpeg(jpeg(two)).hands) for _ in range(6)] == [1] * 6
+    # A look that misses the tracked hand (as a palm detection misses small hands that following keeps) leaves
+    # the frame to the followers: the hand is reported on every frame.
+    with HandPipeline(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2, other_hand_look_frames=3) as pipe:
+        pipe.process_jpeg(jpeg(one))
+        real = pipe._landmarker
+        pipe._landmarker = _BlindLandmarker()
+        try:
+            assert [len(pipe.process_jpeg(jpeg(one)).hands) for _ in range(7)] == [1] * 7
+            assert pipe._landmarker.calls == 2  # reads 3 and 6 were looks
+        finally:
+            pipe._landmarker = real
+    with pytest.raises(ValueError, match="other_hand_look_frames"):
+        HandPipeline(TASK, other_hand_look_frames=0)
 
 
 def test_roi_finds_a_small_hand_the_whole_frame_misses(whole: HandPipeline, tracked: HandPipeline) -> None:

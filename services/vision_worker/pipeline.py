@@ -124,9 +124,12 @@ class HandPipeline:
         follow_in_window: bool = True,
         follow_min_px: float = 0.0,
         near_pose_pause_frames: int = 15,
+        other_hand_look_frames: int = 10,
     ) -> None:
         if num_hands < 1:
             raise ValueError("num_hands must be at least 1")
+        if other_hand_look_frames < 1:
+            raise ValueError("other_hand_look_frames must be at least 1")
         if near_pose_pause_frames < 0:
             raise ValueError("near_pose_pause_frames must be 0 or more")
         if task_path is None:
@@ -146,11 +149,11 @@ class HandPipeline:
         # Not a method, and no reference to self: the followers keep this factory, and a cycle through the pipeline
         # would leave its landmarkers to the garbage collector, whose close() at an arbitrary moment (in the middle
         # of an import) can deadlock MediaPipe's dispatcher.
-        def landmarker(mode: RunningMode) -> HandLandmarker:
+        def landmarker(mode: RunningMode, hands: int = num_hands) -> HandLandmarker:
             return HandLandmarker.create_from_options(HandLandmarkerOptions(
                 base_options=BaseOptions(model_asset_path=task),
                 running_mode=mode,
-                num_hands=num_hands,
+                num_hands=hands,
                 min_hand_detection_confidence=min_hand_detection_confidence,
                 min_hand_presence_confidence=min_hand_presence_confidence,
                 min_tracking_confidence=min_tracking_confidence,
@@ -163,9 +166,19 @@ class HandPipeline:
         self.follow_in_window = follow_in_window and roi_tracking
         self.follow_min_px = follow_min_px  # hands smaller than this are read afresh in a re-centred window
         self._anchor = roi.WindowAnchor(scale=roi_scale, min_side=roi_min_side)
-        # One set per view: a follower must see the hand the same way round on every frame it reads.
-        self._followers = ({view: WindowLandmarkers(lambda: landmarker(RunningMode.VIDEO)) for view in (False, True)}
+        # One set per view (a follower must see the hand the same way round on every frame it reads) and per number
+        # of hands followed. In VIDEO mode MediaPipe runs the palm detector on every frame on which it holds fewer
+        # hands than it was made for, so a landmarker made for two that follows one hand costs a full detection
+        # every frame (30 ms against 13 ms for one followed hand, docs/numbers.md): one hand tracked is followed by
+        # landmarkers made for one, and every `other_hand_look_frames`-th read of the window is a fresh pass that
+        # looks for `num_hands`, so a second hand raised into the window is still found.
+        follow_counts = sorted({1, num_hands})
+        self._followers = ({(view, count): WindowLandmarkers(lambda count=count: landmarker(RunningMode.VIDEO, count))
+                            for view in (False, True) for count in follow_counts}
                            if self.follow_in_window else {})
+        self._follow_counts = follow_counts
+        self.other_hand_look_frames = other_hand_look_frames
+        self._follow_reads = 0
         self._track: list[roi.Box] = []
         self.search_tile_side = search_tile_side
         self.track_grace_frames = track_grace_frames
@@ -282,6 +295,7 @@ class HandPipeline:
         self._anchor.reset()
         for followers in self._followers.values():
             followers.forget()
+        self._follow_reads = 0
         self._person, self._person_misses = None, 0
         self._hand_guesses = []
         self._hand_looks = 0
@@ -309,6 +323,14 @@ class HandPipeline:
     def frames_followed(self) -> int:
         """Landmark passes so far that followed a hand in its window with no palm detection (for benchmarks)."""
         return sum(f.followed for f in self._followers.values())
+
+    @property
+    def frames_followed_by_hands(self) -> dict[int, int]:
+        """frames_followed by the number of hands the following landmarkers were made for."""
+        counts = dict.fromkeys(self._follow_counts if self.follow_in_window else (), 0)
+        for (_, hands), followers in self._followers.items():
+            counts[hands] += followers.followed
+        return counts
 
     def close(self) -> None:
         self._landmarker.close()
@@ -450,6 +472,19 @@ class HandPipeline:
             found += self._detect(roi.crop_padded(rgb, hand_window), hand_window, mirrored=mirrored)
         return found, guesses
 
+    def _follow_set(self, mirrored: bool, *, look: bool = True) -> WindowLandmarkers | None:
+        """The followers that read the tracking window this frame: those made for as many hands as are tracked.
+        None on every `other_hand_look_frames`-th read while fewer than `num_hands` are tracked: that read is a
+        fresh IMAGE-mode pass on the window, which looks for all `num_hands` (a VIDEO-mode landmarker made for them
+        would start from where the hands were when it last read, frames ago)."""
+        tracked = max(1, len(self._track))
+        if look and tracked < self.num_hands:
+            self._follow_reads += 1
+            if self._follow_reads % self.other_hand_look_frames == 0:
+                return None
+        count = next((c for c in self._follow_counts if c >= tracked), self._follow_counts[-1])
+        return self._followers[(mirrored, count)]
+
     def _detect(self, rgb: np.ndarray, window: roi.Window | None, *, follow: bool = False,
                 mirrored: bool | None = None) -> list[_Found]:
         """Run the landmarker on `rgb` (the whole frame, or the crop `window` of it); points in frame pixels.
@@ -459,10 +494,17 @@ class HandPipeline:
         mirrored = self._mirrored_frame if mirrored is None else mirrored
         # cv2.flip: a numpy copy of the reversed view costs about 8 ms on a whole 720p frame, cv2.flip 0.2 ms.
         image = Image(image_format=ImageFormat.SRGB, data=cv2.flip(rgb, 1) if mirrored else np.ascontiguousarray(rgb))
-        if follow:
-            result = self._followers[mirrored].detect(image, self._anchor.generation)
+        followers = self._follow_set(mirrored) if follow else None
+        if followers is not None:
+            result = followers.detect(image, self._anchor.generation)
         else:
             result = self._landmarker.detect(image)
+            if follow and len(result.hand_landmarks) < len(self._track):
+                # The look missed a tracked hand (a palm detection loses small hands that following keeps): the
+                # followers read this frame as on any other.
+                fallback = self._follow_set(mirrored, look=False)
+                assert fallback is not None  # look=False always names a set
+                result = fallback.detect(image, self._anchor.generation)
         frame_window = window if window is not None else roi.Window(0, 0, w, h)
         out: list[_Found] = []
         for i, marks in enumerate(result.hand_landmarks):

@@ -1,8 +1,10 @@
 """Follow a tracked hand in its window from frame to frame (MediaPipe's VIDEO mode), not re-detect it every frame.
 
 In IMAGE mode the hand landmarker runs the palm detector on every call, then the landmark model. In VIDEO mode it
-runs the palm detector only while it holds no hand, and otherwise takes the hand's region from the last frame's
-landmarks: on a tracking window that is about half the landmark stage's cost. Its first call on a new window gives
+runs the palm detector only while it holds fewer hands than it was made for (`num_hands`), and otherwise takes the
+hands' regions from the last frame's landmarks: on a tracking window that is about half the landmark stage's cost.
+So a landmarker made for two hands that follows one saves nothing; the pipeline keeps one set of followers per
+number of hands (services/vision_worker/pipeline.py). Its first call on a new window gives
 exactly what IMAGE mode gives (checked on the shared photos); later calls read the hand from where its landmarks
 were, as MediaPipe does in video.
 
