@@ -20,7 +20,7 @@ the band of the slot's middle frame. --replay JSON re-scores the frames saved by
 running a pipeline.
 
 Usage: .venv/bin/python bench/receding.py [--pipelines tracking,long-range-appearance] [--start 2 --end 12
---step 0.05] [--lead-in 15] [--every 1] [--slot-frames 15] [--one-core] [--json OUT] [--replay JSON]
+--step 0.05] [--lead-in 15] [--every 1] [--num-hands 2] [--slot-frames 15] [--one-core] [--json OUT] [--replay JSON]
 The last line is key=value pairs for machines to read.
 """
 
@@ -60,7 +60,7 @@ def flight_distances(start: float, end: float, step: float) -> list[float]:
 
 
 def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], log_every: int,
-                 lead_in: int = 0, appearance_model: Path | None = None) -> dict:
+                 lead_in: int = 0, appearance_model: Path | None = None, num_hands: int = 2) -> dict:
     tally: dict[int, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     frame_ms: list[float] = []
     false_by_class: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))  # HaGRID class -> read as
@@ -69,7 +69,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     t0 = time.perf_counter()
     # A given appearance model goes only to the pipelines that use one.
     model = appearance_model if pipeline_options(name).get("appearance") else None
-    with ev.open_pipeline(None, None, num_hands=2, pipeline=name, appearance_model=model) as pipe:
+    with ev.open_pipeline(None, None, num_hands=num_hands, pipeline=name, appearance_model=model) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()
             frames: list[tuple[float, str, float]] = []
@@ -178,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lead-in", type=int, default=15,
                     help="unscored frames at the start distance first (the drone hovers before it flies out)")
     ap.add_argument("--every", type=int, default=1, help="use every k-th labelled hand (quicker runs)")
+    ap.add_argument("--num-hands", type=int, default=2,
+                    help="hands the landmarker looks for (default 2, as `skyhand eval range`; the worker uses 1)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--appearance-model", type=Path, default=None,
                     help="appearance ONNX for the pipelines that use one (default: models/appearance_classifier.onnx)")
@@ -204,10 +206,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("no scenes folder: pass --scenes or set SKYHAND_DATA")
     boxes = ds.read_scenes(scenes)[:: max(1, args.every)]
     distances = flight_distances(args.start, args.end, args.step)
-    print(f"{len(boxes)} hands × {len(distances)} frames ({args.start:g} → {args.end:g} m), pipelines {names}",
+    print(f"{len(boxes)} hands × {len(distances)} frames ({args.start:g} → {args.end:g} m), pipelines {names}, "
+          f"{args.num_hands} hand(s) looked for",
           file=sys.stderr, flush=True)
     results = [run_pipeline(n, boxes, distances, log_every=max(1, len(boxes) // 5),
-                            lead_in=args.lead_in, appearance_model=args.appearance_model) for n in names]
+                            lead_in=args.lead_in, appearance_model=args.appearance_model,
+                            num_hands=args.num_hands) for n in names]
 
     print(f"\nReceding flight on the scenes: {len(boxes)} hands, {args.start:g} → {args.end:g} m, "
           f"{args.step:g} m per frame")
