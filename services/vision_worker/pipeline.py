@@ -172,11 +172,9 @@ class HandPipeline:
         # every frame (30 ms against 13 ms for one followed hand, docs/numbers.md): one hand tracked is followed by
         # landmarkers made for one, and every `other_hand_look_frames`-th read of the window is a fresh pass that
         # looks for `num_hands`, so a second hand raised into the window is still found.
-        follow_counts = sorted({1, num_hands})
         self._followers = ({(view, count): WindowLandmarkers(lambda count=count: landmarker(RunningMode.VIDEO, count))
-                            for view in (False, True) for count in follow_counts}
+                            for view in (False, True) for count in {1, num_hands}}
                            if self.follow_in_window else {})
-        self._follow_counts = follow_counts
         self.other_hand_look_frames = other_hand_look_frames
         self._follow_reads = 0
         self._track: list[roi.Box] = []
@@ -327,9 +325,9 @@ class HandPipeline:
     @property
     def frames_followed_by_hands(self) -> dict[int, int]:
         """frames_followed by the number of hands the following landmarkers were made for."""
-        counts = dict.fromkeys(self._follow_counts if self.follow_in_window else (), 0)
+        counts: dict[int, int] = {}
         for (_, hands), followers in self._followers.items():
-            counts[hands] += followers.followed
+            counts[hands] = counts.get(hands, 0) + followers.followed
         return counts
 
     def close(self) -> None:
@@ -472,18 +470,18 @@ class HandPipeline:
             found += self._detect(roi.crop_padded(rgb, hand_window), hand_window, mirrored=mirrored)
         return found, guesses
 
-    def _follow_set(self, mirrored: bool, *, look: bool = True) -> WindowLandmarkers | None:
-        """The followers that read the tracking window this frame: those made for as many hands as are tracked.
-        None on every `other_hand_look_frames`-th read while fewer than `num_hands` are tracked: that read is a
-        fresh IMAGE-mode pass on the window, which looks for all `num_hands` (a VIDEO-mode landmarker made for them
-        would start from where the hands were when it last read, frames ago)."""
-        tracked = max(1, len(self._track))
-        if look and tracked < self.num_hands:
-            self._follow_reads += 1
-            if self._follow_reads % self.other_hand_look_frames == 0:
-                return None
-        count = next((c for c in self._follow_counts if c >= tracked), self._follow_counts[-1])
-        return self._followers[(mirrored, count)]
+    def _look_due(self) -> bool:
+        """Whether this read of the tracking window is a look for more hands: every `other_hand_look_frames`-th
+        read while fewer than `num_hands` are tracked. A look is a fresh IMAGE-mode pass (a VIDEO-mode landmarker
+        made for `num_hands` would start from where the hands were when it last read, frames ago)."""
+        if len(self._track) >= self.num_hands:
+            return False
+        self._follow_reads += 1
+        return self._follow_reads % self.other_hand_look_frames == 0
+
+    def _followers_for(self, mirrored: bool) -> WindowLandmarkers:
+        """This view's followers made for as many hands as are tracked (one, or `num_hands`)."""
+        return self._followers[(mirrored, 1 if len(self._track) <= 1 else self.num_hands)]
 
     def _detect(self, rgb: np.ndarray, window: roi.Window | None, *, follow: bool = False,
                 mirrored: bool | None = None) -> list[_Found]:
@@ -494,17 +492,15 @@ class HandPipeline:
         mirrored = self._mirrored_frame if mirrored is None else mirrored
         # cv2.flip: a numpy copy of the reversed view costs about 8 ms on a whole 720p frame, cv2.flip 0.2 ms.
         image = Image(image_format=ImageFormat.SRGB, data=cv2.flip(rgb, 1) if mirrored else np.ascontiguousarray(rgb))
-        followers = self._follow_set(mirrored) if follow else None
-        if followers is not None:
-            result = followers.detect(image, self._anchor.generation)
+        look = follow and self._look_due()
+        if follow and not look:
+            result = self._followers_for(mirrored).detect(image, self._anchor.generation)
         else:
             result = self._landmarker.detect(image)
-            if follow and len(result.hand_landmarks) < len(self._track):
+            if look and len(result.hand_landmarks) < len(self._track):
                 # The look missed a tracked hand (a palm detection loses small hands that following keeps): the
                 # followers read this frame as on any other.
-                fallback = self._follow_set(mirrored, look=False)
-                assert fallback is not None  # look=False always names a set
-                result = fallback.detect(image, self._anchor.generation)
+                result = self._followers_for(mirrored).detect(image, self._anchor.generation)
         frame_window = window if window is not None else roi.Window(0, 0, w, h)
         out: list[_Found] = []
         for i, marks in enumerate(result.hand_landmarks):
