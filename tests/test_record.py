@@ -33,6 +33,15 @@ def test_bad_label_and_source_are_refused(tmp_path):
         list(frames_from(str(tmp_path / "missing.mp4"), 1))
 
 
+def test_a_bad_source_is_refused_before_anything_is_written(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(RecordError, match="not a camera index"):
+        frames_from(str(tmp_path / "missing.mp4"), 1)  # at the call, not at the first frame
+    with pytest.raises(RecordError, match="not a camera index"):
+        record("wave", str(tmp_path / "missing.mp4"), out, pipeline=object())
+    assert not out.exists()
+
+
 def test_video_frames_are_read_with_a_stride(tmp_path):
     path = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))

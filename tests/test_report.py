@@ -36,3 +36,16 @@ def test_path_deviation_measures_distance_to_the_planned_polyline():
 def test_percentiles():
     row = percentiles(list(range(1, 101)))
     assert row["p50"] == 50.5 and 99 <= row["p99"] <= 100 and row["n"] == 100
+
+
+def test_demo_refuses_an_unknown_scenario_before_starting_any_service(tmp_path, capsys):
+    import json
+
+    from services.cli import main
+
+    report = tmp_path / "report.json"
+    code = main(["demo", "--scenario", "no-such-scenario", "--out", str(tmp_path / "out"), "--json", str(report)])
+    assert code == 2
+    assert "scenario 'no-such-scenario' not found" in capsys.readouterr().err
+    assert json.loads(report.read_text())["completed"] is False
+    assert not (tmp_path / "out" / "logs").exists()

@@ -148,7 +148,22 @@ def build_report(scenario_name: str, rec: Recording, started_ns: int | None, end
     }, planned
 
 
+def _fail_before_flight(args: argparse.Namespace, reason: str) -> int:
+    print(f"skyhand demo: error: {reason}", file=sys.stderr)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"scenario": args.scenario, "completed": False, "failure": reason}))
+    return 2
+
+
 def run_demo(args: argparse.Namespace) -> int:
+    from services.drone_agent.sim.scenario import ScenarioError, load_scenario, planned_waypoints
+
+    # A scenario that cannot be flown is the user's typo, not a flight failure: say so before any service starts.
+    try:
+        planned_waypoints(load_scenario(args.scenario))
+    except ScenarioError as exc:
+        return _fail_before_flight(args, str(exc))
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     port = args.port or free_port()
@@ -157,11 +172,7 @@ def run_demo(args: argparse.Namespace) -> int:
         try:
             endpoint = _start_stack(launcher, args, port)
         except RuntimeError as exc:
-            print(f"skyhand demo: error: {exc}", file=sys.stderr)
-            if args.json:
-                args.json.parent.mkdir(parents=True, exist_ok=True)
-                args.json.write_text(json.dumps({"scenario": args.scenario, "completed": False, "failure": str(exc)}))
-            return 2
+            return _fail_before_flight(args, str(exc))
         recorder = Recorder(endpoint, args.drone)
         try:
             _fly(launcher, recorder, args)

@@ -33,27 +33,38 @@ class RecordError(ValueError):
 
 
 def frames_from(source: str, every: int) -> Iterator[tuple[str, np.ndarray, bool]]:
-    """(name, BGR image, is_tight_crop) for every ``every``-th frame or image of ``source``."""
+    """(name, BGR image, is_tight_crop) for every ``every``-th frame or image of ``source``.
+
+    Raises RecordError here, not at the first frame, if the source cannot be read: a typo must fail before the
+    landmark model loads and before anything is written.
+    """
     path = Path(source)
     if path.is_dir():
         files = sorted(p for p in path.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
             raise RecordError(f"no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in {path}")
-        for f in files[::every]:
-            image = cv2.imread(str(f), cv2.IMREAD_COLOR)
-            if image is not None:
-                yield f.name, image, min(image.shape[:2]) < 320
-        return
+        return _images(files[::every])
     if source.isdigit():
         capture = cv2.VideoCapture(int(source))
         if not capture.isOpened():
             raise RecordError(f"cannot open camera {source}")
-    elif path.is_file():
+        return _video(capture, f"camera{source}", every)
+    if path.is_file():
         capture = cv2.VideoCapture(str(path))
         if not capture.isOpened():
             raise RecordError(f"cannot read video {path}")
-    else:
-        raise RecordError(f"source {source!r} is not a camera index, a video file or a folder")
+        return _video(capture, path.name, every)
+    raise RecordError(f"source {source!r} is not a camera index, a video file or a folder")
+
+
+def _images(files: list[Path]) -> Iterator[tuple[str, np.ndarray, bool]]:
+    for f in files:
+        image = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if image is not None:
+            yield f.name, image, min(image.shape[:2]) < 320
+
+
+def _video(capture: cv2.VideoCapture, name: str, every: int) -> Iterator[tuple[str, np.ndarray, bool]]:
     try:
         index = 0
         while True:
@@ -61,7 +72,7 @@ def frames_from(source: str, every: int) -> Iterator[tuple[str, np.ndarray, bool
             if not ok:
                 return
             if index % every == 0:
-                yield f"{path.name if not source.isdigit() else 'camera' + source}#{index}", frame, False
+                yield f"{name}#{index}", frame, False
             index += 1
     finally:
         capture.release()
@@ -77,11 +88,17 @@ def record(label: str, source: str, out: Path, person: str = "me", mirrored: boo
            max_samples: int = 500, save_frames: bool = False, pipeline=None) -> dict:  # type: ignore[no-untyped-def]
     if not _LABEL.match(label):
         raise RecordError(f"label {label!r}: use lower-case letters, digits and '_', starting with a letter")
+    frames = frames_from(source, every)
     if pipeline is None:
         from services.vision_worker.pipeline import HandPipeline
 
         with HandPipeline(num_hands=1, roi_tracking=not Path(source).is_dir()) as own:
-            return record(label, source, out, person, mirrored, every, max_samples, save_frames, own)
+            return _record(frames, label, out, person, mirrored, max_samples, save_frames, own)
+    return _record(frames, label, out, person, mirrored, max_samples, save_frames, pipeline)
+
+
+def _record(frames: Iterator[tuple[str, np.ndarray, bool]], label: str, out: Path, person: str, mirrored: bool,
+            max_samples: int, save_frames: bool, pipeline) -> dict:  # type: ignore[no-untyped-def]
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "landmarks.csv"
     new_file = not csv_path.is_file()
@@ -93,7 +110,7 @@ def record(label: str, source: str, out: Path, person: str = "me", mirrored: boo
         writer = csv.writer(f)
         if new_file:
             writer.writerow(HEADER)
-        bar = tqdm(frames_from(source, every), desc=f"recording {label}", unit="frame", file=sys.stderr)
+        bar = tqdm(frames, desc=f"recording {label}", unit="frame", file=sys.stderr)
         for name, image, tight in bar:
             seen += 1
             attempts = ds.PREP_CASCADE if tight else [(None, None)]
