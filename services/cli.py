@@ -99,7 +99,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     log.info("starting %s as %s on drone %s via %s", args.service, ctx.instance, ctx.drone,
              ", ".join(ctx.bus.connect) or ctx.bus.mode)
-    _runner(args.service)(ctx, settings, stop)
+    from shared.bus import StoppedWhileConnecting
+
+    try:
+        _runner(args.service)(ctx, settings, stop)
+    except StoppedWhileConnecting as exc:
+        log.info("%s", exc)
     return 0
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable
 from enum import StrEnum
 from typing import Generic, TypeVar
@@ -52,9 +53,47 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     return config
 
 
-def open_session(settings: BusSettings) -> zenoh.Session:
+class StoppedWhileConnecting(RuntimeError):
+    """The process was asked to stop before any router answered."""
+
+
+def open_session(settings: BusSettings, stop: threading.Event | None = None,
+                 note_every_s: float = 10.0) -> zenoh.Session:
+    """A Zenoh session; in client mode it waits for a router as long as it takes, or until ``stop`` is set.
+
+    zenoh.open blocks in native code until a router answers, and while the main thread is there no signal handler
+    runs: Ctrl-C and SIGTERM would not stop a service started before its router. So the open runs on a helper
+    thread while this one waits in short steps, says what it is waiting for, and raises StoppedWhileConnecting once
+    ``stop`` is set.
+    """
     zenoh.try_init_log_from_env()
-    return zenoh.open(zenoh_config(settings))
+    config = zenoh_config(settings)
+    if settings.mode != "client":
+        return zenoh.open(config)
+    outcome: dict[str, object] = {}
+
+    def connect() -> None:
+        try:
+            outcome["session"] = zenoh.open(config)
+        except Exception as exc:  # handed to the waiting thread, which raises it
+            outcome["error"] = exc
+
+    helper = threading.Thread(target=connect, name="zenoh-connect", daemon=True)
+    helper.start()
+    started = time.monotonic()
+    next_note = started + note_every_s
+    while helper.is_alive():
+        helper.join(0.1)
+        if stop is not None and stop.is_set():
+            raise StoppedWhileConnecting(f"stopped while waiting for a Zenoh router at {', '.join(settings.connect)}")
+        if time.monotonic() >= next_note:
+            next_note += note_every_s
+            log.warning("no Zenoh router answers at %s after %.0f s; still trying (start one there with "
+                        "`skyhand router`, or give its address with --connect)", ", ".join(settings.connect),
+                        time.monotonic() - started)
+    if "error" in outcome:
+        raise outcome["error"]  # type: ignore[misc]
+    return outcome["session"]  # type: ignore[return-value]
 
 
 class Publisher(Generic[M]):
@@ -72,11 +111,12 @@ class Publisher(Generic[M]):
 class Bus:
     """One Zenoh session with Skyhand's typing and drop policy on top."""
 
-    def __init__(self, settings: BusSettings, drone: str, service: keys.Service, instance: str) -> None:
+    def __init__(self, settings: BusSettings, drone: str, service: keys.Service, instance: str,
+                 stop: threading.Event | None = None) -> None:
         self.drone = keys.check_id(drone, "drone id")
         self.service = service
         self.instance = keys.check_id(instance, "instance id")
-        self.session = open_session(settings)
+        self.session = open_session(settings, stop)
         self.drops = DropLog(log)
         self._keep: list[object] = []
         self._token = self.session.liveliness().declare_token(keys.alive(drone, service, instance))

@@ -67,3 +67,28 @@ def test_liveliness_sees_services_come_and_go(router):
         assert wait_until(lambda: ("w1", False) in events)
     finally:
         watcher.close()
+
+
+def test_a_client_waits_for_a_router_that_starts_later_and_can_be_stopped_meanwhile():
+    from shared.bus import StoppedWhileConnecting, open_session
+
+    port = free_port()
+    settings = BusSettings(connect=[f"tcp/127.0.0.1:{port}"])
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    started = time.monotonic()
+    with pytest.raises(StoppedWhileConnecting, match=str(port)):
+        open_session(settings, stop)
+    assert time.monotonic() - started < 3.0
+
+    router_stop = threading.Event()
+    later = threading.Timer(1.0, run_router, args=([f"tcp/127.0.0.1:{port}"], router_stop))
+    later.start()
+    give_up = threading.Event()  # bounds the wait: a router that never comes fails the test, not hangs it
+    threading.Timer(20.0, give_up.set).start()
+    try:
+        bus = Bus(settings, "sky1", Service.COMMANDER, "late", give_up)
+        bus.close()
+    finally:
+        router_stop.set()
+        later.join(5)

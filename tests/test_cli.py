@@ -23,3 +23,32 @@ def test_profiles_in_deploy_are_valid():
     for path in sorted((Path(__file__).resolve().parent.parent / "deploy").glob("*.yaml")):
         profile = load_profile(path)
         assert profile.drone == "sky1"
+
+
+def test_a_service_waiting_for_its_router_says_so_and_stops_on_sigterm():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from services.launcher import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "run", "safety-monitor", "--connect", endpoint],
+                            cwd=Path(__file__).resolve().parent.parent, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        assert proc.stdout is not None
+        assert "starting safety-monitor" in proc.stdout.readline()
+        time.sleep(1.0)  # inside the wait for the router
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=10)
+        output = proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert code == 0
+    assert f"stopped while waiting for a Zenoh router at {endpoint}" in output

@@ -67,7 +67,7 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
     flight_state = FlightState.LANDED
     stale = 0
 
-    bus = Bus(ctx.bus, ctx.drone, Service.COMMANDER, ctx.instance)
+    bus = Bus(ctx.bus, ctx.drone, Service.COMMANDER, ctx.instance, stop)
 
     publisher = bus.publisher(Topic.COMMAND, QoS.COMMAND)
     seq = 0

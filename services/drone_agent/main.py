@@ -43,10 +43,11 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
     world = SimWorld.from_scenario(settings.scenario, fps=settings.fps, seed=settings.seed,
                                    imagery=settings.imagery)
     vehicle, camera = world.vehicle, world.camera
-    vehicle.start()
     executor = CommandExecutor(vehicle, settings.executor)
     lock = threading.Lock()
-    bus = Bus(ctx.bus, ctx.drone, Service.DRONE_AGENT, ctx.instance)
+    bus = Bus(ctx.bus, ctx.drone, Service.DRONE_AGENT, ctx.instance, stop)
+    # The simulated clock starts once the bus is up: waiting for a router must not drain the battery.
+    vehicle.start()
     frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
     telemetry = bus.publisher(Topic.TELEMETRY, QoS.STATE)
     acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)

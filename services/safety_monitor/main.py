@@ -31,7 +31,7 @@ class SafetySettings(BaseModel):
 def run(ctx: ServiceContext, settings: SafetySettings, stop: threading.Event) -> None:
     policy = SafetyPolicy(settings.rules, started_s=time.monotonic())
     lock = threading.Lock()
-    bus = Bus(ctx.bus, ctx.drone, Service.SAFETY_MONITOR, ctx.instance)
+    bus = Bus(ctx.bus, ctx.drone, Service.SAFETY_MONITOR, ctx.instance, stop)
 
     def on_gesture(g: Gesture) -> None:
         with lock:

@@ -56,7 +56,7 @@ def build_pipeline(settings: WorkerSettings):
 
 def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:
     pipeline = build_pipeline(settings)
-    bus = Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance)
+    bus = Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance, stop)
     statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
     status_seq = 0
 
