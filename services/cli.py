@@ -123,7 +123,7 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     import time
 
     from services.vision_worker.model_swap import offer_from_files
-    from shared.bus import Bus, QoS
+    from shared.bus import Bus, QoS, StoppedWhileConnecting
     from shared.keys import Service, Topic
     from shared.messages import ModelStatus, now_ns
 
@@ -131,7 +131,18 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     offer = offer_from_files(args.model, args.labels, ctx.drone, ctx.instance, 0, now_ns())
     answers: dict[str, ModelStatus] = {}
     lock = threading.Lock()
-    bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance)
+    # A one-off command: no router within --wait is an error, not a reason to wait forever.
+    give_up = threading.Event()
+    timer = threading.Timer(args.wait, give_up.set)
+    timer.start()
+    try:
+        bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up)
+    except StoppedWhileConnecting:
+        print(f"skyhand model: error: no Zenoh router answered at {', '.join(ctx.bus.connect)} within "
+              f"{args.wait:.0f} s", file=sys.stderr)
+        return 1
+    finally:
+        timer.cancel()
     try:
         workers: set[str] = set()
         bus.watch_alive(Service.VISION_WORKER, lambda i, alive: workers.add(i) if alive else workers.discard(i))
@@ -243,7 +254,8 @@ def parser() -> argparse.ArgumentParser:
     p = model_sub.add_parser("push", help="send a trained model to every running worker, swapped in live")
     p.add_argument("model", type=Path, help="gesture_classifier.onnx")
     p.add_argument("--labels", type=Path, help="labels JSON (default: gesture_labels.json beside the model)")
-    p.add_argument("--wait", type=float, default=5.0, help="seconds to wait for every worker's answer")
+    p.add_argument("--wait", type=float, default=5.0,
+                   help="seconds to wait for the router, and then for every worker's answer")
     _add_bus_args(p)
     p.set_defaults(func=cmd_model_push)
     return top

@@ -52,3 +52,17 @@ def test_a_service_waiting_for_its_router_says_so_and_stops_on_sigterm():
             proc.wait(5)
     assert code == 0
     assert f"stopped while waiting for a Zenoh router at {endpoint}" in output
+
+
+def test_model_push_without_a_router_gives_up_after_its_wait(capsys):
+    import time
+    from pathlib import Path
+
+    from services.launcher import free_port
+
+    model = Path(__file__).resolve().parent.parent / "models" / "gesture_classifier.onnx"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    started = time.monotonic()
+    assert main(["model", "push", str(model), "--connect", endpoint, "--wait", "1"]) == 1
+    assert time.monotonic() - started < 5.0
+    assert f"no Zenoh router answered at {endpoint} within 1 s" in capsys.readouterr().err
