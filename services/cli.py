@@ -12,6 +12,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from services.vision_worker.pipeline_config import PIPELINES
+from shared.bus import BusError
 from shared.config import DEFAULT_ENDPOINT, load_profile
 from shared.keys import KeyGrammarError, check_id
 from shared.service import ServiceContext, setup_logging, stop_on_signals
@@ -78,8 +79,9 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     profile = load_profile(args.profile)
     listen = args.listen or profile.bus.listen or [DEFAULT_ENDPOINT]
-    print(f"skyhand router listening on {', '.join(listen)} (Ctrl-C to stop)", flush=True)
-    run_router(listen, stop_on_signals(), multicast_scouting=profile.bus.multicast_scouting)
+    run_router(listen, stop_on_signals(), multicast_scouting=profile.bus.multicast_scouting,
+               on_listening=lambda: print(f"skyhand router listening on {', '.join(listen)} (Ctrl-C to stop)",
+                                          flush=True))
     return 0
 
 
@@ -280,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             where = ".".join(str(p) for p in error["loc"]) or "settings"
             print(f"skyhand {args.command}: error: setting {where}: {error['msg']}", file=sys.stderr)
         return 2
-    except (KeyGrammarError, FileNotFoundError, ValueError) as exc:  # ModelError is a ValueError
+    except (KeyGrammarError, FileNotFoundError, ValueError, BusError) as exc:  # ModelError is a ValueError
         print(f"skyhand {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

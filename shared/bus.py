@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -22,6 +23,7 @@ from shared.messages import Message
 
 log = logging.getLogger("skyhand.bus")
 M = TypeVar("M", bound=Message)
+T = TypeVar("T")
 
 
 class QoS(StrEnum):
@@ -57,6 +59,27 @@ class StoppedWhileConnecting(RuntimeError):
     """The process was asked to stop before any router answered."""
 
 
+class BusError(RuntimeError):
+    """Zenoh refused the session: an endpoint it cannot parse, resolve or listen on."""
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    """zenoh's message without its Rust wrappers and source locations: what the user can act on."""
+    text = str(exc)
+    inner = re.search(r'msg: "(.*?)"', text)
+    if inner:
+        text = inner.group(1)
+    text = re.sub(r" at \S+\.rs:\d+\.?\]?", "", text)
+    return text.replace(": [", ": ").strip()
+
+
+def _zenoh_call(what: str, call: Callable[[], T]) -> T:
+    try:
+        return call()
+    except zenoh.ZError as exc:
+        raise BusError(f"{what}: {_zenoh_reason(exc)}") from exc
+
+
 def open_session(settings: BusSettings, stop: threading.Event | None = None,
                  note_every_s: float = 10.0) -> zenoh.Session:
     """A Zenoh session; in client mode it waits for a router as long as it takes, or until ``stop`` is set.
@@ -67,14 +90,16 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None,
     ``stop`` is set.
     """
     zenoh.try_init_log_from_env()
-    config = zenoh_config(settings)
+    where = ", ".join([*(f"listen {e}" for e in settings.listen), *(f"connect {e}" for e in settings.connect)])
+    what = f"Zenoh {settings.mode} session ({where})"
+    config = _zenoh_call(what, lambda: zenoh_config(settings))
     if settings.mode != "client":
-        return zenoh.open(config)
+        return _zenoh_call(what, lambda: zenoh.open(config))
     outcome: dict[str, object] = {}
 
     def connect() -> None:
         try:
-            outcome["session"] = zenoh.open(config)
+            outcome["session"] = _zenoh_call(what, lambda: zenoh.open(config))
         except Exception as exc:  # handed to the waiting thread, which raises it
             outcome["error"] = exc
 
@@ -200,11 +225,14 @@ class Latest(Generic[M]):
             return value
 
 
-def run_router(listen: list[str], stop: threading.Event | None = None, multicast_scouting: bool = False) -> None:
-    """A Zenoh router in this process (no zenohd on the package registries)."""
+def run_router(listen: list[str], stop: threading.Event | None = None, multicast_scouting: bool = False,
+               on_listening: Callable[[], None] | None = None) -> None:
+    """A Zenoh router in this process (no zenohd on the package registries), until ``stop`` is set."""
     settings = BusSettings.router(listen).model_copy(update={"multicast_scouting": multicast_scouting})
     session = open_session(settings)
     log.info("router %s listening on %s", session.zid(), ", ".join(listen))
+    if on_listening is not None:
+        on_listening()
     try:
         (stop or threading.Event()).wait()
     finally:

@@ -1,3 +1,5 @@
+import time
+
 import pytest
 
 from services.cli import main
@@ -30,7 +32,6 @@ def test_a_service_waiting_for_its_router_says_so_and_stops_on_sigterm():
     import signal
     import subprocess
     import sys
-    import time
     from pathlib import Path
 
     from services.launcher import free_port
@@ -55,7 +56,6 @@ def test_a_service_waiting_for_its_router_says_so_and_stops_on_sigterm():
 
 
 def test_model_push_without_a_router_gives_up_after_its_wait(capsys):
-    import time
     from pathlib import Path
 
     from services.launcher import free_port
@@ -66,3 +66,28 @@ def test_model_push_without_a_router_gives_up_after_its_wait(capsys):
     assert main(["model", "push", str(model), "--connect", endpoint, "--wait", "1"]) == 1
     assert time.monotonic() - started < 5.0
     assert f"no Zenoh router answered at {endpoint} within 1 s" in capsys.readouterr().err
+
+
+def test_endpoints_zenoh_refuses_stop_with_its_reason_not_a_traceback(monkeypatch, capsys):
+    import threading
+
+    from services.launcher import free_port
+    from shared.bus import run_router
+
+    monkeypatch.setattr("services.cli.stop_on_signals", threading.Event)  # keep pytest's own Ctrl-C
+    assert main(["run", "safety-monitor", "--connect", "foo"]) == 2
+    assert "Zenoh client session (connect foo): Endpoints must be of the form" in capsys.readouterr().err
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    first = threading.Thread(target=run_router, args=([endpoint], stop), daemon=True)
+    first.start()
+    try:
+        time.sleep(0.5)
+        assert main(["router", "--listen", endpoint]) == 2
+        err = capsys.readouterr()
+        assert f"Zenoh router session (listen {endpoint})" in err.err and "Address already in use" in err.err
+        assert "listening" not in err.out
+    finally:
+        stop.set()
+        first.join(5)
