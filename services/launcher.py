@@ -21,12 +21,14 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def wait_for_port(host: str, port: int, timeout_s: float) -> bool:
+    """Whether something accepts TCP connections there within ``timeout_s`` (tried at least once)."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while True:
         with contextlib.suppress(OSError), socket.create_connection((host, port), timeout=0.2):
             return True
+        if time.monotonic() >= deadline:
+            return False
         time.sleep(0.05)
-    return False
 
 
 @dataclass

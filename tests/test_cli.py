@@ -91,3 +91,18 @@ def test_endpoints_zenoh_refuses_stop_with_its_reason_not_a_traceback(monkeypatc
     finally:
         stop.set()
         first.join(5)
+
+
+def test_up_refuses_a_port_something_else_answers_on(monkeypatch, capsys):
+    import socket
+    import threading
+
+    monkeypatch.setattr("services.demo.run.stop_on_signals", threading.Event)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        started = time.monotonic()
+        assert main(["up", "--port", str(port)]) == 2
+    assert time.monotonic() - started < 5.0
+    assert f"tcp/127.0.0.1:{port} is already in use" in capsys.readouterr().err

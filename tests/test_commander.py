@@ -73,6 +73,9 @@ def test_map_errors_are_clear(tmp_path):
         load_map(bad)
     with pytest.raises(MapError, match="not found"):
         load_map(tmp_path / "missing.yaml")
+    bad.write_text("gestures: {fist: land}\n")  # the section is called `commands`
+    with pytest.raises(MapError, match="commands: Field required"):
+        load_map(bad)
     assert DEFAULT_MAP.is_file()
 
 

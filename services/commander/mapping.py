@@ -95,4 +95,6 @@ def load_map(path: str | Path | None = None) -> GestureMap:
     try:
         return GestureMap.model_validate(raw)
     except ValidationError as exc:
-        raise MapError(f"gesture map {p}: {exc.errors()[0]['msg']}") from exc
+        first = exc.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        raise MapError(f"gesture map {p}: {where + ': ' if where else ''}{first['msg']}") from exc

@@ -34,6 +34,10 @@ log = logging.getLogger("skyhand.demo")
 def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str:
     endpoint = f"tcp/127.0.0.1:{port}"
     common = ["--connect", endpoint, "--drone", args.drone, "--log-level", args.log_level]
+    # Something already answering there would take our services in, and our router would fail to listen.
+    if wait_for_port("127.0.0.1", port, 0.0):
+        raise RuntimeError(f"{endpoint} is already in use (another `skyhand up` or router?); stop it, or choose "
+                           "another port with --port")
     launcher.start("router", ["router", "--listen", endpoint, "--log-level", args.log_level])
     if not wait_for_port("127.0.0.1", port, 30.0):
         router = launcher.find("router")
@@ -56,7 +60,11 @@ def run_up(args: argparse.Namespace) -> int:
     port = args.port or 7447
     stop = stop_on_signals()
     with Launcher() as launcher:
-        endpoint = _start_stack(launcher, args, port)
+        try:
+            endpoint = _start_stack(launcher, args, port)
+        except RuntimeError as exc:
+            print(f"skyhand up: error: {exc}", file=sys.stderr)
+            return 2
         print(f"Skyhand is up on {endpoint}: router, safety monitor, commander, {args.workers} vision worker(s), "
               f"drone agent (scenario {args.scenario}). Ctrl-C stops everything.", flush=True)
         while not stop.wait(0.5):
