@@ -96,12 +96,21 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None,
     if settings.mode != "client":
         return _zenoh_call(what, lambda: zenoh.open(config))
     outcome: dict[str, object] = {}
+    lock = threading.Lock()
 
     def connect() -> None:
         try:
-            outcome["session"] = _zenoh_call(what, lambda: zenoh.open(config))
+            session = _zenoh_call(what, lambda: zenoh.open(config))
         except Exception as exc:  # handed to the waiting thread, which raises it
-            outcome["error"] = exc
+            with lock:
+                outcome["error"] = exc
+            return
+        with lock:
+            abandoned = bool(outcome.get("abandoned"))
+            if not abandoned:
+                outcome["session"] = session
+        if abandoned:  # the router came after the waiting thread gave up: nobody will close it otherwise
+            session.close()
 
     helper = threading.Thread(target=connect, name="zenoh-connect", daemon=True)
     helper.start()
@@ -110,6 +119,11 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None,
     while helper.is_alive():
         helper.join(0.1)
         if stop is not None and stop.is_set():
+            with lock:
+                outcome["abandoned"] = True
+                late = outcome.pop("session", None)
+            if isinstance(late, zenoh.Session):
+                late.close()
             raise StoppedWhileConnecting(f"stopped while waiting for a Zenoh router at {', '.join(settings.connect)}")
         if time.monotonic() >= next_note:
             next_note += note_every_s
