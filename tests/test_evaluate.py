@@ -154,6 +154,15 @@ def test_landmarks_command_refuses_bad_input(tmp_path: Path, capsys) -> None:
     write_csv(broken, [("g1", "fist", OPEN_PALM_ROW.replace("0.2008", "abc", 1))])
     assert ev.main(["landmarks", str(broken)]) == 2
     assert "not a number" in capsys.readouterr().err
+    photo = tmp_path / "hand.jpg"  # a photo given where the CSV goes
+    photo.write_bytes(b"\xff\xd8\xff\xe0" + bytes(range(256)) * 4)
+    assert ev.main(["landmarks", str(photo)]) == 2
+    assert "is not a text CSV" in capsys.readouterr().err
+    scenes = tmp_path / "scenes"
+    (scenes / "images").mkdir(parents=True)
+    (scenes / "boxes.csv").write_bytes(b"image,class,x,y,w,h\n\xff\xfe\x00 not text\n")
+    assert ev.main(["range", str(scenes)]) == 2
+    assert "is not a text CSV (is it the scenes layout?)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         ev.main(["range", str(tmp_path), "--distances", "1,-2"])
 

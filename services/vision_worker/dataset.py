@@ -14,10 +14,11 @@ Honesty rules kept here (documented in the model card too):
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,6 +141,16 @@ class DataError(ValueError):
     """An input file or folder is missing or not in the layout it should be in."""
 
 
+@contextlib.contextmanager
+def _open_csv(path: Path, layout: str) -> Iterator[csv.DictReader]:
+    """A DictReader on a UTF-8 CSV; bytes anywhere in it that are not text make a DataError, not a traceback."""
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            yield csv.DictReader(f)
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path} is not a text CSV (is it the {layout} layout?): {exc.reason}") from exc
+
+
 def read_landmarks_csv(
     path: str | Path, *, allow_new_labels: bool = False, exclude_inconsistent: bool = False
 ) -> LandmarkRows:
@@ -158,8 +169,7 @@ def read_landmarks_csv(
     groups: list[str] = []
     raws: list[str] = []
     skipped: dict[str, int] = {}
-    with p.open(newline="", encoding="utf-8-sig") as f:
-        reader = csv.DictReader(f)
+    with _open_csv(p, "landmarks_kz42") as reader:
         missing = [c for c in ("target", "mirrored_frame", *KZ42_COLUMNS) if c not in (reader.fieldnames or [])]
         if missing:
             raise DataError(f"{p} lacks columns {missing[:5]}: is it the landmarks_kz42 layout?")
@@ -319,8 +329,7 @@ def read_scenes(folder: str | Path) -> list[SceneBox]:
     if not csv_path.is_file():
         raise DataError(f"scenes layout needs {csv_path} (image,class,x,y,w,h) and {root / 'images'}/")
     out: list[SceneBox] = []
-    with csv_path.open(newline="", encoding="utf-8-sig") as f:
-        reader = csv.DictReader(f)
+    with _open_csv(csv_path, "scenes") as reader:
         missing = [c for c in ("image", "class", "x", "y", "w", "h") if c not in (reader.fieldnames or [])]
         if missing:
             raise DataError(f"{csv_path} lacks columns {missing}")

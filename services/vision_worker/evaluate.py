@@ -593,8 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "never saw its group")
     ph = sub.add_parser("photos", parents=[common], help="DIR/<class>/*.jpg hand crops, HaGRID class names")
     ph.add_argument("dir", type=Path)
-    ph.add_argument("--limit-per-class", type=int, default=0, metavar="N")
-    ph.add_argument("--seed", type=int, default=0, metavar="S")
+    ph.add_argument("--limit-per-class", type=int, default=0, metavar="N",
+                    help="score at most N photos of each class, drawn at random (default 0: all)")
+    ph.add_argument("--seed", type=int, default=0, metavar="S", help="seed of that draw (default 0)")
     ph.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
     ph.add_argument("--frames", type=_positive_int, default=3, metavar="N",
                     help="show each photo as a still stream of N frames and score the last (default 3: the "
