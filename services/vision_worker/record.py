@@ -14,6 +14,7 @@ import re
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 import cv2
 import numpy as np
@@ -26,6 +27,15 @@ IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp"}
 HEADER = ["source", "group", "label_raw", "target", "mirrored_frame",
           *[f"{axis}{i}" for i in range(21) for axis in "xy"]]
 _LABEL = re.compile(r"^[a-z][a-z0-9_]{0,39}$")
+
+if TYPE_CHECKING:
+    from services.vision_worker.pipeline import Recognition
+
+
+class FrameRecogniser(Protocol):
+    """What recording needs of a pipeline (HandPipeline, or a stand-in in tests)."""
+
+    def process_bgr(self, img: np.ndarray) -> Recognition: ...
 
 
 class RecordError(ValueError):
@@ -85,7 +95,7 @@ def landmark_row(points_px: np.ndarray, label: str, person: str, source: str, mi
 
 
 def record(label: str, source: str, out: Path, person: str = "me", mirrored: bool = False, every: int = 1,
-           max_samples: int = 500, save_frames: bool = False, pipeline=None) -> dict:  # type: ignore[no-untyped-def]
+           max_samples: int = 500, save_frames: bool = False, pipeline: FrameRecogniser | None = None) -> dict:
     if not _LABEL.match(label):
         raise RecordError(f"label {label!r}: use lower-case letters, digits and '_', starting with a letter")
     frames = frames_from(source, every)
@@ -98,7 +108,7 @@ def record(label: str, source: str, out: Path, person: str = "me", mirrored: boo
 
 
 def _record(frames: Iterator[tuple[str, np.ndarray, bool]], label: str, out: Path, person: str, mirrored: bool,
-            max_samples: int, save_frames: bool, pipeline) -> dict:  # type: ignore[no-untyped-def]
+            max_samples: int, save_frames: bool, pipeline: FrameRecogniser) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "landmarks.csv"
     new_file = not csv_path.is_file()
