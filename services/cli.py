@@ -12,7 +12,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from services.vision_worker.pipeline_config import PIPELINES
-from shared.bus import BusError
+from shared.bus import BusError, StoppedWhileConnecting
 from shared.config import DEFAULT_ENDPOINT, load_profile
 from shared.keys import KeyGrammarError, check_id
 from shared.service import ServiceContext, setup_logging, stop_on_signals
@@ -101,8 +101,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     log.info("starting %s as %s on drone %s via %s", args.service, ctx.instance, ctx.drone,
              ", ".join(ctx.bus.connect) or ctx.bus.mode)
-    from shared.bus import StoppedWhileConnecting
-
     try:
         _runner(args.service)(ctx, settings, stop)
     except StoppedWhileConnecting as exc:
@@ -125,7 +123,7 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     import time
 
     from services.vision_worker.model_swap import offer_from_files
-    from shared.bus import Bus, QoS, StoppedWhileConnecting
+    from shared.bus import Bus, QoS
     from shared.keys import Service, Topic
     from shared.messages import ModelStatus, now_ns
 
