@@ -36,7 +36,9 @@ def router():
 
 
 def tool(endpoint: str, *args: str) -> list[str]:
-    return [str(ZENOH if ZENOH.is_file() else shutil.which("zenoh")), "--mode", "client", "--connect", endpoint, *args]
+    """The command line of docs/architecture.md, pointed at the test's router."""
+    return [str(ZENOH if ZENOH.is_file() else shutil.which("zenoh")), "--cfg", 'mode:"client"',
+            "--cfg", f'connect/endpoints:["{endpoint}"]', *args]
 
 
 def forward_lines(process: subprocess.Popen, into: queue.Queue) -> None:
