@@ -1,9 +1,9 @@
-"""Each service on its own host: two network namespaces joined by a veth pair stand for an edge machine and the
-drone's companion computer, and the simulated drone flies a scenario across them.
+"""Each service on its own host: network namespaces on one bridge stand for edge machines and the drone's
+companion computer, and the simulated drone flies a scenario across them.
 
-The edge host runs the router, the safety monitor, the commander and a vision worker; the drone host runs only
-the drone agent, which reaches the router at the edge's address (not loopback). Needs root and `ip` (iproute2);
-the namespaces and their addresses are the test's own and are deleted at the end. Every wait is bounded.
+The drone agent runs alone on its host and reaches the router at the edge's address, not loopback. Needs root and
+`ip` (iproute2); the namespaces, the bridge and the addresses are the test's own and are deleted at the end.
+Every wait is bounded.
 """
 
 import json
@@ -11,6 +11,8 @@ import os
 import shutil
 import subprocess
 import sys
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -21,23 +23,34 @@ pytestmark = [pytest.mark.e2e, pytest.mark.skipif(
     IP is None or not hasattr(os, "geteuid") or os.geteuid() != 0,
     reason="network namespaces need root and iproute2")]
 
-# Waits for the drone's telemetry on the edge host, prints one JSON line with how the scenario ended.
+# On an edge host: follows the drone's telemetry and gestures until the scenario ends (or the deadline), then
+# prints one JSON line: the last telemetry, and which worker read each gesture when (wall clock). Says "two workers"
+# as soon as gestures have come from two.
 WATCH = """
 import json, sys, threading, time
 from shared.bus import Bus
 from shared.config import BusSettings
 from shared.keys import Service, Topic
-from shared.messages import Telemetry
+from shared.messages import Gesture, Telemetry
 endpoint, deadline_s = sys.argv[1], float(sys.argv[2])
-seen = {}
+seen = {"gestures": []}
 done = threading.Event()
 def on_telemetry(t):
-    seen.update(sender=t.sender, step=t.scenario_step, done=t.scenario_done, failed=t.scenario_failed,
-                state=t.flight_state.value, count=seen.get("count", 0) + 1)
+    seen.update(sender=t.sender, done=t.scenario_done, failed=t.scenario_failed, state=t.flight_state.value)
     if t.scenario_done or t.scenario_failed:
         done.set()
-bus = Bus(BusSettings(connect=[endpoint]), "sky1", Service.RECORDER, "watch")
+give_up = threading.Timer(deadline_s, lambda: done.set())  # also bounds the wait for the router
+give_up.daemon = True
+give_up.start()
+bus = Bus(BusSettings(connect=[endpoint]), "sky1", Service.RECORDER, "watch", done)
 bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
+def on_gesture(g):
+    seen["gestures"].append((time.time(), g.worker))
+    if len({w for _, w in seen["gestures"]}) == 2 and not seen.get("two"):
+        seen["two"] = True
+        print("two workers", flush=True)
+bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
+print("watching", flush=True)
 done.wait(deadline_s)
 bus.close()
 print(json.dumps(seen), flush=True)
@@ -49,69 +62,138 @@ def ip(*args: str) -> None:
 
 
 @pytest.fixture()
-def two_hosts():
+def hosts() -> Iterator[Callable[..., dict[str, str]]]:
+    """hosts("edge", "drone") → {name: address}: one namespace per name, all on one bridge (a LAN)."""
     tag = os.getpid() % 100000
-    edge, drone = f"skyhand-edge-{tag}", f"skyhand-drone-{tag}"
-    subnet = f"10.213.{tag % 250}"
-    try:
-        ip("netns", "add", edge)
-        ip("netns", "add", drone)
-    except subprocess.CalledProcessError as exc:
-        for ns in (edge, drone):
-            subprocess.run([IP, "netns", "del", ns], capture_output=True, timeout=10)
-        pytest.skip(f"cannot create network namespaces here: {exc.stderr.decode().strip()}")
-    try:
-        ip("link", "add", f"skv{tag}e", "type", "veth", "peer", "name", f"skv{tag}d")
-        ip("link", "set", f"skv{tag}e", "netns", edge)
-        ip("link", "set", f"skv{tag}d", "netns", drone)
-        for ns, dev, addr in ((edge, f"skv{tag}e", f"{subnet}.1"), (drone, f"skv{tag}d", f"{subnet}.2")):
-            ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
-            ip("-n", ns, "link", "set", dev, "up")
+    made: list[str] = []
+
+    def make(*names: str) -> dict[str, str]:
+        lan = f"skyhand-lan-{tag}"
+        subnet = f"10.213.{tag % 250}"
+        try:
+            ip("netns", "add", lan)
+        except subprocess.CalledProcessError as exc:
+            pytest.skip(f"cannot create network namespaces here: {exc.stderr.decode().strip()}")
+        made.append(lan)
+        ip("-n", lan, "link", "add", "br0", "type", "bridge")
+        ip("-n", lan, "link", "set", "br0", "up")
+        addresses = {}
+        for i, name in enumerate(names):
+            ns, host_end, lan_end = f"skyhand-{name}-{tag}", f"skv{tag}{i}h", f"skv{tag}{i}l"
+            ip("netns", "add", ns)
+            made.append(ns)
+            ip("link", "add", host_end, "type", "veth", "peer", "name", lan_end)
+            ip("link", "set", host_end, "netns", ns)
+            ip("link", "set", lan_end, "netns", lan)
+            ip("-n", lan, "link", "set", lan_end, "master", "br0")
+            ip("-n", lan, "link", "set", lan_end, "up")
+            addresses[name] = f"{subnet}.{i + 1}"
+            ip("-n", ns, "addr", "add", f"{addresses[name]}/24", "dev", host_end)
+            ip("-n", ns, "link", "set", host_end, "up")
             ip("-n", ns, "link", "set", "lo", "up")
-        yield edge, drone, f"{subnet}.1"
+        return addresses
+
+    try:
+        yield make
     finally:
-        for ns in (edge, drone):
+        for ns in reversed(made):
             subprocess.run([IP, "netns", "del", ns], capture_output=True, timeout=10)
 
 
-def test_a_scenario_flies_with_the_drone_agent_on_another_host(two_hosts, tmp_path):
-    edge, drone, edge_addr = two_hosts
-    endpoint = f"tcp/{edge_addr}:7447"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    children: list[subprocess.Popen] = []
+class Fleet:
+    """Processes started in namespaces, each logging to its own file; all stopped at the end."""
 
-    def start(ns: str, name: str, *args: str) -> subprocess.Popen:
-        log = (tmp_path / f"{name}.log").open("w")
-        child = subprocess.Popen([IP, "netns", "exec", ns, sys.executable, *args], cwd=ROOT, env=env,
-                                 stdout=log, stderr=subprocess.STDOUT)
-        children.append(child)
+    def __init__(self, tag: int, log_dir: Path) -> None:
+        self.tag, self.log_dir, self.children = tag, log_dir, {}
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def start(self, host: str, name: str, *args: str) -> subprocess.Popen:
+        log = (self.log_dir / f"{name}.log").open("w")
+        child = subprocess.Popen([IP, "netns", "exec", f"skyhand-{host}-{self.tag}", sys.executable, *args],
+                                 cwd=ROOT, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        self.children[name] = child
         return child
 
-    def logs() -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(tmp_path.glob("*.log")))
+    def stop(self, name: str) -> None:
+        child = self.children[name]
+        child.terminate()
+        try:
+            child.wait(10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait(5)
 
-    common = ["--connect", endpoint, "--log-level", "WARNING"]
+    def stop_all(self) -> None:
+        for name in reversed(list(self.children)):
+            self.stop(name)
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(self.log_dir.glob("*.log")))
+
+
+def fly(hosts: Callable[..., dict[str, str]], tmp_path: Path, worker_hosts: tuple[str, ...],
+        mid_flight: Callable[[Fleet, Callable[[], str]], None] | None = None) -> tuple[dict, Fleet]:
+    """Router, safety monitor and commander on `edge`, one vision worker per `worker_hosts`, the drone agent alone
+    on `drone`; `short-hop` on landmark templates. Returns what the watcher on `edge` saw."""
+    names = list(dict.fromkeys(("edge", *worker_hosts, "drone")))
+    addresses = hosts(*names)
+    endpoint = f"tcp/{addresses['edge']}:7447"
+    fleet = Fleet(os.getpid() % 100000, tmp_path)
+    common = ["-m", "services.cli", "run"]
+    bus = ["--connect", endpoint, "--log-level", "WARNING"]
+    watcher: subprocess.Popen | None = None
     try:
-        start(edge, "router", "-m", "services.cli", "router", "--listen", endpoint)
-        start(edge, "safety-monitor", "-m", "services.cli", "run", "safety-monitor", *common)
-        start(edge, "commander", "-m", "services.cli", "run", "commander", *common)
-        start(edge, "vision-worker", "-m", "services.cli", "run", "vision-worker", *common, "--instance", "edge-1")
-        start(drone, "drone-agent", "-m", "services.cli", "run", "drone-agent", *common, "--instance", "companion",
-              "--scenario", "short-hop", "--imagery", "landmark-templates")
-        watch = subprocess.run([IP, "netns", "exec", edge, sys.executable, "-c", WATCH, endpoint, "90"], cwd=ROOT,
-                               env=env, capture_output=True, text=True, timeout=140)
-        lines = watch.stdout.strip().splitlines()
-        assert watch.returncode == 0 and lines, watch.stderr[-2000:] + logs()
-        seen = json.loads(lines[-1])
-        assert seen.get("sender") == "companion", logs()  # telemetry crossed from the drone's host
-        assert seen.get("done") and not seen.get("failed"), f"{seen}\n{logs()}"
-        assert seen.get("state") == "landed", f"{seen}\n{logs()}"
+        fleet.start("edge", "router", "-m", "services.cli", "router", "--listen", endpoint)
+        fleet.start("edge", "safety-monitor", *common, "safety-monitor", *bus)
+        fleet.start("edge", "commander", *common, "commander", *bus)
+        for host in worker_hosts:
+            fleet.start(host, f"worker-{host}", *common, "vision-worker", *bus, "--instance", f"worker-{host}")
+        watcher = subprocess.Popen([IP, "netns", "exec", f"skyhand-edge-{fleet.tag}", sys.executable, "-c", WATCH,
+                                    endpoint, "90"], cwd=ROOT, env=fleet.env, stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True)
+        assert watcher.stdout is not None
+        assert watcher.stdout.readline().strip() == "watching", watcher.stderr.read()[-2000:] if watcher.stderr else ""
+        fleet.start("drone", "drone-agent", *common, "drone-agent", *bus, "--instance", "companion",
+                    "--scenario", "short-hop", "--imagery", "landmark-templates")
+        early: list[str] = []
+        if mid_flight is not None:
+            def next_line() -> str:  # bounded: the watcher ends by its own deadline and then prints its report
+                line = watcher.stdout.readline()
+                early.append(line)
+                return line.strip()
+
+            mid_flight(fleet, next_line)
+        out, err = watcher.communicate(timeout=140)
+        lines = [line for line in (*early, *out.splitlines()) if line.strip().startswith("{")]
+        assert watcher.returncode == 0 and lines, err[-2000:] + fleet.logs()
+        return json.loads(lines[-1]), fleet
     finally:
-        for child in reversed(children):
-            child.terminate()
-        for child in children:
-            try:
-                child.wait(10)
-            except subprocess.TimeoutExpired:
-                child.kill()
-                child.wait(5)
+        if watcher is not None and watcher.poll() is None:
+            watcher.kill()
+            watcher.wait(5)
+        fleet.stop_all()
+
+
+def test_a_scenario_flies_with_the_drone_agent_on_another_host(hosts, tmp_path):
+    seen, fleet = fly(hosts, tmp_path, worker_hosts=("edge",))
+    assert seen.get("sender") == "companion", fleet.logs()  # telemetry crossed from the drone's host
+    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
+    assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
+
+
+def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(hosts, tmp_path):
+    stopped_at: list[float] = []
+
+    def stop_first_edge(fleet: Fleet, next_line: Callable[[], str]) -> None:
+        assert next_line() == "two workers", fleet.logs()  # both edges are reading the drone's frames
+        time.sleep(2.0)
+        fleet.stop("worker-edge-a")
+        stopped_at.append(time.time())
+
+    seen, fleet = fly(hosts, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=stop_first_edge)
+    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
+    assert seen.get("state") == "landed"
+    before = {w for t, w in seen["gestures"] if t < stopped_at[0]}
+    after = {w for t, w in seen["gestures"] if t > stopped_at[0] + 1.0}
+    assert before == {"worker-edge-a", "worker-edge-b"}, before  # the two split the frames
+    assert after == {"worker-edge-b"}, after  # the one left reads them all
