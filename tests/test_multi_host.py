@@ -68,12 +68,15 @@ def hosts() -> Iterator[Callable[..., dict[str, str]]]:
     made: list[str] = []
 
     def make(*names: str) -> dict[str, str]:
+        try:
+            return build(*names)
+        except subprocess.CalledProcessError as exc:  # no namespaces, veth or bridges in this sandbox
+            pytest.skip(f"cannot build the test network here: {' '.join(exc.cmd[1:])}: {exc.stderr.decode().strip()}")
+
+    def build(*names: str) -> dict[str, str]:
         lan = f"skyhand-lan-{tag}"
         subnet = f"10.213.{tag % 250}"
-        try:
-            ip("netns", "add", lan)
-        except subprocess.CalledProcessError as exc:
-            pytest.skip(f"cannot create network namespaces here: {exc.stderr.decode().strip()}")
+        ip("netns", "add", lan)
         made.append(lan)
         ip("-n", lan, "link", "add", "br0", "type", "bridge")
         ip("-n", lan, "link", "set", "br0", "up")
