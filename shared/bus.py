@@ -49,6 +49,7 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     config.insert_json5("connect/endpoints", json.dumps(settings.connect))
     config.insert_json5("listen/endpoints", json.dumps(settings.listen))
     config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    config.insert_json5("transport/shared_memory/enabled", json.dumps(settings.shared_memory))
     if settings.mode == "client":
         # Keep retrying the router forever: services may start before it.
         config.insert_json5("connect/timeout_ms", "-1")

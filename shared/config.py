@@ -24,6 +24,10 @@ class BusSettings(BaseModel):
     connect: list[str] = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
     listen: list[str] = Field(default_factory=list)
     multicast_scouting: bool = False
+    # Zenoh hands payloads over 3 kB (a JPEG frame) to another process on the same machine through shared memory,
+    # not the network. Off for hosts that share a machine but not a network link: network namespaces standing
+    # for separate hosts in tests and benchmarks.
+    shared_memory: bool = True
 
     @classmethod
     def router(cls, listen: list[str] | None = None) -> BusSettings:

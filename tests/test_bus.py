@@ -92,3 +92,13 @@ def test_a_client_waits_for_a_router_that_starts_later_and_can_be_stopped_meanwh
     finally:
         router_stop.set()
         later.join(5)
+
+
+def test_shared_memory_can_be_turned_off_for_hosts_that_share_a_machine():
+    import json
+
+    from shared.bus import zenoh_config
+
+    assert json.loads(zenoh_config(BusSettings()).get_json("transport/shared_memory/enabled")) is True
+    off = zenoh_config(BusSettings(shared_memory=False))
+    assert json.loads(off.get_json("transport/shared_memory/enabled")) is False

@@ -42,7 +42,7 @@ def on_telemetry(t):
 give_up = threading.Timer(deadline_s, lambda: done.set())  # also bounds the wait for the router
 give_up.daemon = True
 give_up.start()
-bus = Bus(BusSettings(connect=[endpoint]), "sky1", Service.RECORDER, "watch", done)
+bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "sky1", Service.RECORDER, "watch", done)
 bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
 def on_gesture(g):
     seen["gestures"].append((time.time(), g.worker))
@@ -142,8 +142,12 @@ def fly(hosts: Callable[..., dict[str, str]], tmp_path: Path, worker_hosts: tupl
     addresses = hosts(*names)
     endpoint = f"tcp/{addresses['edge']}:7447"
     fleet = Fleet(os.getpid() % 100000, tmp_path)
+    # The namespaces share this machine's memory: without this, Zenoh would pass every frame through shared
+    # memory and only its handle would cross the "network".
+    profile = tmp_path / "hosts.yaml"
+    profile.write_text("bus:\n  shared_memory: false\n")
     common = ["-m", "services.cli", "run"]
-    bus = ["--connect", endpoint, "--log-level", "WARNING"]
+    bus = ["--connect", endpoint, "--profile", str(profile), "--log-level", "WARNING"]
     watcher: subprocess.Popen | None = None
     try:
         fleet.start("edge", "router", "-m", "services.cli", "router", "--listen", endpoint)
