@@ -29,6 +29,15 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 ACK_HZ = 10.0
+CONNECT_S = 30.0  # how long the sender and the receiver wait for the router before giving up
+
+
+def connect_deadline() -> threading.Event:
+    give_up = threading.Event()
+    timer = threading.Timer(CONNECT_S, give_up.set)
+    timer.daemon = True
+    timer.start()
+    return give_up
 
 
 def scene_jpeg(quality: int) -> bytes:
@@ -54,7 +63,8 @@ def run_sender(endpoint: str, seconds: float, fps: float, quality: int) -> int:
 
     jpeg = scene_jpeg(quality)
     # No shared memory: the two namespaces share this machine's memory, and frames must cross the link.
-    bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.DRONE_AGENT, "link-sender")
+    bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.DRONE_AGENT, "link-sender",
+              connect_deadline())
     frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
     acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)
     time.sleep(1.0)  # the receiver's subscriptions reach this session
@@ -99,7 +109,8 @@ def run_receiver(endpoint: str, seconds: float) -> int:
         with lock:
             ack_ms.append((now_ns() - a.stamp_ns) / 1e6)
 
-    bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.VISION_WORKER, "link-receiver")
+    bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.VISION_WORKER, "link-receiver",
+              connect_deadline())
     bus.subscribe(Topic.CAMERA, Frame, on_frame)
     bus.subscribe(Topic.COMMAND_ACK, CommandAck, on_ack)
     print("ready", flush=True)
@@ -131,9 +142,9 @@ class Link:
                 self._ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
                 self._ip("-n", ns, "link", "set", dev, "up")
                 self._ip("-n", ns, "link", "set", "lo", "up")
-        except BaseException:
+        except RuntimeError as exc:
             self.__exit__()
-            raise
+            raise RuntimeError(f"cannot build the two namespaces here: {exc}") from exc
         return self
 
     def __exit__(self, *_: object) -> None:
@@ -189,6 +200,16 @@ def main() -> int:
               file=sys.stderr)
         return 2
     rates = [float(r) for r in args.rates.split(",")]
+    try:
+        rows = measure(args, rates)
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    report(rows, args.fps)
+    return 0
+
+
+def measure(args: argparse.Namespace, rates: list[float]) -> list[dict]:
     rows = []
     with Link() as link:
         endpoint = f"tcp/{link.edge_addr}:7447"
@@ -224,8 +245,12 @@ def main() -> int:
         finally:
             router.terminate()
             router.wait(10)
+    return rows
+
+
+def report(rows: list[dict], fps: float) -> None:
     first = rows[0]
-    print(f"drone→edge link, frames of {first['frame_kb']:.0f} kB at {args.fps:g} fps "
+    print(f"drone→edge link, frames of {first['frame_kb']:.0f} kB at {fps:g} fps "
           f"({first['offered_mbit']:.1f} Mbit/s offered), acks at {ACK_HZ:g} Hz; one-way latency in ms")
     print(f"{'link':<14}{'fps sent':>9}{'frames in':>10}{'frame p50':>11}{'frame p99':>11}{'acks in':>9}"
           f"{'ack p50':>9}{'ack p99':>9}")
@@ -239,7 +264,6 @@ def main() -> int:
                   f"frame_p99_ms_{key}={r['frame_p99']:.1f}",
                   f"acks_delivered_{key}={r['acks']:.3f}", f"ack_p99_ms_{key}={r['ack_p99']:.1f}"]
     print(" ".join([f"frame_kb={first['frame_kb']:.0f}", *pairs]))
-    return 0
 
 
 if __name__ == "__main__":
