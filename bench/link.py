@@ -32,21 +32,14 @@ ACK_HZ = 10.0
 CONNECT_S = 30.0  # how long the sender and the receiver wait for the router before giving up
 
 
-def connect_deadline() -> threading.Event:
-    give_up = threading.Event()
-    timer = threading.Timer(CONNECT_S, give_up.set)
-    timer.daemon = True
-    timer.start()
-    return give_up
-
-
 def scene_jpeg(quality: int) -> bytes:
     """A real photo (a shared scene) at 1280×720: flat test images compress far better than a camera's frames."""
     import cv2
 
     from shared.config import data_dir
 
-    images = sorted((data_dir() / "scenes" / "images").glob("*.jpg"))
+    root = data_dir()
+    images = sorted((root / "scenes" / "images").glob("*.jpg")) if root is not None else []
     if not images:
         raise SystemExit("error: no scenes in the shared data (set SKYHAND_DATA)")
     img = cv2.resize(cv2.imread(str(images[0])), (1280, 720), interpolation=cv2.INTER_LINEAR)
@@ -64,7 +57,7 @@ def run_sender(endpoint: str, seconds: float, fps: float, quality: int) -> int:
     jpeg = scene_jpeg(quality)
     # No shared memory: the two namespaces share this machine's memory, and frames must cross the link.
     bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.DRONE_AGENT, "link-sender",
-              connect_deadline())
+              give_up_after_s=CONNECT_S)
     frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
     acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)
     time.sleep(1.0)  # the receiver's subscriptions reach this session
@@ -110,7 +103,7 @@ def run_receiver(endpoint: str, seconds: float) -> int:
             ack_ms.append((now_ns() - a.stamp_ns) / 1e6)
 
     bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.VISION_WORKER, "link-receiver",
-              connect_deadline())
+              give_up_after_s=CONNECT_S)
     bus.subscribe(Topic.CAMERA, Frame, on_frame)
     bus.subscribe(Topic.COMMAND_ACK, CommandAck, on_ack)
     print("ready", flush=True)

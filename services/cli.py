@@ -132,17 +132,11 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     answers: dict[str, ModelStatus] = {}
     lock = threading.Lock()
     # A one-off command: no router within --wait is an error, not a reason to wait forever.
-    give_up = threading.Event()
-    timer = threading.Timer(args.wait, give_up.set)
-    timer.start()
     try:
-        bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up)
-    except StoppedWhileConnecting:
-        print(f"skyhand model: error: no Zenoh router answered at {', '.join(ctx.bus.connect)} within "
-              f"{args.wait:.0f} s", file=sys.stderr)
+        bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up_after_s=args.wait)
+    except StoppedWhileConnecting as exc:
+        print(f"skyhand model: error: {exc}", file=sys.stderr)
         return 1
-    finally:
-        timer.cancel()
     try:
         workers: set[str] = set()
         bus.watch_alive(Service.VISION_WORKER, lambda i, alive: workers.add(i) if alive else workers.discard(i))

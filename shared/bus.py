@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import Callable
 from enum import StrEnum
-from typing import Generic, TypeVar
+from typing import Generic, NoReturn, TypeVar
 
 import zenoh
 
@@ -81,14 +81,14 @@ def _zenoh_call(what: str, call: Callable[[], T]) -> T:
         raise BusError(f"{what}: {_zenoh_reason(exc)}") from exc
 
 
-def open_session(settings: BusSettings, stop: threading.Event | None = None,
+def open_session(settings: BusSettings, stop: threading.Event | None = None, give_up_after_s: float | None = None,
                  note_every_s: float = 10.0) -> zenoh.Session:
-    """A Zenoh session; in client mode it waits for a router as long as it takes, or until ``stop`` is set.
+    """A Zenoh session; in client mode it waits for a router until ``stop`` is set or ``give_up_after_s`` has
+    passed (None: as long as it takes), and then raises StoppedWhileConnecting.
 
     zenoh.open blocks in native code until a router answers, and while the main thread is there no signal handler
     runs: Ctrl-C and SIGTERM would not stop a service started before its router. So the open runs on a helper
-    thread while this one waits in short steps, says what it is waiting for, and raises StoppedWhileConnecting once
-    ``stop`` is set.
+    thread while this one waits in short steps and says what it is waiting for.
     """
     zenoh.try_init_log_from_env()
     where = ", ".join([*(f"listen {e}" for e in settings.listen), *(f"connect {e}" for e in settings.connect)])
@@ -113,24 +113,30 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None,
         if abandoned:  # the router came after the waiting thread gave up: nobody will close it otherwise
             session.close()
 
+    def give_up(reason: str) -> NoReturn:
+        with lock:
+            outcome["abandoned"] = True
+            late = outcome.pop("session", None)
+        if isinstance(late, zenoh.Session):
+            late.close()
+        raise StoppedWhileConnecting(reason)
+
+    routers = ", ".join(settings.connect)
     helper = threading.Thread(target=connect, name="zenoh-connect", daemon=True)
     helper.start()
     started = time.monotonic()
     next_note = started + note_every_s
     while helper.is_alive():
         helper.join(0.1)
+        waited = time.monotonic() - started
         if stop is not None and stop.is_set():
-            with lock:
-                outcome["abandoned"] = True
-                late = outcome.pop("session", None)
-            if isinstance(late, zenoh.Session):
-                late.close()
-            raise StoppedWhileConnecting(f"stopped while waiting for a Zenoh router at {', '.join(settings.connect)}")
-        if time.monotonic() >= next_note:
+            give_up(f"stopped while waiting for a Zenoh router at {routers}")
+        if give_up_after_s is not None and waited >= give_up_after_s:
+            give_up(f"no Zenoh router answered at {routers} within {give_up_after_s:.0f} s")
+        if started + waited >= next_note:
             next_note += note_every_s
             log.warning("no Zenoh router answers at %s after %.0f s; still trying (start one there with "
-                        "`skyhand router`, or give its address with --connect)", ", ".join(settings.connect),
-                        time.monotonic() - started)
+                        "`skyhand router`, or give its address with --connect)", routers, waited)
     if "error" in outcome:
         raise outcome["error"]  # type: ignore[misc]
     return outcome["session"]  # type: ignore[return-value]
@@ -152,11 +158,11 @@ class Bus:
     """One Zenoh session with Skyhand's typing and drop policy on top."""
 
     def __init__(self, settings: BusSettings, drone: str, service: keys.Service, instance: str,
-                 stop: threading.Event | None = None) -> None:
+                 stop: threading.Event | None = None, give_up_after_s: float | None = None) -> None:
         self.drone = keys.check_id(drone, "drone id")
         self.service = service
         self.instance = keys.check_id(instance, "instance id")
-        self.session = open_session(settings, stop)
+        self.session = open_session(settings, stop, give_up_after_s)
         self.drops = DropLog(log)
         self._keep: list[object] = []
         self._token = self.session.liveliness().declare_token(keys.alive(drone, service, instance))

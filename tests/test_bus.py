@@ -84,10 +84,9 @@ def test_a_client_waits_for_a_router_that_starts_later_and_can_be_stopped_meanwh
     router_stop = threading.Event()
     later = threading.Timer(1.0, run_router, args=([f"tcp/127.0.0.1:{port}"], router_stop))
     later.start()
-    give_up = threading.Event()  # bounds the wait: a router that never comes fails the test, not hangs it
-    threading.Timer(20.0, give_up.set).start()
     try:
-        bus = Bus(settings, "sky1", Service.COMMANDER, "late", give_up)
+        # Bounded: a router that never comes fails the test instead of hanging it.
+        bus = Bus(settings, "sky1", Service.COMMANDER, "late", give_up_after_s=20.0)
         bus.close()
     finally:
         router_stop.set()

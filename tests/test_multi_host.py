@@ -39,10 +39,8 @@ def on_telemetry(t):
     seen.update(sender=t.sender, done=t.scenario_done, failed=t.scenario_failed, state=t.flight_state.value)
     if t.scenario_done or t.scenario_failed:
         done.set()
-give_up = threading.Timer(deadline_s, lambda: done.set())  # also bounds the wait for the router
-give_up.daemon = True
-give_up.start()
-bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "sky1", Service.RECORDER, "watch", done)
+bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "sky1", Service.RECORDER, "watch",
+          give_up_after_s=deadline_s)
 bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
 def on_gesture(g):
     seen["gestures"].append((time.time(), g.worker))
