@@ -79,8 +79,10 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     profile = load_profile(args.profile)
     listen = args.listen or profile.bus.listen or [DEFAULT_ENDPOINT]
-    run_router(listen, stop_on_signals(), multicast_scouting=profile.bus.multicast_scouting,
-               on_listening=lambda: print(f"skyhand router listening on {', '.join(listen)} (Ctrl-C to stop)",
+    joined = f", joining {', '.join(args.connect)}" if args.connect else ""
+    run_router(listen, stop_on_signals(), connect=args.connect or [],
+               multicast_scouting=profile.bus.multicast_scouting, shared_memory=profile.bus.shared_memory,
+               on_listening=lambda: print(f"skyhand router listening on {', '.join(listen)}{joined} (Ctrl-C to stop)",
                                           flush=True))
     return 0
 
@@ -193,6 +195,9 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a Zenoh router in this process")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"default {DEFAULT_ENDPOINT}")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="another router to join, retried until it answers (repeatable): a router on the drone's "
+                        "companion joined to the edge's keeps the frames there for an onboard vision worker")
     p.add_argument("--profile", type=Path)
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=cmd_router)

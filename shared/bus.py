@@ -10,7 +10,7 @@ import logging
 import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from enum import StrEnum
 from typing import Generic, NoReturn, TypeVar
 
@@ -246,12 +246,20 @@ class Latest(Generic[M]):
             return value
 
 
-def run_router(listen: list[str], stop: threading.Event | None = None, multicast_scouting: bool = False,
+def run_router(listen: list[str], stop: threading.Event | None = None, *, connect: Sequence[str] = (),
+               multicast_scouting: bool = False, shared_memory: bool = True,
                on_listening: Callable[[], None] | None = None) -> None:
-    """A Zenoh router in this process (no zenohd on the package registries), until ``stop`` is set."""
-    settings = BusSettings.router(listen).model_copy(update={"multicast_scouting": multicast_scouting})
+    """A Zenoh router in this process (no zenohd on the package registries), until ``stop`` is set.
+
+    ``connect`` joins other routers: a router on the drone's companion joined to the edge's keeps the frames on
+    the companion while only an onboard vision worker subscribes to them, since routers forward a publication only
+    towards subscribers. A router retries an unreachable ``connect`` endpoint in the background, so either may start
+    first."""
+    settings = BusSettings.router(listen).model_copy(update={
+        "connect": list(connect), "multicast_scouting": multicast_scouting, "shared_memory": shared_memory})
     session = open_session(settings)
-    log.info("router %s listening on %s", session.zid(), ", ".join(listen))
+    joined = f", joining {', '.join(connect)}" if connect else ""
+    log.info("router %s listening on %s%s", session.zid(), ", ".join(listen), joined)
     if on_listening is not None:
         on_listening()
     try:

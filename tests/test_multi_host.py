@@ -1,7 +1,8 @@
 """Each service on its own host: network namespaces on one bridge stand for edge machines and the drone's
 companion computer, and the simulated drone flies a scenario across them.
 
-The drone agent runs alone on its host and reaches the router at the edge's address, not loopback. Needs root and
+The drone agent reaches the router at the edge's address, not loopback; or, with recognition onboard, a router of
+the companion's own that is joined to the edge's. Needs root and
 `ip` (iproute2); the namespaces, the bridge and the addresses are the test's own and are deleted at the end.
 Every wait is bounded.
 """
@@ -13,12 +14,17 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 IP = shutil.which("ip")
+# Bytes a second the drone's host sends onto the LAN, with frames going to an edge worker and without (measured
+# here: about 700 kB/s and 25 kB/s).
+FRAMES_CROSS_BPS = 200_000
+FRAMES_STAY_BPS = 100_000
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(
     IP is None or not hasattr(os, "geteuid") or os.geteuid() != 0,
     reason="network namespaces need root and iproute2")]
@@ -59,30 +65,31 @@ def ip(*args: str) -> None:
     subprocess.run([IP, *args], check=True, capture_output=True, timeout=10)
 
 
-@pytest.fixture()
-def hosts() -> Iterator[Callable[..., dict[str, str]]]:
-    """hosts("edge", "drone") → {name: address}: one namespace per name, all on one bridge (a LAN)."""
-    tag = os.getpid() % 100000
-    made: list[str] = []
+class Network:
+    """Namespaces on one bridge (a LAN): build("edge", "drone") → {name: address}, one namespace per name."""
 
-    def make(*names: str) -> dict[str, str]:
+    def __init__(self, tag: int) -> None:
+        self.tag, self.made, self.devices = tag, [], {}
+
+    def build(self, *names: str) -> dict[str, str]:
         try:
-            return build(*names)
+            return self._build(*names)
         except subprocess.CalledProcessError as exc:  # no namespaces, veth or bridges in this sandbox
             pytest.skip(f"cannot build the test network here: {' '.join(exc.cmd[1:])}: {exc.stderr.decode().strip()}")
 
-    def build(*names: str) -> dict[str, str]:
+    def _build(self, *names: str) -> dict[str, str]:
+        tag = self.tag
         lan = f"skyhand-lan-{tag}"
         subnet = f"10.213.{tag % 250}"
         ip("netns", "add", lan)
-        made.append(lan)
+        self.made.append(lan)
         ip("-n", lan, "link", "add", "br0", "type", "bridge")
         ip("-n", lan, "link", "set", "br0", "up")
         addresses = {}
         for i, name in enumerate(names):
             ns, host_end, lan_end = f"skyhand-{name}-{tag}", f"skv{tag}{i}h", f"skv{tag}{i}l"
             ip("netns", "add", ns)
-            made.append(ns)
+            self.made.append(ns)
             ip("link", "add", host_end, "type", "veth", "peer", "name", lan_end)
             ip("link", "set", host_end, "netns", ns)
             ip("link", "set", lan_end, "netns", lan)
@@ -92,13 +99,27 @@ def hosts() -> Iterator[Callable[..., dict[str, str]]]:
             ip("-n", ns, "addr", "add", f"{addresses[name]}/24", "dev", host_end)
             ip("-n", ns, "link", "set", host_end, "up")
             ip("-n", ns, "link", "set", "lo", "up")
+            self.devices[name] = host_end
         return addresses
 
-    try:
-        yield make
-    finally:
-        for ns in reversed(made):
+    def sent_bytes(self, name: str) -> int:
+        """Bytes the host has sent onto the LAN so far."""
+        out = subprocess.run([IP, "-n", f"skyhand-{name}-{self.tag}", "-j", "-s", "link", "show", "dev",
+                              self.devices[name]], check=True, capture_output=True, text=True, timeout=10).stdout
+        return int(json.loads(out)[0]["stats64"]["tx"]["bytes"])
+
+    def remove(self) -> None:
+        for ns in reversed(self.made):
             subprocess.run([IP, "netns", "del", ns], capture_output=True, timeout=10)
+
+
+@pytest.fixture()
+def network() -> Iterator[Network]:
+    net = Network(os.getpid() % 100000)
+    try:
+        yield net
+    finally:
+        net.remove()
 
 
 class Fleet:
@@ -132,33 +153,51 @@ class Fleet:
         return "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(self.log_dir.glob("*.log")))
 
 
-def fly(hosts: Callable[..., dict[str, str]], tmp_path: Path, worker_hosts: tuple[str, ...],
-        mid_flight: Callable[[Fleet, Callable[[], str]], None] | None = None) -> tuple[dict, Fleet]:
-    """Router, safety monitor and commander on `edge`, one vision worker per `worker_hosts`, the drone agent alone
-    on `drone`; `short-hop` on landmark templates. Returns what the watcher on `edge` saw."""
+@dataclass
+class Flight:
+    seen: dict  # what the watcher on the edge saw
+    fleet: Fleet
+    drone_sent_bytes: int  # onto the LAN by the drone's host, from its agent's start to the scenario's end
+    seconds: float
+
+
+def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, router_on_drone: bool = False,
+        mid_flight: Callable[[Fleet, Callable[[], str]], None] | None = None) -> Flight:
+    """Router, safety monitor and commander on `edge`, one vision worker per `worker_hosts`, the drone agent on
+    `drone`; `short-hop` on landmark templates. With `router_on_drone` the drone's host runs a router of its own,
+    joined to the edge's, and its processes (the agent, a worker there) talk to that one."""
     names = list(dict.fromkeys(("edge", *worker_hosts, "drone")))
-    addresses = hosts(*names)
+    addresses = network.build(*names)
     endpoint = f"tcp/{addresses['edge']}:7447"
-    fleet = Fleet(os.getpid() % 100000, tmp_path)
+    fleet = Fleet(network.tag, tmp_path)
     # The namespaces share this machine's memory: without this, Zenoh would pass every frame through shared
     # memory and only its handle would cross the "network".
     profile = tmp_path / "hosts.yaml"
     profile.write_text("bus:\n  shared_memory: false\n")
     common = ["-m", "services.cli", "run"]
-    bus = ["--connect", endpoint, "--profile", str(profile), "--log-level", "WARNING"]
+    options = ["--profile", str(profile), "--log-level", "WARNING"]
+    local = "tcp/127.0.0.1:7447"
+
+    def bus(host: str) -> list[str]:
+        return ["--connect", local if router_on_drone and host == "drone" else endpoint, *options]
+
     watcher: subprocess.Popen | None = None
     try:
-        fleet.start("edge", "router", "-m", "services.cli", "router", "--listen", endpoint)
-        fleet.start("edge", "safety-monitor", *common, "safety-monitor", *bus)
-        fleet.start("edge", "commander", *common, "commander", *bus)
+        fleet.start("edge", "router", "-m", "services.cli", "router", "--listen", endpoint, *options)
+        if router_on_drone:
+            fleet.start("drone", "drone-router", "-m", "services.cli", "router", "--listen", local,
+                        "--connect", endpoint, *options)
+        fleet.start("edge", "safety-monitor", *common, "safety-monitor", *bus("edge"))
+        fleet.start("edge", "commander", *common, "commander", *bus("edge"))
         for host in worker_hosts:
-            fleet.start(host, f"worker-{host}", *common, "vision-worker", *bus, "--instance", f"worker-{host}")
+            fleet.start(host, f"worker-{host}", *common, "vision-worker", *bus(host), "--instance", f"worker-{host}")
         watcher = subprocess.Popen([IP, "netns", "exec", f"skyhand-edge-{fleet.tag}", sys.executable, "-c", WATCH,
                                     endpoint, "90"], cwd=ROOT, env=fleet.env, stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, text=True)
         assert watcher.stdout is not None
         assert watcher.stdout.readline().strip() == "watching", watcher.stderr.read()[-2000:] if watcher.stderr else ""
-        fleet.start("drone", "drone-agent", *common, "drone-agent", *bus, "--instance", "companion",
+        sent_before, started = network.sent_bytes("drone"), time.monotonic()
+        fleet.start("drone", "drone-agent", *common, "drone-agent", *bus("drone"), "--instance", "companion",
                     "--scenario", "short-hop", "--imagery", "landmark-templates")
         early: list[str] = []
         if mid_flight is not None:
@@ -169,9 +208,10 @@ def fly(hosts: Callable[..., dict[str, str]], tmp_path: Path, worker_hosts: tupl
 
             mid_flight(fleet, next_line)
         out, err = watcher.communicate(timeout=140)
+        sent, seconds = network.sent_bytes("drone") - sent_before, time.monotonic() - started
         lines = [line for line in (*early, *out.splitlines()) if line.strip().startswith("{")]
         assert watcher.returncode == 0 and lines, err[-2000:] + fleet.logs()
-        return json.loads(lines[-1]), fleet
+        return Flight(json.loads(lines[-1]), fleet, sent, seconds)
     finally:
         if watcher is not None and watcher.poll() is None:
             watcher.kill()
@@ -179,14 +219,28 @@ def fly(hosts: Callable[..., dict[str, str]], tmp_path: Path, worker_hosts: tupl
         fleet.stop_all()
 
 
-def test_a_scenario_flies_with_the_drone_agent_on_another_host(hosts, tmp_path):
-    seen, fleet = fly(hosts, tmp_path, worker_hosts=("edge",))
+def test_a_scenario_flies_with_the_drone_agent_on_another_host(network, tmp_path):
+    flight = fly(network, tmp_path, worker_hosts=("edge",))
+    seen, fleet = flight.seen, flight.fleet
     assert seen.get("sender") == "companion", fleet.logs()  # telemetry crossed from the drone's host
     assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
     assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
+    # The frames went to the edge's worker: the measure the onboard test relies on sees them.
+    assert flight.drone_sent_bytes / flight.seconds > FRAMES_CROSS_BPS, flight
 
 
-def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(hosts, tmp_path):
+def test_recognition_onboard_keeps_the_frames_on_the_drone(network, tmp_path):
+    """A vision worker on the companion, behind a router of its own joined to the edge's: the flight is commanded
+    from the edge as before, but only gestures, telemetry and acks cross the link, not the frames."""
+    flight = fly(network, tmp_path, worker_hosts=("drone",), router_on_drone=True)
+    seen, fleet = flight.seen, flight.fleet
+    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
+    assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
+    assert {w for _, w in seen["gestures"]} == {"worker-drone"}, seen["gestures"][:5]
+    assert flight.drone_sent_bytes / flight.seconds < FRAMES_STAY_BPS, flight
+
+
+def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(network, tmp_path):
     stopped_at: list[float] = []
 
     def stop_first_edge(fleet: Fleet, next_line: Callable[[], str]) -> None:
@@ -195,8 +249,9 @@ def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(hosts, tmp_p
         fleet.stop("worker-edge-a")
         stopped_at.append(time.time())
 
-    seen, fleet = fly(hosts, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=stop_first_edge)
-    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
+    flight = fly(network, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=stop_first_edge)
+    seen = flight.seen
+    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{flight.fleet.logs()}"
     assert seen.get("state") == "landed"
     before = {w for t, w in seen["gestures"] if t < stopped_at[0]}
     after = {w for t, w in seen["gestures"] if t > stopped_at[0] + 1.0}
