@@ -157,8 +157,16 @@ class Fleet:
 class Flight:
     seen: dict  # what the watcher on the edge saw
     fleet: Fleet
-    drone_sent_bytes: int  # onto the LAN by the drone's host, from its agent's start to the scenario's end
-    seconds: float
+    # Bytes the drone's host had sent onto the LAN, and time.monotonic(), at its agent's start and at the end.
+    sent_at_start: int
+    sent_at_end: int
+    started: float
+    ended: float
+
+    def drone_sent_bps(self, since: tuple[float, int] | None = None) -> float:
+        """Bytes a second sent by the drone's host, over the flight or from a (monotonic time, bytes) mark on."""
+        t0, b0 = since or (self.started, self.sent_at_start)
+        return (self.sent_at_end - b0) / (self.ended - t0)
 
 
 def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, router_on_drone: bool = False,
@@ -208,10 +216,10 @@ def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, rout
 
             mid_flight(fleet, next_line)
         out, err = watcher.communicate(timeout=140)
-        sent, seconds = network.sent_bytes("drone") - sent_before, time.monotonic() - started
+        sent_at_end, ended = network.sent_bytes("drone"), time.monotonic()
         lines = [line for line in (*early, *out.splitlines()) if line.strip().startswith("{")]
         assert watcher.returncode == 0 and lines, err[-2000:] + fleet.logs()
-        return Flight(json.loads(lines[-1]), fleet, sent, seconds)
+        return Flight(json.loads(lines[-1]), fleet, sent_before, sent_at_end, started, ended)
     finally:
         if watcher is not None and watcher.poll() is None:
             watcher.kill()
@@ -226,7 +234,7 @@ def test_a_scenario_flies_with_the_drone_agent_on_another_host(network, tmp_path
     assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
     assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
     # The frames went to the edge's worker: the measure the onboard test relies on sees them.
-    assert flight.drone_sent_bytes / flight.seconds > FRAMES_CROSS_BPS, flight
+    assert flight.drone_sent_bps() > FRAMES_CROSS_BPS, flight.drone_sent_bps()
 
 
 def test_recognition_onboard_keeps_the_frames_on_the_drone(network, tmp_path):
@@ -237,7 +245,7 @@ def test_recognition_onboard_keeps_the_frames_on_the_drone(network, tmp_path):
     assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
     assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
     assert {w for _, w in seen["gestures"]} == {"worker-drone"}, seen["gestures"][:5]
-    assert flight.drone_sent_bytes / flight.seconds < FRAMES_STAY_BPS, flight
+    assert flight.drone_sent_bps() < FRAMES_STAY_BPS, flight.drone_sent_bps()
 
 
 def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(network, tmp_path):
@@ -257,3 +265,29 @@ def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(network, tmp
     after = {w for t, w in seen["gestures"] if t > stopped_at[0] + 1.0}
     assert before == {"worker-edge-a", "worker-edge-b"}, before  # the two split the frames
     assert after == {"worker-edge-b"}, after  # the one left reads them all
+
+
+def test_recognition_moves_onboard_when_the_edge_worker_leaves(network, tmp_path):
+    """A worker on the companion and one on the edge split the frames; the edge's stops mid-flight. The onboard one
+    reads every frame from then on, and the frames stop crossing the link."""
+    marks: dict[str, tuple[float, int]] = {}
+
+    def stop_edge_worker(fleet: Fleet, next_line: Callable[[], str]) -> None:
+        assert next_line() == "two workers", fleet.logs()
+        marks["both"] = (time.monotonic(), network.sent_bytes("drone"))
+        time.sleep(2.0)
+        marks["both_end"] = (time.monotonic(), network.sent_bytes("drone"))
+        fleet.stop("worker-edge")
+        marks["stopped_wall"] = (time.time(), 0)
+        time.sleep(1.0)  # the frames already on their way
+        marks["onboard"] = (time.monotonic(), network.sent_bytes("drone"))
+
+    flight = fly(network, tmp_path, worker_hosts=("drone", "edge"), router_on_drone=True, mid_flight=stop_edge_worker)
+    seen = flight.seen
+    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{flight.fleet.logs()}"
+    stopped = marks["stopped_wall"][0]
+    assert {w for t, w in seen["gestures"] if t < stopped} == {"worker-drone", "worker-edge"}
+    assert {w for t, w in seen["gestures"] if t > stopped + 1.0} == {"worker-drone"}
+    (t0, b0), (t1, b1) = marks["both"], marks["both_end"]
+    assert (b1 - b0) / (t1 - t0) > FRAMES_CROSS_BPS  # while the edge read too, the frames crossed
+    assert flight.drone_sent_bps(since=marks["onboard"]) < FRAMES_STAY_BPS
