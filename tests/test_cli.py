@@ -77,6 +77,8 @@ def test_endpoints_zenoh_refuses_stop_with_its_reason_not_a_traceback(monkeypatc
     monkeypatch.setattr("services.cli.stop_on_signals", threading.Event)  # keep pytest's own Ctrl-C
     assert main(["run", "safety-monitor", "--connect", "foo"]) == 2
     assert "Zenoh client session (connect foo): Endpoints must be of the form" in capsys.readouterr().err
+    assert main(["router", "--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", "foo"]) == 2
+    assert "connect foo): Endpoints must be of the form" in capsys.readouterr().err
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     stop = threading.Event()
