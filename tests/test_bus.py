@@ -69,15 +69,18 @@ def test_liveliness_sees_services_come_and_go(router):
         watcher.close()
 
 
-def test_a_router_joined_to_another_carries_messages_and_liveliness_across(router):
-    """A companion's router started with connect= the edge's: a client of each sees the other's messages and
-    liveliness, as an onboard vision worker's gestures reach the edge's commander."""
-    companion = f"tcp/127.0.0.1:{free_port()}"
+def test_a_router_joined_to_another_carries_messages_and_liveliness_across():
+    """A companion's router started with connect= the edge's, before the edge's is up: once it is, a client of each
+    sees the other's messages and liveliness, as an onboard vision worker's gestures reach the edge's commander."""
+    edge_endpoint, companion = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     stop = threading.Event()
-    thread = threading.Thread(target=run_router, args=([companion], stop), kwargs={"connect": [router]},
-                              daemon=True)
-    thread.start()
-    edge = Bus(BusSettings(connect=[router]), "sky1", Service.COMMANDER, "edge")
+    routers = [threading.Thread(target=run_router, args=([companion], stop), kwargs={"connect": [edge_endpoint]},
+                                daemon=True),
+               threading.Thread(target=run_router, args=([edge_endpoint], stop), daemon=True)]
+    routers[0].start()
+    time.sleep(1.0)  # the companion's router is retrying an edge that is not there yet
+    routers[1].start()
+    edge = Bus(BusSettings(connect=[edge_endpoint]), "sky1", Service.COMMANDER, "edge", give_up_after_s=10.0)
     onboard = None
     got: list[Safety] = []
     events: list[tuple[str, bool]] = []
@@ -86,7 +89,7 @@ def test_a_router_joined_to_another_carries_messages_and_liveliness_across(route
         edge.watch_alive(Service.VISION_WORKER, lambda i, alive: events.append((i, alive)))
         onboard = Bus(BusSettings(connect=[companion]), "sky1", Service.VISION_WORKER, "onboard",
                       give_up_after_s=10.0)
-        assert wait_until(lambda: ("onboard", True) in events, 10.0), events
+        assert wait_until(lambda: ("onboard", True) in events, 20.0), events
         pub = onboard.publisher(Topic.SAFETY, QoS.COMMAND)
         assert wait_until(lambda: (pub.put(Safety(drone="sky1", seq=1, stamp_ns=1, level=SafetyLevel.HOVER))
                                    or bool(got)), 10.0)
@@ -96,7 +99,8 @@ def test_a_router_joined_to_another_carries_messages_and_liveliness_across(route
             onboard.close()
         edge.close()
         stop.set()
-        thread.join(5)
+        for thread in routers:
+            thread.join(5)
 
 
 def test_a_client_waits_for_a_router_that_starts_later_and_can_be_stopped_meanwhile():
