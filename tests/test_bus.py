@@ -103,6 +103,47 @@ def test_a_router_joined_to_another_carries_messages_and_liveliness_across():
             thread.join(5)
 
 
+def test_a_joined_router_rejoins_an_edge_router_that_went_away_and_came_back():
+    """The link to the edge drops (its router stops) and comes back: the companion's router joins it again by itself,
+    and an onboard client's messages reach the edge once more."""
+    edge_endpoint, companion = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    stops = {name: threading.Event() for name in ("companion", "edge", "edge-again")}
+    threads = [threading.Thread(target=run_router, args=([companion], stops["companion"]),
+                                kwargs={"connect": [edge_endpoint]}, daemon=True)]
+
+    def start_edge(name: str) -> None:
+        threads.append(threading.Thread(target=run_router, args=([edge_endpoint], stops[name]), daemon=True))
+        threads[-1].start()
+
+    threads[0].start()
+    start_edge("edge")
+    onboard = Bus(BusSettings(connect=[companion]), "sky1", Service.VISION_WORKER, "onboard", give_up_after_s=10.0)
+    pub = onboard.publisher(Topic.SAFETY, QoS.COMMAND)
+
+    def reaches_the_edge(instance: str) -> bool:
+        edge = Bus(BusSettings(connect=[edge_endpoint]), "sky1", Service.COMMANDER, instance, give_up_after_s=10.0)
+        got: list[Safety] = []
+        try:
+            edge.subscribe(Topic.SAFETY, Safety, got.append)
+            return wait_until(lambda: (pub.put(Safety(drone="sky1", seq=1, stamp_ns=1, level=SafetyLevel.HOVER))
+                                       or bool(got)), 20.0)
+        finally:
+            edge.close()
+
+    try:
+        assert reaches_the_edge("before")
+        stops["edge"].set()
+        threads[-1].join(5)
+        start_edge("edge-again")
+        assert reaches_the_edge("after")
+    finally:
+        onboard.close()
+        for stop in stops.values():
+            stop.set()
+        for thread in threads:
+            thread.join(5)
+
+
 def test_a_client_waits_for_a_router_that_starts_later_and_can_be_stopped_meanwhile():
     from shared.bus import StoppedWhileConnecting, open_session
 
