@@ -175,6 +175,30 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     return 0 if workers and all(a.accepted for a in answers.values()) and workers <= set(answers) else 1
 
 
+def cmd_status(args: argparse.Namespace) -> int:
+    import json
+
+    from services.status import collect, summarise
+    from shared.bus import Bus
+    from shared.keys import Service
+
+    ctx, _ = _context(args, "status")
+    try:
+        bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up_after_s=args.wait)
+    except StoppedWhileConnecting as exc:
+        print(f"skyhand status: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        report = summarise(collect(bus, args.listen))
+    finally:
+        bus.close()
+    if args.json:
+        print(json.dumps({"ready": report.ready, "missing": report.missing, "lines": report.lines}))
+    else:
+        print("\n".join(report.lines))
+    return 0 if report.ready else 1
+
+
 def cmd_train(argv: list[str]) -> int:
     from services.vision_worker.train import main
     return main(argv)
@@ -247,6 +271,13 @@ def parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("eval", help="evaluate recognition: landmarks CSV, photos, range (see skyhand eval --help)",
                    add_help=False)
+
+    p = sub.add_parser("status", help="what is running for a drone, on any host: services, drone, safety, workers")
+    p.add_argument("--listen", type=float, default=2.0, metavar="S", help="seconds to listen (default 2)")
+    p.add_argument("--wait", type=float, default=5.0, metavar="S", help="seconds to wait for the router (default 5)")
+    p.add_argument("--json", action="store_true", help="one JSON line instead of the table")
+    _add_bus_args(p)
+    p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("model", help="manage the gesture model of running vision workers")
     model_sub = p.add_subparsers(dest="model_command", required=True)

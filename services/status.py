@@ -1,0 +1,123 @@
+"""``skyhand status``: what is running for one drone, wherever it runs, read from the key space.
+
+For an operator about to fly, or after swapping an edge machine: which services are alive (their liveliness tokens),
+what the drone reports, the safety monitor's verdict, and which vision workers are reading frames, with what model
+and how fast. `collect` listens on the bus for a couple of seconds; `summarise` turns what it heard into the report
+and says what is missing for a flight (pure, so it is tested without Zenoh).
+"""
+
+from __future__ import annotations
+
+import statistics
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from shared.bus import Bus
+from shared.keys import Service, Topic
+from shared.messages import Gesture, Safety, Telemetry
+
+# What a flight needs, in the order the report lists it.
+NEEDED = (Service.DRONE_AGENT, Service.VISION_WORKER, Service.COMMANDER, Service.SAFETY_MONITOR)
+
+
+@dataclass
+class WorkerReadings:
+    gestures: int = 0
+    model_hash: str = ""
+    processing_ms: list[float] = field(default_factory=list)  # on the worker's own clock: received → published
+
+
+@dataclass
+class Observation:
+    """What `collect` heard, over `listened_s` seconds."""
+
+    drone: str
+    listened_s: float
+    alive: dict[Service, set[str]] = field(default_factory=lambda: {s: set() for s in NEEDED})
+    telemetry: Telemetry | None = None
+    safety: Safety | None = None
+    workers: dict[str, WorkerReadings] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StatusReport:
+    lines: list[str]
+    missing: list[str]
+
+    @property
+    def ready(self) -> bool:
+        return not self.missing
+
+
+def summarise(obs: Observation) -> StatusReport:
+    lines = [f"drone {obs.drone} (listened {obs.listened_s:.1f} s)"]
+    missing: list[str] = []
+    for service in NEEDED:
+        instances = sorted(obs.alive.get(service, set()))
+        lines.append(f"  {service.value:15s} {', '.join(instances) if instances else '-- none alive'}")
+        if not instances:
+            missing.append(f"no {service.value} alive")
+    t = obs.telemetry
+    if t is None:
+        lines.append("  telemetry       -- none heard")
+        missing.append("no telemetry from the drone")
+    else:
+        extra = "".join(f", {k} {v}" for k, v in (("failsafe", t.failsafe), ("safety override", t.safety_override),
+                                                   ("imagery", t.imagery)) if v)
+        lines.append(f"  telemetry       {t.flight_state.value}, battery {t.battery_pct:.0f} %, "
+                     f"{t.distance_to_operator_m:.1f} m from the operator, action {t.active_action or 'none'}"
+                     f"{extra} (from {t.sender or '?'})")
+    s = obs.safety
+    if s is None:
+        lines.append("  safety          -- no verdict heard")
+        missing.append("no safety verdict")
+    else:
+        lines.append(f"  safety          {s.level.value}{f' ({s.reason})' if s.reason else ''}")
+    if not obs.workers:
+        lines.append("  recognition     -- no gesture heard (is the drone agent sending frames?)")
+    for name in sorted(obs.workers):
+        w = obs.workers[name]
+        rate = w.gestures / obs.listened_s if obs.listened_s > 0 else 0.0
+        proc = f", {statistics.median(w.processing_ms):.1f} ms p50 a frame" if w.processing_ms else ""
+        lines.append(f"  recognition     {name}: {rate:.1f} frames/s, model {w.model_hash or '?'}{proc}")
+    lines.append("ready to fly" if not missing else "not ready: " + "; ".join(missing))
+    return StatusReport(lines, missing)
+
+
+def collect(bus: Bus, listen_s: float) -> Observation:
+    """Listen for ``listen_s`` seconds. Liveliness comes with its history; the rest is what is published meanwhile."""
+    obs = Observation(bus.drone, listen_s)
+    lock = threading.Lock()
+
+    def on_alive(service: Service) -> Callable[[str, bool], None]:
+        def change(instance: str, alive: bool) -> None:
+            with lock:
+                (obs.alive[service].add if alive else obs.alive[service].discard)(instance)
+        return change
+
+    def on_telemetry(t: Telemetry) -> None:
+        with lock:
+            obs.telemetry = t
+
+    def on_safety(s: Safety) -> None:
+        with lock:
+            obs.safety = s
+
+    def on_gesture(g: Gesture) -> None:
+        with lock:
+            w = obs.workers.setdefault(g.worker, WorkerReadings())
+            w.gestures += 1
+            w.model_hash = g.model_hash
+            w.processing_ms.append((g.publish_ns - g.received_ns) / 1e6)
+
+    for service in NEEDED:
+        bus.watch_alive(service, on_alive(service))
+    bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
+    bus.subscribe(Topic.SAFETY, Safety, on_safety)
+    bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
+    time.sleep(listen_s)
+    with lock:
+        return Observation(obs.drone, listen_s, {k: set(v) for k, v in obs.alive.items()}, obs.telemetry,
+                           obs.safety, dict(obs.workers))

@@ -1,0 +1,118 @@
+"""`skyhand status`: the report from what was heard (pure), and the command against services on a real router."""
+
+import threading
+import time
+
+import pytest
+
+from services.cli import main
+from services.launcher import free_port
+from services.status import NEEDED, Observation, WorkerReadings, summarise
+from shared.bus import Bus, QoS, run_router
+from shared.config import BusSettings
+from shared.keys import Service, Topic
+from shared.messages import FlightState, Gesture, Safety, SafetyLevel, Telemetry
+
+
+def telemetry(drone: str = "sky1") -> Telemetry:
+    return Telemetry(drone=drone, seq=0, stamp_ns=1, sender="companion", flight_state=FlightState.FLYING,
+                     position_m=(1, 0, 1), velocity_mps=(0, 0, 0), yaw_rad=0.0, battery_pct=64.4, home_m=(0, 0, 0),
+                     distance_to_operator_m=3.25, active_action="forward", failsafe=None, imagery="photos")
+
+
+def everything_alive() -> Observation:
+    obs = Observation("sky1", 2.0)
+    obs.alive = {Service.DRONE_AGENT: {"companion"}, Service.VISION_WORKER: {"edge-b", "edge-a"},
+                 Service.COMMANDER: {"main"}, Service.SAFETY_MONITOR: {"main"}}
+    obs.telemetry = telemetry()
+    obs.safety = Safety(drone="sky1", seq=0, stamp_ns=1, level=SafetyLevel.NOMINAL, reason="all clear")
+    obs.workers = {"edge-a": WorkerReadings(30, "c018b6fc5a2d", [20.0, 22.0, 40.0]), "edge-b": WorkerReadings(0)}
+    return obs
+
+
+def test_a_full_set_of_services_is_ready_and_each_worker_is_listed():
+    report = summarise(everything_alive())
+    assert report.ready and report.missing == []
+    text = "\n".join(report.lines)
+    assert "edge-a, edge-b" in text
+    assert "flying, battery 64 %, 3.2 m from the operator, action forward, imagery photos (from companion)" in text
+    assert "nominal (all clear)" in text
+    assert "edge-a: 15.0 frames/s, model c018b6fc5a2d, 22.0 ms p50 a frame" in text  # 30 gestures in 2 s
+    assert report.lines[-1] == "ready to fly"
+
+
+@pytest.mark.parametrize("service", NEEDED)
+def test_each_missing_service_is_named(service):
+    obs = everything_alive()
+    obs.alive[service] = set()
+    report = summarise(obs)
+    assert not report.ready
+    assert report.missing == [f"no {service.value} alive"]
+    assert report.lines[-1] == f"not ready: no {service.value} alive"
+
+
+def test_no_telemetry_or_verdict_is_not_ready():
+    obs = everything_alive()
+    obs.telemetry, obs.safety, obs.workers = None, None, {}
+    report = summarise(obs)
+    assert report.missing == ["no telemetry from the drone", "no safety verdict"]
+    assert any("no gesture heard" in line for line in report.lines)
+
+
+@pytest.fixture()
+def router():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    thread = threading.Thread(target=run_router, args=([endpoint], stop), daemon=True)
+    thread.start()
+    time.sleep(0.3)
+    yield endpoint
+    stop.set()
+    thread.join(5)
+
+
+def test_status_reads_services_on_a_router_and_fails_when_one_is_missing(router, capsys):
+    settings = BusSettings(connect=[router])
+    services = {service: Bus(settings, "sky1", service, f"{service.value}-1") for service in NEEDED}
+    stop = threading.Event()
+
+    def publish() -> None:  # what running services would send while status listens
+        agent, worker, monitor = (services[s] for s in (Service.DRONE_AGENT, Service.VISION_WORKER,
+                                                         Service.SAFETY_MONITOR))
+        pubs = (agent.publisher(Topic.TELEMETRY, QoS.STATE), monitor.publisher(Topic.SAFETY, QoS.COMMAND),
+                worker.publisher(Topic.GESTURE, QoS.STATE))
+        seq = 0
+        while not stop.wait(0.05):  # bounded by the test below setting stop
+            seq += 1
+            pubs[0].put(telemetry())
+            pubs[1].put(Safety(drone="sky1", seq=seq, stamp_ns=1, level=SafetyLevel.HOVER, reason="test"))
+            pubs[2].put(Gesture(drone="sky1", seq=seq, stamp_ns=1, frame_seq=seq, gesture="fist", score=0.9,
+                                frame_publish_ns=1, received_ns=1_000_000, publish_ns=4_000_000, worker="edge-a",
+                                model_hash="abc123"))
+
+    sender = threading.Thread(target=publish, daemon=True)
+    sender.start()
+    try:
+        assert main(["status", "--connect", router, "--listen", "1.0", "--log-level", "WARNING"]) == 0
+        out = capsys.readouterr().out
+        assert "vision-worker   vision-worker-1" in out
+        assert "hover (test)" in out
+        assert "edge-a: " in out and "model abc123, 3.0 ms p50 a frame" in out
+        assert out.strip().endswith("ready to fly")
+
+        services.pop(Service.COMMANDER).close()
+        assert main(["status", "--connect", router, "--listen", "1.0", "--json", "--log-level", "WARNING"]) == 1
+        assert '"missing": ["no commander alive"]' in capsys.readouterr().out
+    finally:
+        stop.set()
+        sender.join(5)
+        for bus in services.values():
+            bus.close()
+
+
+def test_status_without_a_router_gives_up_after_wait(capsys):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    started = time.monotonic()
+    assert main(["status", "--connect", endpoint, "--wait", "1", "--log-level", "WARNING"]) == 1
+    assert time.monotonic() - started < 10
+    assert endpoint in capsys.readouterr().err
