@@ -70,6 +70,7 @@ class Network:
 
     def __init__(self, tag: int) -> None:
         self.tag, self.made, self.devices = tag, [], {}
+        self.addresses: dict[str, str] = {}
 
     def build(self, *names: str) -> dict[str, str]:
         try:
@@ -100,6 +101,7 @@ class Network:
             ip("-n", ns, "link", "set", host_end, "up")
             ip("-n", ns, "link", "set", "lo", "up")
             self.devices[name] = host_end
+        self.addresses = addresses
         return addresses
 
     def sent_bytes(self, name: str) -> int:
@@ -240,8 +242,22 @@ def test_a_scenario_flies_with_the_drone_agent_on_another_host(network, tmp_path
 def test_recognition_onboard_keeps_the_frames_on_the_drone(network, tmp_path):
     """A vision worker on the companion, behind a router of its own joined to the edge's: the flight is commanded
     from the edge as before, but only gestures, telemetry and acks cross the link, not the frames."""
-    flight = fly(network, tmp_path, worker_hosts=("drone",), router_on_drone=True)
+    status: list[dict] = []
+
+    def ask_status_on_the_edge(fleet: Fleet, next_line: Callable[[], str]) -> None:
+        time.sleep(4.0)  # the drone agent is up and flying
+        out = subprocess.run([IP, "netns", "exec", f"skyhand-edge-{fleet.tag}", sys.executable, "-m", "services.cli",
+                              "status", "--connect", f"tcp/{network.addresses['edge']}:7447", "--json",
+                              "--log-level", "WARNING"], cwd=ROOT, env=fleet.env, capture_output=True, text=True,
+                             timeout=30)
+        status.append(json.loads(out.stdout.strip().splitlines()[-1]))
+
+    flight = fly(network, tmp_path, worker_hosts=("drone",), router_on_drone=True, mid_flight=ask_status_on_the_edge)
     seen, fleet = flight.seen, flight.fleet
+    # `skyhand status` on the edge sees the companion's services through the two routers.
+    assert status[0]["ready"], status
+    assert any("drone-agent     companion" in line for line in status[0]["lines"]), status
+    assert any(line.strip().startswith("recognition     worker-drone:") for line in status[0]["lines"]), status
     assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
     assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
     assert {w for _, w in seen["gestures"]} == {"worker-drone"}, seen["gestures"][:5]
