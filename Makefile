@@ -33,10 +33,12 @@ demo: install models
 
 test: install models $(TRAIN_STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -q
 
 lint: install
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 bench: install models
 	$(PY) bench/vision_latency.py

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,16 +37,22 @@ def _settings_model(service: str) -> type[BaseModel]:
     return SafetySettings
 
 
-def _runner(service: str):
+# A service's entry point: run(context, its settings, stop) until stop is set.
+ServiceRunner = Callable[[ServiceContext, Any, threading.Event], None]
+
+
+def _runner(service: str) -> ServiceRunner:
     if service == "drone-agent":
-        from services.drone_agent.main import run
-    elif service == "vision-worker":
-        from services.vision_worker.main import run
-    elif service == "commander":
-        from services.commander.main import run
-    else:
-        from services.safety_monitor.main import run
-    return run
+        from services.drone_agent.main import run as agent
+        return agent
+    if service == "vision-worker":
+        from services.vision_worker.main import run as worker
+        return worker
+    if service == "commander":
+        from services.commander.main import run as commander
+        return commander
+    from services.safety_monitor.main import run as safety
+    return safety
 
 
 def _assign(tree: dict[str, Any], dotted: str, raw: str) -> None:
@@ -121,7 +129,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_model_push(args: argparse.Namespace) -> int:
-    import threading
     import time
 
     from services.vision_worker.model_swap import offer_from_files

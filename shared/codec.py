@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from typing import TypeVar
+from typing import TypeVar, overload
 
 import msgpack
 from pydantic import ValidationError
@@ -38,7 +38,12 @@ def decode_dict(data: bytes | bytearray | memoryview) -> dict:
     return obj
 
 
+@overload
+def decode(data: bytes | bytearray | memoryview) -> Message: ...
+@overload
+def decode(data: bytes | bytearray | memoryview, expected: type[M]) -> M: ...
 def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None) -> M | Message:
+    """The message in ``data``, of the type ``expected`` if given (anything else is a DecodeError)."""
     obj = decode_dict(data)
     kind = obj.get("kind")
     model = KINDS.get(kind) if isinstance(kind, str) else None

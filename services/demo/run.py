@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from services.demo.plot import plot_trajectory
 from services.demo.report import (
@@ -125,7 +126,9 @@ class Recorder:
         self.bus.close()
 
 
-def build_report(scenario_name: str, rec: Recording, started_ns: int | None, ended_ns: int | None) -> dict:
+def build_report(scenario_name: str, rec: Recording, started_ns: int | None,
+                 ended_ns: int | None) -> tuple[dict[str, Any], list[tuple[float, float, float]]]:
+    """The flight's report, and the planned waypoints it was measured against (for the plot)."""
     from services.drone_agent.sim.scenario import load_scenario, planned_waypoints
 
     scenario = load_scenario(scenario_name)

@@ -21,9 +21,13 @@ import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:  # annotations only: MediaPipe is imported inside the functions that need it
+    from mediapipe.tasks.python.vision import HandLandmarker
 
 # The project's output vocabulary (model output order).
 LABELS: tuple[str, ...] = (
@@ -102,7 +106,7 @@ def fingers_extended(kz42: np.ndarray) -> np.ndarray:
     return np.stack([(d[:, t] > d[:, q]) & (d[:, t] > 1.25 * d[:, m]) for t, q, m in _FINGERS], axis=1)
 
 
-def geometry_consistent(kz42: np.ndarray, targets: Sequence[str]) -> np.ndarray:
+def geometry_consistent(kz42: np.ndarray, targets: Sequence[str] | np.ndarray) -> np.ndarray:
     """(n,) bool: False where the row's finger pattern contradicts its target (see above)."""
     ext = fingers_extended(kz42)
     n_out = ext.sum(axis=1)
@@ -284,7 +288,10 @@ def jpeg_roundtrip(img: np.ndarray, quality: int = RANGE_JPEG_QUALITY) -> np.nda
     ok, jpeg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise RuntimeError("JPEG encoding failed")
-    return cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise RuntimeError("JPEG decoding failed")
+    return decoded
 
 
 # Small-hand copies of a photo, as the drone's camera shows a hand a few metres away: the crop shrunk so the hand is
@@ -352,7 +359,7 @@ def read_scenes(folder: str | Path) -> list[SceneBox]:
 # -- landmark extraction (MediaPipe) ----------------------------------------------------------------------------
 
 
-def open_landmarker(task_path: str | Path | None = None, min_conf: float = 0.5):  # type: ignore[no-untyped-def]
+def open_landmarker(task_path: str | Path | None = None, min_conf: float = 0.5) -> HandLandmarker:
     """A MediaPipe HandLandmarker in IMAGE mode, one hand (the crop shows one)."""
     from mediapipe.tasks.python.core.base_options import BaseOptions
     from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions, RunningMode
@@ -372,7 +379,7 @@ def open_landmarker(task_path: str | Path | None = None, min_conf: float = 0.5):
     return HandLandmarker.create_from_options(opts)
 
 
-def detect_points(landmarker, bgr: np.ndarray) -> np.ndarray | None:  # type: ignore[no-untyped-def]
+def detect_points(landmarker: HandLandmarker, bgr: np.ndarray) -> np.ndarray | None:
     """(21, 3) landmark pixels (z scaled like x) of the most confident hand in a BGR image, or None."""
     from mediapipe import Image, ImageFormat
 

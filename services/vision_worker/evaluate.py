@@ -27,6 +27,7 @@ import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, TypeVar
 
 import cv2
 import numpy as np
@@ -37,6 +38,10 @@ from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTIN
 from services.vision_worker.pipeline_config import PIPELINES
 from services.vision_worker.ranging import FIST_LENGTH_M, HAND_LENGTH_M, focal_px
 from shared.messages import NO_HAND
+
+if TYPE_CHECKING:  # annotations only: the pipeline and classifier are imported where they are used
+    from services.vision_worker.classifier import GestureClassifier
+    from services.vision_worker.pipeline import HandPipeline
 
 CONF_FLOOR = 0.6
 THRESHOLDS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.9)
@@ -229,14 +234,14 @@ def plot_confusion(cm: dict, path: Path, title: str) -> None:
 # -- model loading -----------------------------------------------------------------------------------------------
 
 
-def load_classifier(model: Path | None):  # type: ignore[no-untyped-def]
+def load_classifier(model: Path | None) -> GestureClassifier:
     from services.vision_worker.classifier import GestureClassifier
 
     return GestureClassifier(model)
 
 
-def open_pipeline(model: Path | None, task: Path | None, num_hands: int,  # type: ignore[no-untyped-def]
-                  pipeline: str = "whole-frame", appearance_model: Path | None = None):
+def open_pipeline(model: Path | None, task: Path | None, num_hands: int,
+                  pipeline: str = "whole-frame", appearance_model: Path | None = None) -> HandPipeline:
     from services.vision_worker.pipeline import HandPipeline
     from services.vision_worker.pipeline_config import pipeline_options
 
@@ -248,7 +253,7 @@ def open_pipeline(model: Path | None, task: Path | None, num_hands: int,  # type
     return HandPipeline(task, load_classifier(model), num_hands=num_hands, **options)
 
 
-def model_info(clf) -> dict:  # type: ignore[no-untyped-def]
+def model_info(clf: GestureClassifier) -> dict:
     return {"path": str(clf.model_path), "model_hash": clf.model_hash}
 
 
@@ -284,8 +289,8 @@ def eval_landmarks(args: argparse.Namespace) -> dict:
     else:
         clf = load_classifier(args.model)
         models.append(model_info(clf))
-        for i, (label, s) in enumerate(clf.predict(rows.x)):
-            preds[i], scores[i] = label, s
+        for row, (label, s) in enumerate(clf.predict(rows.x)):
+            preds[row], scores[row] = label, s
     report = score(list(rows.target), list(preds), scores)
     report.update({"command": "landmarks", "input": str(args.csv), "models": models, "skipped_rows": rows.skipped})
     groups = sorted(set(rows.group.tolist()))
@@ -300,7 +305,7 @@ def eval_landmarks(args: argparse.Namespace) -> dict:
 # -- photos ------------------------------------------------------------------------------------------------------
 
 
-def classify_photo(pipeline, bgr: np.ndarray, frames: int = 3) -> tuple[str, float, int]:  # type: ignore[no-untyped-def]
+def classify_photo(pipeline: HandPipeline, bgr: np.ndarray, frames: int = 3) -> tuple[str, float, int]:
     """Run the pipeline on the prepared crop (dataset.PREP_CASCADE, first attempt that finds a hand), shown as a
     still stream of `frames` frames and scored on the last. With two views (services/vision_worker/views.py) 3
     frames are read as taken, mirrored, as taken: the last, scored, pools the mirror view of the one before."""
@@ -456,7 +461,21 @@ def range_samples(boxes: Iterable[ds.SceneBox], distances: Sequence[float],
             yield RangeSample(sb, d, s, buf.tobytes(), centre)
 
 
-def nearest(hands, centre: tuple[float, float], box_h: float):  # type: ignore[no-untyped-def]
+class ReadHand(Protocol):
+    """What the range scoring reads of a hand: its box and the gesture read (a HandResult, or a method's)."""
+
+    @property
+    def box_px(self) -> tuple[float, float, float, float]: ...
+    @property
+    def gesture(self) -> str: ...
+    @property
+    def score(self) -> float: ...
+
+
+H = TypeVar("H", bound=ReadHand)
+
+
+def nearest(hands: Sequence[H], centre: tuple[float, float], box_h: float) -> H | None:
     """The hand whose box centre is nearest the labelled box centre, or None; a hand farther than one box height
     away is another hand."""
     best = None
@@ -469,7 +488,7 @@ def nearest(hands, centre: tuple[float, float], box_h: float):  # type: ignore[n
     return best if best is not None and best_d <= max(box_h, 8.0) else None
 
 
-def nearest_hand(hands, centre: tuple[float, float], box_h: float) -> tuple[str, float]:  # type: ignore[no-untyped-def]
+def nearest_hand(hands: Sequence[ReadHand], centre: tuple[float, float], box_h: float) -> tuple[str, float]:
     """Gesture and score of the hand `nearest` picks; "none" when there is none."""
     hand = nearest(hands, centre, box_h)
     return (NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
@@ -643,15 +662,16 @@ def record_in_card(card_path: Path, args: argparse.Namespace, report: dict) -> N
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    extra: dict[str, object] = {}
     try:
         if args.what == "landmarks":
             report = eval_landmarks(args)
-            table, extra = format_table(report), {}
+            table = format_table(report)
         elif args.what == "photos":
             if args.limit_per_class < 0:
                 raise DataError("--limit-per-class must be 0 (all) or positive")
             report = eval_photos(args)
-            table, extra = format_table(report), {}
+            table = format_table(report)
         else:
             report = eval_range(args)
             extra = range_extra(report)

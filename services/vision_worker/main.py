@@ -14,7 +14,7 @@ from services.vision_worker import ranging
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.model_swap import load_offered
 from services.vision_worker.pipeline import FrameDecodeError
-from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, pipeline_options
+from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName, pipeline_options
 from services.vision_worker.sharding import ShardPlan
 from shared.bus import Bus, QoS
 from shared.config import models_dir
@@ -31,7 +31,7 @@ class WorkerSettings(BaseModel):
     hand_task: Path | None = None
     classifier: Path | None = None
     num_hands: int = Field(1, ge=1, le=4)
-    pipeline: Literal["whole-frame", "tracking", "long-range", "long-range-appearance"] = Field(
+    pipeline: PipelineName = Field(
         DEFAULT_PIPELINE, description="recognition pipeline (services/vision_worker/pipeline_config.py)")
     roi_tracking: bool | None = Field(None, description="override the pipeline's ROI tracking (false: whole frame)")
     shard: Literal["auto", "all"] = "auto"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -172,7 +173,7 @@ class HandPipeline:
         # every frame (30 ms against 13 ms for one followed hand, docs/numbers.md): one hand tracked is followed by
         # landmarkers made for one, and every `other_hand_look_frames`-th read of the window is a fresh pass that
         # looks for `num_hands`, so a second hand raised into the window is still found.
-        self._followers = ({(view, count): WindowLandmarkers(lambda count=count: landmarker(RunningMode.VIDEO, count))
+        self._followers = ({(view, count): WindowLandmarkers(functools.partial(landmarker, RunningMode.VIDEO, count))
                             for view in (False, True) for count in {1, num_hands}}
                            if self.follow_in_window else {})
         self.other_hand_look_frames = other_hand_look_frames
@@ -402,8 +403,8 @@ class HandPipeline:
                 person = self._pose.locate(rgb, step.window)
                 self._person, self._person_misses = (person.box if person else None), 0
             else:
-                window = step.window if step is not None else None
-                found = self._detect(window.crop(rgb) if window else rgb, window,
+                search = step.window if step is not None else None
+                found = self._detect(search.crop(rgb) if search else rgb, search,
                                      mirrored=step.mirrored if step is not None else None)
         if found and self.roi_tracking:
             self._track = [roi.box_from_points(f.points_px[:, :2]) for f in found]
@@ -620,7 +621,11 @@ class HandPipeline:
         asked = [i for i, (label, _) in enumerate(preds) if label != fusion.OTHER and self._is_checked(boxes[i])]
         if not asked:
             return preds
-        readings = {i: known[i] for i in asked if known is not None and known[i] is not None}
+        readings: dict[int, np.ndarray] = {}
+        for i in asked:
+            reading = known[i] if known is not None else None
+            if reading is not None:
+                readings[i] = reading
         unread = [i for i in asked if i not in readings]
         if unread:
             readings.update(zip(unread, self._appearance_of(rgb, [boxes[i] for i in unread]), strict=True))

@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any, Literal, get_args
+
+# HandPipeline's keyword arguments, which differ in type from one to the next.
+PipelineOptions = dict[str, Any]
+PipelineName = Literal["whole-frame", "tracking", "long-range", "long-range-appearance"]
+
 # The recognition pipelines, by the name configuration uses (`vision_worker.pipeline`, `skyhand eval range
 # --pipeline`): keyword arguments of HandPipeline. docs/numbers.md has the range figures of each.
 # Every pipeline checks the commands it reads from landmarks against the hand's pixels (HandPipeline's
@@ -12,15 +18,15 @@ from __future__ import annotations
 # reading (landmark classifier and appearance check) is pooled with the other view's on the frame before (two_views,
 # services/vision_worker/views.py). The check's 0.3 is the most accurate level, with the views pooled, that makes no
 # more false actions on the training photos than the 0.2 of one view did (docs/numbers.md, "Recognition").
-_CHECKED: dict[str, object] = {"appearance_check": 0.3, "small_hand_floor": 0.9, "two_views": True}
+_CHECKED: PipelineOptions = {"appearance_check": 0.3, "small_hand_floor": 0.9, "two_views": True}
 # With ROI tracking the landmarker follows the tracked hand in its window from frame to frame, without a palm
 # detection (HandPipeline's follow_in_window, on by default; services/vision_worker/window_landmarks.py).
-_TRACKING: dict[str, object] = {**_CHECKED, "roi_tracking": True}
+_TRACKING: PipelineOptions = {**_CHECKED, "roi_tracking": True}
 # A found hand is tracked in a window of 4x its size: the palm detector sees the window at 192 px, and in a window of
 # 6x a 46-69 px hand (2-3 m) is about 32 px there and read right less often; at 3x some near hands were missed on
 # most frames (docs/numbers.md, "Long range").
-_LONG_RANGE: dict[str, object] = {**_TRACKING, "person_search": True, "roi_scale": 4.0, "roi_min_side": 160}
-PIPELINES: dict[str, dict[str, object]] = {
+_LONG_RANGE: PipelineOptions = {**_TRACKING, "person_search": True, "roi_scale": 4.0, "roi_min_side": 160}
+PIPELINES: dict[str, PipelineOptions] = {
     # The palm detector on the whole (downscaled) frame, every frame: the common MediaPipe set-up.
     "whole-frame": {**_CHECKED, "roi_tracking": False},
     # + a window around the tracked hand at full resolution, and 256 px search tiles while nothing is tracked.
@@ -35,10 +41,12 @@ PIPELINES: dict[str, dict[str, object]] = {
     # 38 px) are followed, and read right more often than when found afresh every frame (docs/numbers.md).
     "long-range-appearance": {**_LONG_RANGE, "appearance": True, "visual_tracking": True, "follow_min_px": 32.0},
 }
-DEFAULT_PIPELINE = "tracking"
+DEFAULT_PIPELINE: PipelineName = "tracking"
+if set(get_args(PipelineName)) != set(PIPELINES):  # the settings' type and the table must name the same pipelines
+    raise RuntimeError("PipelineName and PIPELINES disagree")
 
 
-def pipeline_options(name: str) -> dict[str, object]:
+def pipeline_options(name: str) -> PipelineOptions:
     try:
         return dict(PIPELINES[name])
     except KeyError:

@@ -12,7 +12,7 @@ import argparse
 import csv
 import re
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -123,10 +123,11 @@ def _record(frames: Iterator[tuple[str, np.ndarray, bool]], label: str, out: Pat
         bar = tqdm(frames, desc=f"recording {label}", unit="frame", file=sys.stderr)
         for name, image, tight in bar:
             seen += 1
-            attempts = ds.PREP_CASCADE if tight else [(None, None)]
+            # A tight crop is prepared for the detector as `eval photos` does; a whole frame is read as it is.
+            attempts: Sequence[tuple[int, float] | None] = ds.PREP_CASCADE if tight else (None,)
             hand_image = image
-            for hand_px, pad in attempts:
-                hand_image = image if hand_px is None else ds.prepare_crop(image, hand_px, pad)
+            for attempt in attempts:
+                hand_image = image if attempt is None else ds.prepare_crop(image, *attempt)
                 result = pipeline.process_bgr(hand_image)
                 if result.hands:
                     break

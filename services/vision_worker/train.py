@@ -50,7 +50,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -356,7 +356,7 @@ class _Trainer:
 
     def build(self) -> torch.nn.Module:
         nn = self.torch.nn
-        layers: list[nn.Module] = []
+        layers: list[torch.nn.Module] = []
         width = F.N_SHAPE_FEATURES_Z
         for h in self.cfg.hidden:
             layers += [nn.Linear(width, h), nn.ReLU(), nn.Dropout(self.cfg.dropout)]
@@ -455,7 +455,7 @@ def export_onnx(model: object, temperature: float, path: Path, n_classes: int = 
         inits.append(numpy_helper.from_array(np.asarray(value, dtype=dtype), name))
         return name
 
-    def op(kind: str, *inputs: str, **attrs: object) -> str:
+    def op(kind: str, *inputs: str, **attrs: Any) -> str:  # ONNX node attributes, of any type
         counter[0] += 1
         out = f"t{counter[0]}"
         nodes.append(helper.make_node(kind, list(inputs), [out], **attrs))
@@ -500,7 +500,8 @@ def export_onnx(model: object, temperature: float, path: Path, n_classes: int = 
     zc = op("Mul", op("Div", zin, m), zflag)
     h = op("Concat", xc, yc, d, zc, zflag, axis=1)
     # MLP, then temperature and softmax over shapes.
-    members = list(model) if not isinstance(model, torch.nn.Module) else [model]  # type: ignore[call-overload]
+    # One MLP, or an ensemble's members (a list of them, as _Trainer.fit returns).
+    members: list[Any] = [model] if isinstance(model, torch.nn.Module) else list(model)  # type: ignore[call-overload]
     feats, member_logits = h, []
     for member in members:
         h = feats

@@ -36,6 +36,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -52,6 +53,9 @@ from services.vision_worker.appearance import (
     resize_to_input,
 )
 from services.vision_worker.train import TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
+
+if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside train()
+    import torch
 
 CARD_FILE = "appearance_model_card.json"
 PHOTOS_REL = Path("photos")
@@ -219,8 +223,7 @@ def make_batch(images: Sequence[np.ndarray], cfg: AppearanceConfig, rng: np.rand
 # -- model -------------------------------------------------------------------------------------------------------
 
 
-def build_model(cfg: AppearanceConfig):  # type: ignore[no-untyped-def]
-    import torch
+def build_model(cfg: AppearanceConfig) -> torch.nn.Module:
     from torch import nn
 
     class Net(nn.Module):
@@ -246,20 +249,20 @@ def build_model(cfg: AppearanceConfig):  # type: ignore[no-untyped-def]
     return Net()
 
 
-def logits(model, x, cfg: AppearanceConfig):  # type: ignore[no-untyped-def]
+def logits(model: torch.nn.Module, x: torch.Tensor, cfg: AppearanceConfig) -> torch.Tensor:
     """The logits the exported graph uses: with flip_tta the mean over the crop and its mirror image."""
     if not cfg.flip_tta:
         return model(x)
     return (model(x) + model(x.flip(3))) / 2
 
 
-def export_onnx(model, temperature: float, cfg: AppearanceConfig, path: Path) -> bytes:  # type: ignore[no-untyped-def]
+def export_onnx(model: torch.nn.Module, temperature: float, cfg: AppearanceConfig, path: Path) -> bytes:
     """The trained network as an ONNX graph built node by node (BN folded into each conv), opset 17."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
     from torch import nn
 
-    model = model.eval()
+    net: Any = model.eval()  # build_model's network: its `features` and `head` are read below
     inits: list = []
     nodes: list = []
 
@@ -280,14 +283,14 @@ def export_onnx(model, temperature: float, cfg: AppearanceConfig, path: Path) ->
         nodes.append(helper.make_node("Slice", ["x0", "flip_start", "flip_end", "flip_axis", "flip_step"], ["x_flip"]))
         nodes.append(helper.make_node("Concat", ["x0", "x_flip"], ["x_both"], axis=0))
         cur = "x_both"
-    mods = list(model.features)
+    mods = list(net.features)
     i = 0
     k = 0
     while i < len(mods):
         m = mods[i]
         if isinstance(m, nn.Conv2d):
             bn = mods[i + 1]
-            assert isinstance(bn, nn.BatchNorm2d)
+            assert isinstance(bn, nn.BatchNorm2d) and bn.running_var is not None and bn.running_mean is not None
             w = m.weight.detach().numpy().astype(np.float64)
             g = (bn.weight / (bn.running_var + bn.eps).sqrt()).detach().numpy().astype(np.float64)
             b = bn.bias.detach().numpy() - bn.running_mean.detach().numpy() * g
@@ -308,15 +311,15 @@ def export_onnx(model, temperature: float, cfg: AppearanceConfig, path: Path) ->
     nodes.append(helper.make_node("Flatten", ["gap"], ["feat"], axis=1))
     if cfg.flip_tta:
         # Mean of the two halves' pooled features = mean of their logits (the head is linear).
-        c_last = model.head.in_features
+        c_last = net.head.in_features
         inits.append(numpy_helper.from_array(np.array([2, -1, c_last], dtype=np.int64), "pair_shape"))
         nodes.append(helper.make_node("Reshape", ["feat", "pair_shape"], ["feat_pair"]))
         nodes.append(helper.make_node("ReduceMean", ["feat_pair"], ["feat_mean"], axes=[0], keepdims=0))
         feat = "feat_mean"
     else:
         feat = "feat"
-    hw = model.head.weight.detach().numpy()
-    hb = model.head.bias.detach().numpy()
+    hw = net.head.weight.detach().numpy()
+    hb = net.head.bias.detach().numpy()
     # Temperature folded into the head: softmax(logits / T) = softmax(x @ (W / T)ᵀ + b / T).
     head_w, head_b = const("head_w", hw / temperature), const("head_b", hb / temperature)
     nodes.append(helper.make_node("Gemm", [feat, head_w, head_b], ["logits_t"], transB=1))
@@ -400,7 +403,7 @@ def val_scores(probs: np.ndarray, y: np.ndarray, hand_px: np.ndarray, labels: Se
     return out
 
 
-def train(photos: PhotoSet, cfg: AppearanceConfig, progress: bool = True) -> tuple[object, float, dict]:
+def train(photos: PhotoSet, cfg: AppearanceConfig, progress: bool = True) -> tuple[torch.nn.Module, float, dict]:
     """Train on the photos not held for validation; returns (model, temperature, validation report)."""
     import torch
     from tqdm import tqdm

@@ -47,9 +47,10 @@ class VisualTracker:
         # CSRT's defaults but for the colour segmentation of the patch, which costs about 8 ms an update and changed
         # nothing on the range protocol; fewer scales or ADMM iterations halve the cost but lose a receding hand's
         # scale.
-        params = cv2.TrackerCSRT_Params()
+        # CSRT comes with opencv-contrib (mediapipe's dependency), which OpenCV's type stubs do not describe.
+        params = cv2.TrackerCSRT_Params()  # type: ignore[attr-defined]
         params.use_segmentation = False
-        tracker = cv2.TrackerCSRT_create(params)
+        tracker = cv2.TrackerCSRT_create(params)  # type: ignore[attr-defined]
         tracker.init(self._shrink(rgb), (round(x * k), round(y * k), round(side * k), round(side * k)))
         self._tracker, self._frames = tracker, 0
 

@@ -436,8 +436,8 @@ def _draw_scene(frame: np.ndarray, cam: CameraModel, state: VehicleState) -> Non
         _segment(frame, cam, cam_pos, yaw, np.array([x, -6.0, 0.0]), np.array([x, 6.0, 0.0]), grid)
     for y in range(-6, 7):
         _segment(frame, cam, cam_pos, yaw, np.array([-6.0, y, 0.0]), np.array([8.0, y, 0.0]), grid)
-    for x, y, height in _POLES:
-        _segment(frame, cam, cam_pos, yaw, np.array([x, y, 0.0]), np.array([x, y, height]), (60, 70, 90),
+    for px, py, height in _POLES:
+        _segment(frame, cam, cam_pos, yaw, np.array([px, py, 0.0]), np.array([px, py, height]), (60, 70, 90),
                  width_m=0.12)
 
 

@@ -14,11 +14,15 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from services.vision_worker.features import N_LANDMARKS
 from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE, hand_crop
+
+if TYPE_CHECKING:  # annotations only: importing the pipeline loads MediaPipe
+    from services.vision_worker.pipeline import HandResult
 
 # The labels the photos can teach (HaGRID has no sideways pointing): the project vocabulary less
 # point_left_user / point_right_user.
@@ -42,7 +46,7 @@ class Hand:
         return cls(pts[:, :3], (float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1])))
 
     @classmethod
-    def from_result(cls, result, image_size: tuple[int, int]) -> Hand:  # type: ignore[no-untyped-def]
+    def from_result(cls, result: HandResult, image_size: tuple[int, int]) -> Hand:
         """From the pipeline's HandResult (landmarks normalised x/W, y/H, z/W) of a frame of `image_size` (w, h)."""
         norm = np.asarray(result.landmarks, dtype=np.float64)
         pts = norm * np.array([image_size[0], image_size[1], image_size[0]][: norm.shape[1]], dtype=np.float64)

@@ -19,12 +19,16 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from services.vision_worker.features import kz42_features
 from services.vision_worker.methods.base import HandMethod, HandSample
 from services.vision_worker.methods.render import CROP_SIZE, SKELETON_SIZE, draw_skeleton, low_resolution, skin_segment
+
+if TYPE_CHECKING:  # annotations only: torch is imported inside the methods that train
+    import torch
 
 LOW_RES_SIDES = (10, 14, 20, 28, 40, 56)
 
@@ -56,15 +60,15 @@ class TorchMethod(HandMethod):
 
     fit_defaults = FitConfig()
 
-    def __init__(self, model=None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, model: torch.nn.Module | None = None) -> None:
         self.model = model if model is not None else self.build()
         self.model.eval()
         self.fit_report: FitReport | None = None
 
-    def build(self):  # type: ignore[no-untyped-def]
+    def build(self) -> torch.nn.Module:
         raise NotImplementedError
 
-    def to_tensor(self, inputs: np.ndarray):  # type: ignore[no-untyped-def]
+    def to_tensor(self, inputs: np.ndarray) -> torch.Tensor:
         import torch
 
         return torch.from_numpy(np.ascontiguousarray(inputs, dtype=np.float32))
@@ -175,7 +179,7 @@ class MLPMethod(TorchMethod):
     # Kazuhito00's training: up to 1000 epochs of batch 128, early stopping with patience 20.
     fit_defaults = FitConfig(max_epochs=1000, patience=20, batch=128, flip=False, log_every=50)
 
-    def build(self):  # type: ignore[no-untyped-def]
+    def build(self) -> torch.nn.Module:
         from services.vision_worker.methods.nets import KeypointMLP
 
         return KeypointMLP(len(self.labels))
@@ -189,12 +193,12 @@ class _ImageMethod(TorchMethod):
     size = CROP_SIZE
     channels: tuple[int, int, int, int] = (8, 16, 32, 32)
 
-    def build(self):  # type: ignore[no-untyped-def]
+    def build(self) -> torch.nn.Module:
         from services.vision_worker.methods.nets import PaperCNN
 
         return PaperCNN(len(self.labels), self.size, self.channels)
 
-    def to_tensor(self, inputs: np.ndarray):  # type: ignore[no-untyped-def]
+    def to_tensor(self, inputs: np.ndarray) -> torch.Tensor:
         from services.vision_worker.methods.nets import images_to_tensor
 
         return images_to_tensor(np.ascontiguousarray(inputs, dtype=np.uint8))

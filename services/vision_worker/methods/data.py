@@ -83,6 +83,8 @@ def photo_set(photos: Sequence[ds.Photo], extracted: dict[str, np.ndarray], sele
             samples.append(None)
             continue
         bgr = cv2.imdecode(np.frombuffer(photos[i].path.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"cannot decode {photos[i].path}")
         samples.append(photo_sample(bgr, extracted["points"][i]))
     return PhotoSet([str(extracted["hash"][i]) for i in select], [str(extracted["cls"][i]) for i in select],
                     [str(extracted["split"][i]) for i in select], samples)
@@ -131,8 +133,9 @@ class RangeDetections:
             if str(z["key"]) != key:
                 return None
             skipped = {float(d): int(n) for d, n in zip(z["skipped_d"], z["skipped_n"], strict=True)}
-            return cls(*(z[k] for k in ("distance", "truth", "centre", "box_h", "first", "count", "points", "boxes",
-                                        "crops", "pipe_gesture", "pipe_score")), skipped=skipped,
+            return cls(distance=z["distance"], truth=z["truth"], centre=z["centre"], box_h=z["box_h"],
+                       first=z["first"], count=z["count"], points=z["points"], boxes=z["boxes"], crops=z["crops"],
+                       pipe_gesture=z["pipe_gesture"], pipe_score=z["pipe_score"], skipped=skipped,
                        pipe_model=str(z["pipe_model"]))
 
 
@@ -162,8 +165,17 @@ def detect_range(boxes: Sequence[ds.SceneBox], distances: Sequence[float], task:
 
     from services.vision_worker.pipeline import HandPipeline
 
-    dist, truth, centre, box_h, first, count = [], [], [], [], [], []
-    points, hboxes, crops, gest, gscore = [], [], [], [], []
+    dist: list[float] = []
+    truth: list[str] = []
+    centre: list[tuple[float, float]] = []
+    box_h: list[float] = []
+    first: list[int] = []
+    count: list[int] = []
+    points: list[np.ndarray] = []
+    hboxes: list[tuple[float, float, float, float]] = []
+    crops: list[np.ndarray] = []
+    gest: list[str] = []
+    gscore: list[float] = []
     skipped = {float(d): 0 for d in distances}
     desc = "range frames, hand located (MediaPipe)" if located else "range frames (MediaPipe)"
     scenes = tqdm(boxes, desc=desc, unit="box", file=sys.stderr, disable=not progress)
@@ -174,6 +186,8 @@ def detect_range(boxes: Sequence[ds.SceneBox], distances: Sequence[float], task:
                 pipe.track_hint([frame.box_px])
             r = pipe.process_jpeg(frame.jpeg)
             rgb = cv2.imdecode(np.frombuffer(frame.jpeg, dtype=np.uint8), cv2.IMREAD_COLOR_RGB)
+            if rgb is None:
+                raise RuntimeError("a range frame could not be decoded")
             dist.append(frame.distance_m)
             truth.append(frame.scene.label)
             centre.append(frame.centre)

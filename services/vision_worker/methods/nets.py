@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -49,7 +50,7 @@ class PaperCNN(nn.Module):
         return self.head(self.features(x))
 
 
-def images_to_tensor(images) -> torch.Tensor:  # type: ignore[no-untyped-def]
+def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     """(n, h, w, 3) uint8 → (n, 3, h, w) float32 in [-0.5, 0.5]."""
     t = torch.from_numpy(images).permute(0, 3, 1, 2).float()
     return t / 255.0 - 0.5
