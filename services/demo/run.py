@@ -67,7 +67,8 @@ def run_up(args: argparse.Namespace) -> int:
             print(f"skyhand up: error: {exc}", file=sys.stderr)
             return 2
         print(f"Skyhand is up on {endpoint}: router, safety monitor, commander, {args.workers} vision worker(s), "
-              f"drone agent (scenario {args.scenario}). Ctrl-C stops everything.", flush=True)
+              f"drone agent (scenario {args.scenario}). `skyhand status --connect {endpoint}` shows what is alive; "
+              "Ctrl-C stops everything.", flush=True)
         while not stop.wait(0.5):
             dead = launcher.dead()
             if dead:
