@@ -85,7 +85,7 @@ def bench_scenes(clf: AppearanceClassifier, scenes_dir: Path, context: float, fi
 
     boxes = ds.read_scenes(scenes_dir)
     per: dict = {f: {d: {"t": [], "p": [], "s": []} for d in DISTANCES_M} for f in fills}
-    skipped = dict.fromkeys(DISTANCES_M, 0)
+    skipped: dict[float, int] = {d: 0 for d in DISTANCES_M}
     scenes = tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=quiet)
     for smp in range_samples(scenes, DISTANCES_M, skipped):
         rgb = cv2.imdecode(np.frombuffer(smp.jpeg, dtype=np.uint8), cv2.IMREAD_COLOR_RGB)

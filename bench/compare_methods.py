@@ -122,7 +122,7 @@ def hand_predictions(method: HandMethod, samples: list[HandSample]) -> tuple[lis
 
 def photo_scores(method: HandMethod, ps: md.PhotoSet) -> tuple[dict, float]:
     found = [i for i, s in enumerate(ps.samples) if s is not None]
-    hp, ms = hand_predictions(method, [ps.samples[i] for i in found])
+    hp, ms = hand_predictions(method, [s for s in ps.samples if s is not None])
     preds: list[str] = [ev.NO_HAND] * len(ps.samples)
     scores = [0.0] * len(ps.samples)
     for i, (g, s) in zip(found, hp, strict=True):
@@ -322,14 +322,14 @@ def main(argv: list[str] | None = None) -> int:
         cfg = cm.FitConfig(**{**cls.fit_defaults.__dict__, "seed": args.seed})
         if args.quick:
             cfg.max_epochs, cfg.patience = 1, 1
-        m, fresh = get_method(cls, out / "models", fit_set, val_set, cfg, args.train)
+        trained, fresh = get_method(cls, out / "models", fit_set, val_set, cfg, args.train)
         t = time.perf_counter() - t0
         timings[f"train_{cls.key}_s"] = t if fresh else 0.0
-        rep = m.fit_report
-        log(f"{cls.key}: {'trained' if fresh else 'cached'}, {m.n_params()} parameters, "
+        rep = trained.fit_report
+        log(f"{cls.key}: {'trained' if fresh else 'cached'}, {trained.n_params()} parameters, "
             f"{rep.epochs if rep else '?'} epochs (best {rep.best_epoch if rep else '?'}), "
             f"val_acc {rep.best_val_acc if rep else float('nan'):.3f}, {rep.seconds if rep else 0:.0f} s of training")
-        methods.append((m, rep.seconds if rep else None))
+        methods.append((trained, rep.seconds if rep else None))
     methods.append((cm.SkyhandMethod(), None))
 
     # Score every method on the same samples.
@@ -343,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
                  "range_found": {}, "located_found": {}}
     for name, dd in dets.items():
         for d in distances:
-            found = [_found_near(dd, t) for t in np.nonzero(dd.distance == d)[0]]
+            found = [_found_near(dd, int(t)) for t in np.nonzero(dd.distance == d)[0]]
             res[f"{name}_found"][f"{d:g}"] = round(float(np.mean(found)), 4) if found else None
     # Accuracy of a method that never answers (every frame "none"): the share of non-commands.
     res["all_none"] = {f"{d:g}": round(float(np.mean(det.truth[det.distance == d] == "other")), 4)
@@ -361,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(m, cm.TorchMethod):
             entry["params"] = m.n_params()
             entry["fit"] = m.fit_report.__dict__ if m.fit_report else None
-        else:
+        elif isinstance(m, cm.SkyhandMethod):
             same = sum(g == p for (g, _), p in zip(rrep["hand_predictions"], det.pipe_gesture.tolist(), strict=True))
             entry["model_hash"] = m.classifier.model_hash
             if det.pipe_model == m.classifier.model_hash:

@@ -36,7 +36,9 @@ def ratios(data_dir: str | None, limit: int, seed: int) -> tuple[np.ndarray, np.
         sys.exit("the model has no list of training photos (models/gesture_train_photos.txt): run `skyhand train`")
     photos = ds.list_photos(resolve_data_dir(data_dir) / "photos")
     np.random.default_rng(seed).shuffle(photos)
-    widths, heights, tried = [], [], 0
+    widths: list[float] = []
+    heights: list[float] = []
+    tried = 0
     with pipeline, tqdm(total=limit, desc="training photos", unit="photo", file=sys.stderr) as bar:
         for photo in photos:
             if len(widths) >= limit:
@@ -46,6 +48,8 @@ def ratios(data_dir: str | None, limit: int, seed: int) -> tuple[np.ndarray, np.
                 continue
             tried += 1
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            if img is None:
+                continue
             for hand_px, pad in ds.PREP_CASCADE:
                 found = pipeline.process_bgr(ds.prepare_crop(img, hand_px, pad)).hands
                 if found:

@@ -42,7 +42,10 @@ def scene_jpeg(quality: int) -> bytes:
     images = sorted((root / "scenes" / "images").glob("*.jpg")) if root is not None else []
     if not images:
         raise SystemExit("error: no scenes in the shared data (set SKYHAND_DATA)")
-    img = cv2.resize(cv2.imread(str(images[0])), (1280, 720), interpolation=cv2.INTER_LINEAR)
+    scene = cv2.imread(str(images[0]))
+    if scene is None:
+        raise SystemExit(f"error: cannot read {images[0]}")
+    img = cv2.resize(scene, (1280, 720), interpolation=cv2.INTER_LINEAR)
     ok, jpeg = cv2.imencode(".jpg", img, [int(cv2.IMWRITE_JPEG_QUALITY), quality])
     assert ok
     return jpeg.tobytes()

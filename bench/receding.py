@@ -72,7 +72,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     with ev.open_pipeline(None, None, num_hands=num_hands, pipeline=name, appearance_model=model) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()
-            frames: list[tuple[float, str, float]] = []
+            frames: list[tuple[float, str, float, float | None]] = []  # distance, gesture, score, estimate
             readings.append({"class": sb.hagrid_class, "label": sb.label, "frames": frames})
             for i, smp in enumerate(ev.range_samples([sb], distances)):
                 # The drone hovers at the start for a moment before it flies out: those frames are not scored.
@@ -102,14 +102,15 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                       flush=True)
     per_band = {}
     for b in BANDS:
-        t = tally.get(b)
-        if not t or not t["frames"]:
+        counts = tally.get(b)
+        if not counts or not counts["frames"]:
             continue
         per_band[b] = {
-            "frames": t["frames"],
-            "commands_read_right": round(t["command_right"] / t["command_frames"], 4) if t["command_frames"] else None,
-            "false_action_rate": round(t["false_action"] / t["frames"], 4),
-            "found": round(t["found"] / t["frames"], 4),
+            "frames": counts["frames"],
+            "commands_read_right": (round(counts["command_right"] / counts["command_frames"], 4)
+                                    if counts["command_frames"] else None),
+            "false_action_rate": round(counts["false_action"] / counts["frames"], 4),
+            "found": round(counts["found"] / counts["frames"], 4),
         }
     p50, p99 = (float(np.percentile(frame_ms, q)) for q in (50, 99))
     worst = sorted(false_by_class.items(), key=lambda kv: -sum(kv[1].values()))
@@ -201,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"unknown pipeline(s) {unknown}; choose from {sorted(PIPELINES)}")
     if not 0 < args.start < args.end or args.step <= 0:
         ap.error("need 0 < --start < --end and --step > 0")
-    scenes = args.scenes or (data_dir() / "scenes" if data_dir() else None)
+    shared = data_dir()
+    scenes = args.scenes or (shared / "scenes" if shared is not None else None)
     if scenes is None or not (scenes / "boxes.csv").is_file():
         ap.error("no scenes folder: pass --scenes or set SKYHAND_DATA")
     boxes = ds.read_scenes(scenes)[:: max(1, args.every)]

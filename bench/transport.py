@@ -29,9 +29,9 @@ def test_jpeg(quality: int = 80) -> bytes:
     rng = np.random.default_rng(0)
     img = np.zeros((720, 1280, 3), np.uint8)
     img[:] = np.linspace(60, 200, 1280, dtype=np.uint8)[None, :, None]
-    img = cv2.add(img, rng.integers(0, 40, img.shape, dtype=np.uint8))
-    cv2.circle(img, (640, 360), 120, (40, 120, 220), -1)
-    ok, jpeg = cv2.imencode(".jpg", img, [int(cv2.IMWRITE_JPEG_QUALITY), quality])
+    noisy = cv2.add(img, rng.integers(0, 40, img.shape, dtype=np.uint8))
+    cv2.circle(noisy, (640, 360), 120, (40, 120, 220), -1)
+    ok, jpeg = cv2.imencode(".jpg", noisy, [int(cv2.IMWRITE_JPEG_QUALITY), quality])
     assert ok
     return jpeg.tobytes()
 

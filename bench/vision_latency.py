@@ -23,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -88,8 +89,8 @@ def pick_frames(
     notes = []
     for cls in CLASSES:
         files = sorted((photos / cls).glob("*.jpg"))
-        imgs = [(f, cv2.imread(str(f))) for f in files]
-        imgs = [(f, im) for f, im in imgs if im is not None]
+        read = [(f, cv2.imread(str(f))) for f in files]
+        imgs = [(f, im) for f, im in read if im is not None]
         imgs.sort(key=lambda t: (-t[1].shape[0] * t[1].shape[1], t[0].name))
         used = tried = found = 0
         for _f, im in imgs[: per_class * 4]:
@@ -154,7 +155,7 @@ def scene_shots(scenes: Path, n: int, clip: int, distances: list[float], quality
     return shots
 
 
-def run(pipe: HandPipeline, shots: list[Shot], warmup: int) -> dict[str, np.ndarray | float]:
+def run(pipe: HandPipeline, shots: list[Shot], warmup: int) -> dict[str, Any]:  # stage arrays and shares
     pipe.reset()
     for s in shots[:warmup]:
         pipe.process_jpeg(s.jpeg)
