@@ -14,7 +14,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from services.vision_worker.pipeline_config import PIPELINES
-from shared.bus import BusError, StoppedWhileConnecting
+from shared.bus import Bus, BusError, StoppedWhileConnecting
 from shared.config import DEFAULT_ENDPOINT, load_profile
 from shared.keys import KeyGrammarError, check_id
 from shared.service import ServiceContext, setup_logging, stop_on_signals
@@ -128,11 +128,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def _one_off_bus(ctx: ServiceContext, command: str, wait_s: float) -> Bus | None:
+    """A session for a one-off command: no router within wait_s is an error (said, None), not a reason to wait
+    forever as a service does."""
+    from shared.keys import Service
+
+    try:
+        return Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up_after_s=wait_s)
+    except StoppedWhileConnecting as exc:
+        print(f"skyhand {command}: error: {exc}", file=sys.stderr)
+        return None
+
+
 def cmd_model_push(args: argparse.Namespace) -> int:
     import time
 
     from services.vision_worker.model_swap import offer_from_files
-    from shared.bus import Bus, QoS
+    from shared.bus import QoS
     from shared.keys import Service, Topic
     from shared.messages import ModelStatus, now_ns
 
@@ -140,11 +152,8 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     offer = offer_from_files(args.model, args.labels, ctx.drone, ctx.instance, 0, now_ns())
     answers: dict[str, ModelStatus] = {}
     lock = threading.Lock()
-    # A one-off command: no router within --wait is an error, not a reason to wait forever.
-    try:
-        bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up_after_s=args.wait)
-    except StoppedWhileConnecting as exc:
-        print(f"skyhand model: error: {exc}", file=sys.stderr)
+    bus = _one_off_bus(ctx, "model", args.wait)
+    if bus is None:
         return 1
     try:
         workers: set[str] = set()
@@ -186,14 +195,10 @@ def cmd_status(args: argparse.Namespace) -> int:
     import json
 
     from services.status import collect, summarise
-    from shared.bus import Bus
-    from shared.keys import Service
 
     ctx, _ = _context(args, "status")
-    try:
-        bus = Bus(ctx.bus, ctx.drone, Service.RECORDER, ctx.instance, give_up_after_s=args.wait)
-    except StoppedWhileConnecting as exc:
-        print(f"skyhand status: error: {exc}", file=sys.stderr)
+    bus = _one_off_bus(ctx, "status", args.wait)
+    if bus is None:
         return 1
     try:
         report = summarise(collect(bus, args.listen))

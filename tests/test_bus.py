@@ -12,18 +12,6 @@ from shared.keys import Service, Topic
 from shared.messages import Safety, SafetyLevel
 
 
-@pytest.fixture()
-def router():
-    port = free_port()
-    stop = threading.Event()
-    thread = threading.Thread(target=run_router, args=([f"tcp/127.0.0.1:{port}"], stop), daemon=True)
-    thread.start()
-    time.sleep(0.3)
-    yield f"tcp/127.0.0.1:{port}"
-    stop.set()
-    thread.join(5)
-
-
 def wait_until(predicate, timeout_s=5.0):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

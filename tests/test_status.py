@@ -8,7 +8,7 @@ import pytest
 from services.cli import main
 from services.launcher import free_port
 from services.status import NEEDED, Observation, WorkerReadings, summarise
-from shared.bus import Bus, QoS, run_router
+from shared.bus import Bus, QoS
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import FlightState, Gesture, Safety, SafetyLevel, Telemetry
@@ -57,18 +57,6 @@ def test_no_telemetry_or_verdict_is_not_ready():
     report = summarise(obs)
     assert report.missing == ["no telemetry from the drone", "no safety verdict"]
     assert any("no gesture heard" in line for line in report.lines)
-
-
-@pytest.fixture()
-def router():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    stop = threading.Event()
-    thread = threading.Thread(target=run_router, args=([endpoint], stop), daemon=True)
-    thread.start()
-    time.sleep(0.3)
-    yield endpoint
-    stop.set()
-    thread.join(5)
 
 
 def test_status_reads_services_on_a_router_and_fails_when_one_is_missing(router, capsys):

@@ -12,8 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from services.launcher import free_port
-from shared.bus import Bus, QoS, run_router
+from shared.bus import Bus, QoS
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import Safety, SafetyLevel
@@ -21,18 +20,6 @@ from shared.messages import Safety, SafetyLevel
 ZENOH = Path(sys.executable).with_name("zenoh")
 pytestmark = pytest.mark.skipif(not ZENOH.is_file() and shutil.which("zenoh") is None,
                                 reason="zenoh-cli not installed (`make install` installs it)")
-
-
-@pytest.fixture()
-def router():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    stop = threading.Event()
-    thread = threading.Thread(target=run_router, args=([endpoint], stop), daemon=True)
-    thread.start()
-    time.sleep(0.3)
-    yield endpoint
-    stop.set()
-    thread.join(5)
 
 
 def tool(endpoint: str, *args: str) -> list[str]:

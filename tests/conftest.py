@@ -1,0 +1,23 @@
+"""Fixtures shared by the tests that need a Zenoh router."""
+
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from services.launcher import free_port
+from shared.bus import run_router
+
+
+@pytest.fixture()
+def router() -> Iterator[str]:
+    """A Zenoh router on a free loopback port, in this process; yields its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    thread = threading.Thread(target=run_router, args=([endpoint], stop), daemon=True)
+    thread.start()
+    time.sleep(0.3)
+    yield endpoint
+    stop.set()
+    thread.join(5)
