@@ -6,9 +6,13 @@ On the drone host a sender publishes 720p JPEG frames at the camera's rate (FRAM
 under congestion) and command acknowledgements at 10 Hz (COMMAND profile: reliable, real-time priority), as the
 drone agent does; on the edge host a receiver, beside the router, times each arrival. Both hosts share one clock.
 
+With --onboard the drone host recognises the frames itself (a vision worker on the companion, docs/running.md):
+what crosses the link is then one gesture message per frame (GESTURE on the STATE profile, with a hand's 21
+landmarks, as the worker publishes it) instead of the frame, beside the same acks.
+
 Prints a table of delivery and one-way latency per link rate and, as its last line, key=value pairs.
 Needs root and iproute2 (ip, tc); everything it creates is deleted at the end.
-    sudo .venv/bin/python bench/link.py [--rates 0,20,8,4] [--seconds 8] [--fps 15]
+    sudo .venv/bin/python bench/link.py [--rates 0,20,8,4] [--seconds 8] [--fps 15] [--onboard]
 """
 
 from __future__ import annotations
@@ -22,11 +26,15 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+if TYPE_CHECKING:
+    from shared.messages import Gesture
 
 ACK_HZ = 10.0
 CONNECT_S = 30.0  # how long the sender and the receiver wait for the router before giving up
@@ -51,18 +59,34 @@ def scene_jpeg(quality: int) -> bytes:
     return jpeg.tobytes()
 
 
-def run_sender(endpoint: str, seconds: float, fps: float, quality: int) -> int:
+def gesture_message(seq: int) -> Gesture:
+    """What an onboard vision worker publishes for a frame with one hand in it."""
+    from shared.messages import Gesture, Hand, now_ns
+
+    landmarks = [(0.5 + 0.01 * i, 0.4 + 0.005 * i, -0.002 * i) for i in range(21)]
+    hand = Hand(gesture="victory", score=0.97, handedness="Right", box_px=(600.0, 300.0, 40.0, 60.0),
+                landmarks=landmarks)
+    stamp = now_ns()
+    return Gesture(drone="bench", seq=seq, stamp_ns=stamp, sender="onboard", frame_seq=seq, gesture="victory",
+                   score=0.97, hands=[hand], frame_publish_ns=stamp, received_ns=stamp, publish_ns=stamp,
+                   timings_ms={"decode": 2.1, "landmarks": 20.3, "classify": 0.6}, worker="onboard",
+                   model_hash="c018b6fc5a2d", operator_distance_m=3.2, operator_distance_max_m=3.2)
+
+
+def run_sender(endpoint: str, seconds: float, fps: float, quality: int, onboard: bool) -> int:
     from shared.bus import Bus, QoS
+    from shared.codec import encode
     from shared.config import BusSettings
     from shared.keys import Service, Topic
     from shared.messages import CommandAck, Frame, now_ns
 
-    jpeg = scene_jpeg(quality)
+    jpeg = b"" if onboard else scene_jpeg(quality)
     # No shared memory: the two namespaces share this machine's memory, and frames must cross the link.
     bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.DRONE_AGENT, "link-sender",
               give_up_after_s=CONNECT_S)
-    frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
+    frames = bus.publisher(Topic.GESTURE, QoS.STATE) if onboard else bus.publisher(Topic.CAMERA, QoS.FRAME)
     acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)
+    message_bytes = len(encode(gesture_message(0))) if onboard else len(jpeg)
     time.sleep(1.0)  # the receiver's subscriptions reach this session
     start = time.monotonic()
     sent_frames = sent_acks = 0
@@ -70,7 +94,8 @@ def run_sender(endpoint: str, seconds: float, fps: float, quality: int) -> int:
     while time.monotonic() - start < seconds:
         now = time.monotonic()
         if now >= next_frame:
-            frames.put(Frame(drone="bench", seq=sent_frames, stamp_ns=now_ns(), width=1280, height=720, jpeg=jpeg,
+            frames.put(gesture_message(sent_frames) if onboard else
+                       Frame(drone="bench", seq=sent_frames, stamp_ns=now_ns(), width=1280, height=720, jpeg=jpeg,
                              publish_ns=now_ns()))
             sent_frames += 1
             next_frame += 1.0 / fps
@@ -83,21 +108,21 @@ def run_sender(endpoint: str, seconds: float, fps: float, quality: int) -> int:
         time.sleep(max(0.0, min(next_frame, next_ack) - time.monotonic()))
     time.sleep(2.0)  # let the queues drain before the session goes
     bus.close()
-    print(json.dumps({"frames": sent_frames, "acks": sent_acks, "frame_bytes": len(jpeg)}), flush=True)
+    print(json.dumps({"frames": sent_frames, "acks": sent_acks, "frame_bytes": message_bytes}), flush=True)
     return 0
 
 
-def run_receiver(endpoint: str, seconds: float) -> int:
+def run_receiver(endpoint: str, seconds: float, onboard: bool) -> int:
     from shared.bus import Bus
     from shared.config import BusSettings
     from shared.keys import Service, Topic
-    from shared.messages import CommandAck, Frame, now_ns
+    from shared.messages import CommandAck, Frame, Gesture, now_ns
 
     frame_ms: list[float] = []
     ack_ms: list[float] = []
     lock = threading.Lock()
 
-    def on_frame(f: Frame) -> None:
+    def on_frame(f: Frame | Gesture) -> None:
         with lock:
             frame_ms.append((now_ns() - f.publish_ns) / 1e6)
 
@@ -107,7 +132,10 @@ def run_receiver(endpoint: str, seconds: float) -> int:
 
     bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.VISION_WORKER, "link-receiver",
               give_up_after_s=CONNECT_S)
-    bus.subscribe(Topic.CAMERA, Frame, on_frame)
+    if onboard:
+        bus.subscribe(Topic.GESTURE, Gesture, on_frame)
+    else:
+        bus.subscribe(Topic.CAMERA, Frame, on_frame)
     bus.subscribe(Topic.COMMAND_ACK, CommandAck, on_ack)
     print("ready", flush=True)
     time.sleep(seconds)
@@ -183,13 +211,15 @@ def main() -> int:
     ap.add_argument("--quality", type=int, default=80, help="JPEG quality of the frames (the drone agent's default)")
     ap.add_argument("--sndbuf", type=int, default=0, metavar="BYTES",
                     help="the drone's TCP send buffer (Zenoh's so_sndbuf on its endpoint); 0 = the system's")
+    ap.add_argument("--onboard", action="store_true",
+                    help="recognition on the drone: one gesture message per frame crosses the link, not the frame")
     ap.add_argument("--role", choices=("send", "receive"), help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.role == "send":
-        return run_sender(args.endpoint, args.seconds, args.fps, args.quality)
+        return run_sender(args.endpoint, args.seconds, args.fps, args.quality, args.onboard)
     if args.role == "receive":
-        return run_receiver(args.endpoint, args.seconds + 5.0)
+        return run_receiver(args.endpoint, args.seconds + 5.0, args.onboard)
 
     if shutil.which("ip") is None or shutil.which("tc") is None or os.geteuid() != 0:
         print("error: bench/link.py needs root and iproute2 (ip, tc) to build its two network namespaces",
@@ -201,7 +231,7 @@ def main() -> int:
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    report(rows, args.fps)
+    report(rows, args.fps, args.onboard)
     return 0
 
 
@@ -215,17 +245,19 @@ def measure(args: argparse.Namespace, rates: list[float]) -> list[dict]:
             for mbit in rates:
                 link.limit(mbit)
                 label = "not limited" if mbit <= 0 else f"{mbit:g} Mbit/s"
-                print(f"link {label}: {args.seconds:g} s of frames at {args.fps:g} fps and acks at {ACK_HZ:g} Hz …",
+                what = "gestures (recognition onboard)" if args.onboard else "frames"
+                print(f"link {label}: {args.seconds:g} s of {what} at {args.fps:g} fps and acks at {ACK_HZ:g} Hz …",
                       file=sys.stderr, flush=True)
+                mode = ["--onboard"] if args.onboard else []
                 receiver = link.python(link.edge, __file__, "--role", "receive", "--endpoint", endpoint,
-                                       "--seconds", str(args.seconds))
+                                       "--seconds", str(args.seconds), *mode)
                 assert receiver.stdout is not None
                 if receiver.stdout.readline().strip() != "ready":
                     raise RuntimeError(f"receiver did not start: {receiver.stderr.read() if receiver.stderr else ''}")
                 drone_endpoint = endpoint + (f"#so_sndbuf={args.sndbuf}" if args.sndbuf else "")
                 sender = link.python(link.drone, __file__, "--role", "send", "--endpoint", drone_endpoint,
                                      "--seconds", str(args.seconds), "--fps", str(args.fps),
-                                     "--quality", str(args.quality))
+                                     "--quality", str(args.quality), *mode)
                 sent_out, sent_err = sender.communicate(timeout=args.seconds + 60)
                 got_out, got_err = receiver.communicate(timeout=args.seconds + 60)
                 if sender.returncode or receiver.returncode:
@@ -244,22 +276,26 @@ def measure(args: argparse.Namespace, rates: list[float]) -> list[dict]:
     return rows
 
 
-def report(rows: list[dict], fps: float) -> None:
+def report(rows: list[dict], fps: float, onboard: bool = False) -> None:
     first = rows[0]
-    print(f"drone→edge link, frames of {first['frame_kb']:.0f} kB at {fps:g} fps "
-          f"({first['offered_mbit']:.1f} Mbit/s offered), acks at {ACK_HZ:g} Hz; one-way latency in ms")
-    print(f"{'link':<14}{'fps sent':>9}{'frames in':>10}{'frame p50':>11}{'frame p99':>11}{'acks in':>9}"
+    # Onboard, the per-frame message is a gesture: the columns and keys say so.
+    what, noun = ("gesture", "gestures") if onboard else ("frame", "frames")
+    size = f"{first['frame_kb'] * 1000:.0f} B" if onboard else f"{first['frame_kb']:.0f} kB"
+    print(f"drone→edge link, {noun} of {size} at {fps:g} Hz "
+          f"({first['offered_mbit']:.2f} Mbit/s offered), acks at {ACK_HZ:g} Hz; one-way latency in ms")
+    print(f"{'link':<14}{'sent/s':>9}{noun + ' in':>12}{what + ' p50':>13}{what + ' p99':>13}{'acks in':>9}"
           f"{'ack p50':>9}{'ack p99':>9}")
     for r in rows:
-        print(f"{r['label']:<14}{r['sent_fps']:>9.1f}{r['frames']:>10.1%}{r['frame_p50']:>11.1f}{r['frame_p99']:>11.1f}"
+        print(f"{r['label']:<14}{r['sent_fps']:>9.1f}{r['frames']:>12.1%}{r['frame_p50']:>13.1f}{r['frame_p99']:>13.1f}"
               f"{r['acks']:>9.1%}{r['ack_p50']:>9.1f}{r['ack_p99']:>9.1f}")
     pairs = []
     for r in rows:
         key = "unlimited" if r["mbit"] <= 0 else f"{r['mbit']:g}mbit"
-        pairs += [f"fps_sent_{key}={r['sent_fps']:.1f}", f"frames_delivered_{key}={r['frames']:.3f}",
-                  f"frame_p99_ms_{key}={r['frame_p99']:.1f}",
+        pairs += [f"fps_sent_{key}={r['sent_fps']:.1f}", f"{noun}_delivered_{key}={r['frames']:.3f}",
+                  f"{what}_p99_ms_{key}={r['frame_p99']:.1f}",
                   f"acks_delivered_{key}={r['acks']:.3f}", f"ack_p99_ms_{key}={r['ack_p99']:.1f}"]
-    print(" ".join([f"frame_kb={first['frame_kb']:.0f}", *pairs]))
+    size_key = f"gesture_bytes={first['frame_kb'] * 1000:.0f}" if onboard else f"frame_kb={first['frame_kb']:.0f}"
+    print(" ".join([size_key, *pairs]))
 
 
 if __name__ == "__main__":
