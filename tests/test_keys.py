@@ -30,3 +30,22 @@ def test_parse_round_trip():
 def test_parse_rejects(bad):
     with pytest.raises(KeyGrammarError):
         keys.parse(bad)
+
+
+def test_the_architecture_doc_lists_every_key_and_the_cli_every_command():
+    """docs/architecture.md's key-space table names every topic, and the README or a page of docs/ every `skyhand`
+    subcommand: a key or command added without its docs fails here."""
+    from pathlib import Path
+
+    from services.cli import parser
+    from shared.keys import ROOT, Topic
+
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    architecture = (docs / "architecture.md").read_text()
+    for topic in Topic:
+        assert f"`{ROOT}/<drone>/{topic.value}`" in architecture, topic
+    assert f"`{ROOT}/<drone>/alive/<service>/<instance>`" in architecture
+    usage = "".join(page.read_text() for page in (docs.parent / "README.md", *sorted(docs.glob("*.md"))))
+    commands = next(a for a in parser()._actions if a.dest == "command").choices  # the subparsers
+    for name in commands:
+        assert f"skyhand {name}" in usage, name
