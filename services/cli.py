@@ -95,8 +95,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    ctx, per_service = _context(args, args.instance)
+def service_settings(args: argparse.Namespace, per_service: dict) -> BaseModel:
+    """The settings of `skyhand run SERVICE …`: the profile's, then the service's own flags, then each --set."""
     raw: dict[str, Any] = dict(per_service.get(args.service, {}))
     for flag, dotted in _SERVICE_FLAGS.get(args.service, []):
         value = getattr(args, flag, None)
@@ -107,7 +107,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         if not sep:
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
         _assign(raw, key, value)
-    settings = _settings_model(args.service).model_validate(raw)
+    return _settings_model(args.service).model_validate(raw)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    ctx, per_service = _context(args, args.instance)
+    settings = service_settings(args, per_service)
     stop = stop_on_signals()
     log.info("starting %s as %s on drone %s via %s", args.service, ctx.instance, ctx.drone,
              ", ".join(ctx.bus.connect) or ctx.bus.mode)

@@ -1,4 +1,5 @@
 import time
+from pathlib import Path
 
 import pytest
 
@@ -108,3 +109,25 @@ def test_up_refuses_a_port_something_else_answers_on(monkeypatch, capsys):
         assert main(["up", "--port", str(port)]) == 2
     assert time.monotonic() - started < 5.0
     assert f"tcp/127.0.0.1:{port} is already in use" in capsys.readouterr().err
+
+
+def test_every_skyhand_run_example_in_the_docs_gives_valid_settings():
+    """Each `skyhand run …` line of the docs, as written: an example whose setting was renamed fails here."""
+    import re
+    import shlex
+
+    from services.cli import parser, service_settings
+
+    root = Path(__file__).resolve().parent.parent
+    pages = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    examples = {m.group(1).strip() for page in pages
+                for m in re.finditer(r"(skyhand run [a-z-]+ [^`\n#]*--set [^`\n#]*)", page.read_text())}
+    assert len(examples) >= 6, examples
+    for line in sorted(examples):
+        args = parser().parse_args(shlex.split(line)[1:])
+        settings = service_settings(args, {})
+        for item in args.set:
+            key = item.partition("=")[0]
+            node: object = settings
+            for part in key.split("."):  # the setting the example names is a field of the model
+                node = getattr(node, part)
