@@ -131,3 +131,30 @@ def test_every_skyhand_run_example_in_the_docs_gives_valid_settings():
             node: object = settings
             for part in key.split("."):  # the setting the example names is a field of the model
                 node = getattr(node, part)
+
+
+def test_every_skyhand_command_in_the_docs_code_blocks_parses():
+    """The command lines of the README's and docs' code blocks, as written (placeholders like [--connect ENDPOINT]
+    left out): a flag renamed or removed without its docs fails here."""
+    import re
+    import shlex
+
+    from services.cli import parser
+    from services.vision_worker import evaluate, record, train
+
+    own = {"eval": evaluate.build_parser, "record": record.build_parser, "train": train.build_parser}
+    root = Path(__file__).resolve().parent.parent
+    lines = []
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for block in re.findall(r"```[a-z]*\n(.*?)```", page.read_text(), re.S):
+            for line in block.splitlines():
+                line = re.sub(r"^(?:[a-z0-9-]+\$\s*)?(?:\.venv/bin/)?", "", line.split("#")[0].strip())
+                if line.startswith("skyhand ") and not re.search(r"[\[|]", line):
+                    lines.append((page.name, line))
+    assert len(lines) >= 25, lines
+    for page, line in lines:
+        words = shlex.split(line)[1:]
+        try:
+            (own[words[0]]().parse_args(words[1:]) if words[0] in own else parser().parse_args(words))
+        except SystemExit:
+            pytest.fail(f"{page}: `{line}` does not parse")

@@ -146,8 +146,8 @@ def _record(frames: Iterator[tuple[str, np.ndarray, bool]], label: str, out: Pat
             "frames_dir": str(frames_dir) if save_frames else None}
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="skyhand record", description=__doc__.splitlines()[0])
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="skyhand record", description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--label", required=True, help="the gesture's name, e.g. open_palm or my_wave")
     ap.add_argument("--source", required=True, help="camera index (0), video file, or folder of images")
     ap.add_argument("--out", type=Path, default=Path("recordings"), help="dataset folder (default recordings/)")
@@ -156,7 +156,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=1, help="use every N-th frame")
     ap.add_argument("--max", type=int, default=500, dest="max_samples", help="stop after this many samples")
     ap.add_argument("--save-frames", action="store_true", help="also keep the frames the samples came from")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         summary = record(args.label, args.source, args.out, args.person, args.mirrored, max(1, args.every),
                          args.max_samples, args.save_frames)

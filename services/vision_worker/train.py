@@ -665,7 +665,7 @@ def floor_table(probs: np.ndarray, truths: Sequence[str], classes: Sequence[str]
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="skyhand train", description="Train the gesture classifier.")
     parser.add_argument("--data", help="shared data folder (default: $SKYHAND_DATA or ../shared/data)")
     parser.add_argument("--out", type=Path, default=None, help="models folder (default: models/ in the project)")
@@ -690,7 +690,11 @@ def main(argv: list[str] | None = None) -> int:
                         f"about each axis (default {TrainConfig.view_tilt_deg:g})")
     parser.add_argument("--no-cv", action="store_true", help="skip the validation folds (temperature stays 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
 
     try:
         import onnxruntime as ort
