@@ -20,13 +20,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-IP = shutil.which("ip")
+IP = shutil.which("ip") or "ip"  # the tests are skipped where there is none
 # Bytes a second the drone's host sends onto the LAN, with frames going to an edge worker and without (measured
 # here: about 700 kB/s and 25 kB/s).
 FRAMES_CROSS_BPS = 200_000
 FRAMES_STAY_BPS = 100_000
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(
-    IP is None or not hasattr(os, "geteuid") or os.geteuid() != 0,
+    shutil.which("ip") is None or not hasattr(os, "geteuid") or os.geteuid() != 0,
     reason="network namespaces need root and iproute2")]
 
 # On an edge host: follows the drone's telemetry and gestures until the scenario ends (or the deadline), then
@@ -69,7 +69,9 @@ class Network:
     """Namespaces on one bridge (a LAN): build("edge", "drone") → {name: address}, one namespace per name."""
 
     def __init__(self, tag: int) -> None:
-        self.tag, self.made, self.devices = tag, [], {}
+        self.tag = tag
+        self.made: list[str] = []
+        self.devices: dict[str, str] = {}
         self.addresses: dict[str, str] = {}
 
     def build(self, *names: str) -> dict[str, str]:
@@ -128,7 +130,8 @@ class Fleet:
     """Processes started in namespaces, each logging to its own file; all stopped at the end."""
 
     def __init__(self, tag: int, log_dir: Path) -> None:
-        self.tag, self.log_dir, self.children = tag, log_dir, {}
+        self.tag, self.log_dir = tag, log_dir
+        self.children: dict[str, subprocess.Popen] = {}
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
     def start(self, host: str, name: str, *args: str) -> subprocess.Popen:
@@ -211,8 +214,10 @@ def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, rout
                     "--scenario", "short-hop", "--imagery", "landmark-templates")
         early: list[str] = []
         if mid_flight is not None:
+            watcher_out = watcher.stdout
+
             def next_line() -> str:  # bounded: the watcher ends by its own deadline and then prints its report
-                line = watcher.stdout.readline()
+                line = watcher_out.readline()
                 early.append(line)
                 return line.strip()
 
