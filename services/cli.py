@@ -88,8 +88,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile)
     listen = args.listen or profile.bus.listen or [DEFAULT_ENDPOINT]
     joined = f", joining {', '.join(args.connect)}" if args.connect else ""
-    run_router(listen, stop_on_signals(), connect=args.connect or [],
-               multicast_scouting=profile.bus.multicast_scouting, shared_memory=profile.bus.shared_memory,
+    run_router(listen, stop_on_signals(), connect=args.connect or [], like=profile.bus,
                on_listening=lambda: print(f"skyhand router listening on {', '.join(listen)}{joined} (Ctrl-C to stop)",
                                           flush=True))
     return 0

@@ -90,23 +90,29 @@ def collect(bus: Bus, listen_s: float) -> Observation:
     """Listen for ``listen_s`` seconds. Liveliness comes with its history; the rest is what is published meanwhile."""
     obs = Observation(bus.drone, listen_s)
     lock = threading.Lock()
+    listening = True  # what arrives after the listening time (until the caller closes the bus) is not counted
 
     def on_alive(service: Service) -> Callable[[str, bool], None]:
         def change(instance: str, alive: bool) -> None:
             with lock:
-                (obs.alive[service].add if alive else obs.alive[service].discard)(instance)
+                if listening:
+                    (obs.alive[service].add if alive else obs.alive[service].discard)(instance)
         return change
 
     def on_telemetry(t: Telemetry) -> None:
         with lock:
-            obs.telemetry = t
+            if listening:
+                obs.telemetry = t
 
     def on_safety(s: Safety) -> None:
         with lock:
-            obs.safety = s
+            if listening:
+                obs.safety = s
 
     def on_gesture(g: Gesture) -> None:
         with lock:
+            if not listening:
+                return
             w = obs.workers.setdefault(g.worker, WorkerReadings())
             w.gestures += 1
             w.model_hash = g.model_hash
@@ -119,5 +125,5 @@ def collect(bus: Bus, listen_s: float) -> Observation:
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
     time.sleep(listen_s)
     with lock:
-        return Observation(obs.drone, listen_s, {k: set(v) for k, v in obs.alive.items()}, obs.telemetry,
-                           obs.safety, dict(obs.workers))
+        listening = False
+    return obs

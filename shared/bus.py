@@ -247,16 +247,15 @@ class Latest(Generic[M]):
 
 
 def run_router(listen: list[str], stop: threading.Event | None = None, *, connect: Sequence[str] = (),
-               multicast_scouting: bool = False, shared_memory: bool = True,
-               on_listening: Callable[[], None] | None = None) -> None:
+               like: BusSettings | None = None, on_listening: Callable[[], None] | None = None) -> None:
     """A Zenoh router in this process (no zenohd on the package registries), until ``stop`` is set.
 
     ``connect`` joins other routers: a router on the drone's companion joined to the edge's keeps the frames on
     the companion while only an onboard vision worker subscribes to them, since routers forward a publication only
     towards subscribers. A router retries an unreachable ``connect`` endpoint in the background, so either may start
-    first."""
-    settings = BusSettings.router(listen).model_copy(update={
-        "connect": list(connect), "multicast_scouting": multicast_scouting, "shared_memory": shared_memory})
+    first. Every other setting (scouting, shared memory) is taken from ``like``, a profile's bus settings."""
+    settings = (like or BusSettings()).model_copy(update={"mode": "router", "listen": list(listen),
+                                                          "connect": list(connect)})
     session = open_session(settings)
     joined = f", joining {', '.join(connect)}" if connect else ""
     log.info("router %s listening on %s%s", session.zid(), ", ".join(listen), joined)

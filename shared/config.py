@@ -29,10 +29,6 @@ class BusSettings(BaseModel):
     # for separate hosts in tests and benchmarks.
     shared_memory: bool = True
 
-    @classmethod
-    def router(cls, listen: list[str] | None = None) -> BusSettings:
-        return cls(mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT])
-
 
 class Profile(BaseModel):
     """A deploy profile (deploy/*.yaml): bus settings plus per-service options."""

@@ -621,11 +621,7 @@ class HandPipeline:
         asked = [i for i, (label, _) in enumerate(preds) if label != fusion.OTHER and self._is_checked(boxes[i])]
         if not asked:
             return preds
-        readings: dict[int, np.ndarray] = {}
-        for i in asked:
-            reading = known[i] if known is not None else None
-            if reading is not None:
-                readings[i] = reading
+        readings = {i: r for i in asked if known is not None and (r := known[i]) is not None}
         unread = [i for i in asked if i not in readings]
         if unread:
             readings.update(zip(unread, self._appearance_of(rgb, [boxes[i] for i in unread]), strict=True))
