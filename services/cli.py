@@ -268,6 +268,9 @@ def parser() -> argparse.ArgumentParser:
                        help="vision workers' recognition pipeline (default: the workers' own, tracking)")
         p.add_argument("--max-range", type=float, default=None, metavar="M",
                        help="commander's range guard: no moves away past M metres (0: off; default: its own, 7)")
+        p.add_argument("--recover-after", type=float, default=None, metavar="S",
+                       help="commander's range recovery: fly back towards the operator after S s without a command "
+                       "past 7 m (0: off; default: its own, 5)")
         p.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)")
         p.add_argument("--drone", default="sky1")
         p.add_argument("--fps", type=float, default=30.0)

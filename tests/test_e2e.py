@@ -5,6 +5,7 @@ These start real processes and take a minute or so each; every wait is bounded.
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -59,3 +60,19 @@ def test_worker_restart_mid_flight_hovers_then_resumes(tmp_path):
     assert levels[-1] == "nominal"
     assert report["commands_executed"][-1] == "land"
     assert {"worker-1", "worker-1b"} <= set(report["workers"])
+
+
+def test_a_drone_adrift_out_of_range_is_flown_back_within_reach(tmp_path):
+    """Hovering 9 m out with nothing readable shown, the commander's range recovery brings it back to 4.5 m."""
+    scenario = tmp_path / "adrift.yaml"
+    scenario.write_text("name: adrift\nstart: {distance_m: 9.0, flying: true}\n"
+                        "steps:\n  - {gesture: other, command: hover, hold_s: 16}\n")
+    code, report, output = fly(tmp_path, "--scenario", str(scenario), "--imagery", "landmark-templates",
+                               "--recover-after", "1", "--log-level", "INFO")
+    assert code == 0, output[-4000:]
+    assert report["completed"] and report["false_actions"] == []
+    assert report["approach_moves"] >= 5, output[-4000:]
+    log = (tmp_path / "logs" / "commander.log").read_text()
+    arrived = re.search(r"approach ended ([\d.]+) m from the operator \(arrived\)", log)
+    assert arrived is not None, log[-3000:]
+    assert 3.5 < float(arrived.group(1)) <= 4.5

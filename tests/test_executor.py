@@ -121,6 +121,31 @@ def test_link_loss_returns_home():
     assert v.calls[-1] == "return_home" and "link" in ex.failsafe
 
 
+def test_an_agent_started_mid_flight_waits_link_loss_s_for_a_first_verdict():
+    v = FakeVehicle(flight_state=FlightState.FLYING, position=(9.0, 0.0, 1.0))
+    ex = CommandExecutor(v, ExecutorSettings(link_loss_s=3.0))
+    ex.tick(10 * S)  # the first tick: no verdict yet, and none could have come
+    ex.tick(12 * S)
+    assert "return_home" not in v.calls and ex.failsafe is None
+    ex.on_safety(SafetyLevel.NOMINAL, "", int(12.5 * S))
+    ex.tick(15 * S)
+    assert ex.failsafe is None
+    ex.tick(16 * S)  # 3.5 s after the last verdict
+    assert v.calls[-1] == "return_home" and "link" in ex.failsafe
+
+
+def test_an_agent_that_never_heard_a_safety_monitor_goes_home_after_link_loss_s_and_refuses_takeoff():
+    v = FakeVehicle(flight_state=FlightState.FLYING, position=(9.0, 0.0, 1.0))
+    ex = CommandExecutor(v, ExecutorSettings(link_loss_s=3.0))
+    ex.tick(0)
+    ex.tick(int(3.5 * S))
+    assert v.calls[-1] == "return_home"
+    landed = CommandExecutor(FakeVehicle(), ExecutorSettings(link_loss_s=3.0))
+    landed.tick(0)
+    verdict = landed.on_command(cmd(Action.TAKEOFF, t=S), S)  # within link_loss_s of the start, still refused
+    assert not verdict.accepted and "no safety monitor heard" in verdict.reason
+
+
 def test_geofence_refuses_moves_out():
     v, ex = flying(ExecutorSettings(geofence=Geofence(radius_m=3.0, max_altitude_m=2.0)))
     verdict = ex.on_command(cmd(Action.MOVE, "forward", 0, (0.5, 0, 0), 1.2), 0)

@@ -1,4 +1,4 @@
-from services.demo.report import collapse, false_actions, path_deviation_cm, percentiles
+from services.demo.report import Recording, collapse, false_actions, path_deviation_cm, percentiles, stage_latencies
 from shared.messages import CommandAck, FlightState, Telemetry
 
 
@@ -16,6 +16,16 @@ def ack(name: str, stamp_ns: int, accepted: bool = True) -> CommandAck:
 def test_collapse_ignores_pauses_and_repeats():
     assert collapse(["takeoff", "hover", "forward", "forward", "hold", "hover", "forward", "land"]) == [
         "takeoff", "forward", "land"]
+
+
+def test_the_commanders_approach_is_its_own_move_neither_a_command_nor_a_false_action_nor_a_latency():
+    telemetry = [tel(0, 0), tel(130, 1)]
+    acks = [ack("approach", 10), ack("approach", 40), ack("hold", 60), ack("back", 120), ack("land", 150)]
+    assert collapse([a.name for a in acks]) == ["back", "land"]
+    assert false_actions(acks, telemetry, ["back", "land"]) == []
+    late = ack("approach", 0).model_copy(update={"received_ns": 10**12})  # stamped when sent: no frame voted
+    e2e = stage_latencies(Recording(acks=[*acks, late]))["end_to_end"]
+    assert e2e["n"] == 3 and e2e["p99"] < 1.0
 
 
 def test_false_actions_judge_each_command_by_the_step_being_shown():

@@ -109,6 +109,14 @@ def test_validation_errors_name_the_step_and_the_problem(steps: str, message: st
     assert str(info.value).startswith("<scenario>: invalid scenario")
 
 
+def test_a_scenario_may_start_in_the_air_and_then_needs_no_takeoff() -> None:
+    s = parse_scenario("name: adrift\nstart: {distance_m: 9.0, flying: true}\nsteps:\n"
+                       "  - {gesture: thumbs_up, command: back, distance_m: 6.5}\n  - {gesture: fist, command: land}\n")
+    assert planned_waypoints(s, s.home_m, 1.0) == [(9.0, 0.0, 1.0), (2.5, 0.0, 1.0), (2.5, 0.0, 0.0)]
+    with pytest.raises(ScenarioError, match="takeoff while already flying"):
+        parse_scenario("name: twice\nstart: {flying: true}\nsteps:\n  - {gesture: thumbs_up, command: takeoff}\n")
+
+
 def test_load_errors_are_clear(tmp_path) -> None:
     with pytest.raises(ScenarioError, match=r"not found.*short-hop"):
         load_scenario("no-such-scenario")

@@ -45,6 +45,16 @@ def test_implements_the_protocol() -> None:
     assert s.flight_state is FlightState.LANDED and s.position_m == s.home_m == (2.0, 0.0, 0.0)
 
 
+def test_a_vehicle_may_start_hovering_above_home() -> None:
+    v = SimVehicle(SimVehicleConfig(home_m=(9.0, 0.0, 0.0), start_flying=True, **CALM))
+    s = v.state()
+    assert s.flight_state is FlightState.FLYING and s.position_m == (9.0, 0.0, 1.0)
+    v.step(2.0)  # no command: it holds where it is
+    assert math.dist(v.state().position_m, (9.0, 0.0, 1.0)) < 0.05
+    v.land()
+    assert run_until(v, lambda st: st.flight_state is FlightState.LANDED, 10.0) < 10.0
+
+
 def test_takeoff_reaches_altitude_in_a_realistic_time() -> None:
     v = SimVehicle(SimVehicleConfig(seed=3))
     v.takeoff()

@@ -11,9 +11,10 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.commander.mapping import CommandSpec, load_map
-from services.commander.policy import CommandPolicy, RateLimiter
+from services.commander.policy import CommandPolicy, Order, RateLimiter
 from services.commander.range_guard import RangeGuard
-from services.commander.voting import DecisionWindow, Vote
+from services.commander.recovery import RangeRecovery, VehicleView
+from services.commander.voting import Decision, DecisionWindow, Vote
 from shared.bus import Bus, QoS
 from shared.keys import Service, Topic
 from shared.messages import Command, FlightState, Gesture, Telemetry, now_ns
@@ -43,12 +44,31 @@ class CommanderSettings(BaseModel):
     max_range_m: float | None = Field(
         7.0, gt=0.0, description="refuse moves away from the operator once they are estimated this far away "
         "(the distance recognition still holds; docs/numbers.md); null: no limit")
+    recover_after_s: float | None = Field(
+        5.0, ge=0.0, description="fly back towards the operator once the drone is recover_beyond_m or more from "
+        "them and no command has been understood for this long (docs/safety.md); null: never")
+    recover_beyond_m: float = Field(7.0, gt=0.0, description="distance from the operator (the vehicle's position) "
+                                    "at which an unclear spell starts the approach")
+    recover_to_m: float = Field(4.5, gt=0.0, description="the approach ends (hold) within this distance")
 
     @model_validator(mode="after")
     def _near_share_not_above_min_share(self) -> CommanderSettings:
         if self.near_share is not None and self.near_share > self.min_share:
             raise ValueError(f"near_share ({self.near_share}) must not exceed min_share ({self.min_share})")
         return self
+
+    @model_validator(mode="after")
+    def _recovery_ends_nearer_than_it_starts(self) -> CommanderSettings:
+        if self.recover_after_s is not None and self.recover_to_m >= self.recover_beyond_m:
+            raise ValueError(f"recover_to_m ({self.recover_to_m}) must be below recover_beyond_m "
+                             f"({self.recover_beyond_m})")
+        return self
+
+    def range_recovery(self, speed_mps: float) -> RangeRecovery | None:
+        """The approach these settings describe (None: off), flying at the gesture map's speed."""
+        if self.recover_after_s is None:
+            return None
+        return RangeRecovery(self.recover_beyond_m, self.recover_after_s, self.recover_to_m, speed_mps)
 
     def decision_window(self, non_commands: Iterable[str] = ("other", "none")) -> DecisionWindow:
         """The slot vote these settings describe; ``non_commands``: the gesture map's rejection list."""
@@ -62,9 +82,11 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
     guard = RangeGuard(settings.max_range_m) if settings.max_range_m is not None else None
     policy = CommandPolicy(gesture_map, settings.slot_s, early_stop_frames=settings.early_stop_frames,
                            range_guard=guard)
+    recovery = settings.range_recovery(gesture_map.speed_mps)
     limiter = RateLimiter(settings.max_rate_hz)
     lock = threading.Lock()
     flight_state = FlightState.LANDED
+    vehicle: VehicleView | None = None
     stale = 0
 
     bus = Bus(ctx.bus, ctx.drone, Service.COMMANDER, ctx.instance, stop)
@@ -105,8 +127,9 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
                 log.info("slot %d: move let go of (%s) -> hold before the slot ends", slot, g.gesture)
 
     def on_telemetry(t: Telemetry) -> None:
-        nonlocal flight_state
+        nonlocal flight_state, vehicle
         flight_state = t.flight_state
+        vehicle = VehicleView(t.flight_state, t.position_m, overridden=bool(t.safety_override or t.failsafe))
 
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
     bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
@@ -125,10 +148,25 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
                 if policy.refusal is not None and not refusing:
                     log.warning("slot %d: %s", slot, policy.refusal)  # once per spell, not every slot
                 refusing = policy.refusal is not None
+                if recovery is not None:
+                    was_approaching = recovery.approaching
+                    commanded = (decision.gesture is not None
+                                 and gesture_map.command_for(decision.gesture, flight_state) is not None)
+                    approach = recovery.on_slot(time.monotonic(), commanded, vehicle)
+                    distance = f"{vehicle.distance_m:.1f} m" if vehicle is not None else "?"
+                    if recovery.approaching and not was_approaching:
+                        log.warning("slot %d: no command understood for %g s with the drone %s from the operator: "
+                                    "flying towards them", slot, recovery.after_s, distance)
+                    elif was_approaching and not recovery.approaching:
+                        log.info("slot %d: approach ended %s from the operator (%s)", slot, distance,
+                                 "arrived" if approach is not None else "a command or the safety side took over")
+                    if approach is not None:  # no gesture asked for it: the command names none
+                        order = Order(approach, settings.slot_s * policy.move_overlap if approach.is_move else 0.0,
+                                      Decision(None, 0, 0.0, 0.0, "range recovery"))
                 if order is None:
                     continue
-                send(order.spec, order.duration_s, decision.newest_stamp_ns, decision.gesture or "",
-                     decision.votes, decision.last_received_ns)
+                send(order.spec, order.duration_s, order.decision.newest_stamp_ns, order.decision.gesture or "",
+                     order.decision.votes, order.decision.last_received_ns)
             log.info("slot %d: %s -> %s (%d votes, %.0f%%)", slot, decision.gesture or "unclear",
                      order.spec.name, decision.votes, 100 * decision.share)
     finally:

@@ -9,15 +9,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.commander.recovery import APPROACH
 from shared.messages import Command, CommandAck, Gesture, Telemetry
 
 # Stages in the order a frame travels through them.
 STAGES = ("capture_to_publish", "transport", "decode", "landmarks", "classify", "frame_to_gesture",
           "decision", "command", "end_to_end")
 
-# Not counted in either list: "hold" is the commander's own stop (unclear or rejected slots) and "hover" the
-# operator's pause between steps; the lists compare what the drone was asked to do and did.
-IMPLICIT = frozenset({"hold", "hover"})
+# Not counted in either list: "hold" is the commander's own stop (unclear or rejected slots), "hover" the
+# operator's pause between steps and "approach" the commander's flight back into recognition range
+# (services/commander/recovery.py); the lists compare what the drone was asked to do and did.
+IMPLICIT = frozenset({"hold", "hover", APPROACH})
+# Commands no camera frame voted for: they have no capture time to measure end to end from.
+UNVOTED = frozenset({APPROACH})
 
 
 @dataclass
@@ -111,7 +115,8 @@ def stage_latencies(rec: Recording) -> dict[str, dict[str, float]]:
             samples["decision"].append((c.publish_ns - c.last_gesture_received_ns) / 1e6)
     for a in rec.acks:
         samples["command"].append((a.received_ns - a.command_publish_ns) / 1e6)
-        samples["end_to_end"].append((a.received_ns - a.stamp_ns) / 1e6)
+        if a.name not in UNVOTED:
+            samples["end_to_end"].append((a.received_ns - a.stamp_ns) / 1e6)
     return {stage: percentiles(values) for stage, values in samples.items()}
 
 
@@ -136,6 +141,9 @@ def print_summary(report: dict) -> None:
     print(f"Path deviation from plan: mean {dev['mean']} cm, max {dev['max']} cm over {dev['samples']} samples")
     print(f"Flight time {report['flight_time_s']:.1f} s; frames processed {report['frames_processed']}; "
           f"refused commands {report['commands_refused']}")
+    if report.get("approach_moves"):
+        print(f"The commander flew the drone back into recognition range by itself: {report['approach_moves']} "
+              "approach moves (docs/safety.md, row 14)")
     print()
     print(f"{'stage':<20}{'p50 ms':>10}{'p99 ms':>10}{'n':>8}")
     for stage, row in report["latency_ms"].items():

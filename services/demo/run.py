@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from services.commander.recovery import APPROACH
 from services.demo.plot import plot_trajectory
 from services.demo.report import (
     Recording,
@@ -46,8 +47,13 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
         raise RuntimeError(f"the router did not open {endpoint} within 30 s{log_hint}")
     launcher.start("safety-monitor", ["run", "safety-monitor", *common, "--instance", "safety-1"])
     max_range = getattr(args, "max_range", None)
-    guard = ["--set", f"max_range_m={'null' if max_range == 0 else max_range}"] if max_range is not None else []
-    launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1", *guard])
+    recover_after = getattr(args, "recover_after", None)
+    commander_sets = []
+    if max_range is not None:
+        commander_sets += ["--set", f"max_range_m={'null' if max_range == 0 else max_range}"]
+    if recover_after is not None:
+        commander_sets += ["--set", f"recover_after_s={'null' if recover_after == 0 else recover_after}"]
+    launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1", *commander_sets])
     for i in range(1, args.workers + 1):
         pipeline = ["--set", f"pipeline={args.pipeline}"] if getattr(args, "pipeline", None) else []
         launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}", *pipeline])
@@ -149,6 +155,7 @@ def build_report(scenario_name: str, rec: Recording, started_ns: int | None,
         "commands_executed": executed,
         "commands_match": executed == intended,
         "commands_refused": sum(1 for a in rec.acks if not a.accepted),
+        "approach_moves": sum(1 for a in rec.acks if a.accepted and a.name == APPROACH),
         "false_actions": false_actions(rec.acks, rec.telemetry, [s.command for s in scenario.steps]),
         "path_deviation_cm": path_deviation_cm(flight_trajectory(rec), planned),
         "planned_path_m": [list(p) for p in planned],
@@ -206,7 +213,8 @@ def run_demo(args: argparse.Namespace) -> int:
           f"false_actions={len(report['false_actions'])} "
           f"path_dev_mean_cm={report['path_deviation_cm']['mean']} "
           f"path_dev_max_cm={report['path_deviation_cm']['max']} "
-          f"frame_to_gesture_p50_ms={lat['frame_to_gesture']['p50']} end_to_end_p50_ms={lat['end_to_end']['p50']}")
+          f"frame_to_gesture_p50_ms={lat['frame_to_gesture']['p50']} end_to_end_p50_ms={lat['end_to_end']['p50']} "
+          f"flight_time_s={report['flight_time_s']:.1f} approach_moves={report['approach_moves']}")
     return 0 if report["completed"] else 1
 
 

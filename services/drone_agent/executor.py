@@ -76,6 +76,9 @@ class CommandExecutor:
         self.active_action = "idle"
         self._move_until_ns: int | None = None
         self._last_safety_ns: int | None = None
+        # When this executor first ran: a drone already in the air when its agent (re)starts gets link_loss_s from
+        # then for a first verdict, instead of being sent home before the safety monitor could be heard at all.
+        self._started_ns: int | None = None
         self._recent: deque[int] = deque()
 
     # -- inputs -------------------------------------------------------------------------------------
@@ -96,6 +99,8 @@ class CommandExecutor:
 
     def tick(self, now_ns: int) -> None:
         """Call often (10–50 Hz): ends moves, and raises onboard failsafes."""
+        if self._started_ns is None:
+            self._started_ns = now_ns
         state = self.vehicle.state()
         airborne = state.flight_state is not FlightState.LANDED
         if self._move_until_ns is not None and now_ns >= self._move_until_ns:
@@ -125,7 +130,7 @@ class CommandExecutor:
     def _link_lost(self, now_ns: int) -> bool:
         if not self.settings.require_safety_monitor:
             return False
-        last = self._last_safety_ns
+        last = self._last_safety_ns if self._last_safety_ns is not None else self._started_ns
         return last is None or (now_ns - last) / 1e9 > self.settings.link_loss_s
 
     def _check(self, command: Command, now_ns: int) -> Verdict:
@@ -147,7 +152,7 @@ class CommandExecutor:
             case Action.TAKEOFF:
                 if not landed:
                     return Verdict(False, "already airborne")
-                if self._link_lost(now_ns):
+                if self._last_safety_ns is None or self._link_lost(now_ns):
                     return Verdict(False, "no safety monitor heard: take-off refused")
                 if state.battery_pct <= self.settings.land_battery_pct + 5:
                     return Verdict(False, f"battery {state.battery_pct:.0f}% too low to take off")

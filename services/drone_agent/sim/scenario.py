@@ -43,6 +43,9 @@ class Start(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     distance_m: float = Field(2.0, gt=0.0, le=20.0)
+    # Already in the air there, at take-off altitude, as a drone that drifted out of its operator's reach is: the
+    # first step then needs no takeoff.
+    flying: bool = False
 
 
 class Step(BaseModel):
@@ -106,7 +109,7 @@ class Scenario(BaseModel):
     @model_validator(mode="after")
     def _flyable(self) -> Scenario:
         # Walk the flight state: catches "forward while landed" and "takeoff twice" before anything flies.
-        flying = False
+        flying = self.start.flying
         for i, step in enumerate(self.steps):
             if step.command == "takeoff":
                 if flying:
@@ -168,9 +171,12 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
 
 def planned_waypoints(scenario: Scenario, home: tuple[float, float, float] | None = None,
                       takeoff_altitude: float = 1.0) -> list[tuple[float, float, float]]:
-    """The nominal path: ``home`` first, then where the drone should be after each step (so entry i + 1
-    belongs to step i). Raises :class:`ScenarioError` if the plan would go below the ground."""
+    """The nominal path: ``home`` first (``takeoff_altitude`` above it when the scenario starts flying), then where
+    the drone should be after each step (so entry i + 1 belongs to step i). Raises :class:`ScenarioError` if the
+    plan would go below the ground."""
     x, y, z = home if home is not None else scenario.home_m
+    if scenario.start.flying:
+        z += takeoff_altitude
     points = [(x, y, z)]
     for i, step in enumerate(scenario.steps):
         if step.command == "takeoff":

@@ -45,6 +45,8 @@ class SimVehicleConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     home_m: tuple[float, float, float] = (2.0, 0.0, 0.0)
+    # Start in the air above home at takeoff_altitude_m, hovering (a scenario that begins mid-flight).
+    start_flying: bool = False
     seed: int = 0
     physics_hz: float = Field(100.0, gt=0.0)
 
@@ -135,6 +137,9 @@ class SimVehicle:
         self._dist_est = np.zeros(3)
         self._battery = c.battery_start_pct
         self._state = FlightState.LANDED
+        if c.start_flying:
+            self._pos[2] = c.takeoff_altitude_m
+            self._state = FlightState.FLYING
         self._t = 0.0
         self._phase_t = 0.0  # time spent in the current phase (spool-up, touchdown)
         self._sp_body = (0.0, 0.0, 0.0)  # forward, left, up

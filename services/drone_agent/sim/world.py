@@ -62,7 +62,8 @@ class SimWorld:
 
         ``data_dir`` defaults to ``$SKYHAND_DATA`` (else ``../shared/data``); ``imagery`` is ``auto``
         (photos when that folder has them), ``photos`` (insist) or ``landmark-templates``. The vehicle
-        starts on the ground at the scenario's home with ``seed`` (overriding ``vehicle_config.seed``).
+        starts at the scenario's home, on the ground or (``start.flying``) hovering, with ``seed`` (overriding
+        ``vehicle_config.seed``).
         """
         scenario = path_or_name if isinstance(path_or_name, Scenario) else load_scenario(path_or_name)
         data = Path(data_dir) if data_dir is not None else default_data_dir()
@@ -70,7 +71,8 @@ class SimWorld:
         base = vehicle_config or SimVehicleConfig()
         # Re-validated rather than model_copy(update=...), which would let a bad fps or seed through.
         vehicle = SimVehicle(SimVehicleConfig.model_validate(
-            {**base.model_dump(), "home_m": scenario.home_m, "seed": seed}))
+            {**base.model_dump(), "home_m": scenario.home_m, "seed": seed,
+             "start_flying": scenario.start.flying}))
         cam_base = camera_config or SimCameraConfig()
         cam_cfg = SimCameraConfig.model_validate({**cam_base.model_dump(), "fps": fps})
         camera = SimCamera(
