@@ -326,8 +326,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ValidationError as exc:
         for error in exc.errors():
-            where = ".".join(str(p) for p in error["loc"]) or "settings"
-            print(f"skyhand {args.command}: error: setting {where}: {error['msg']}", file=sys.stderr)
+            where = ".".join(str(p) for p in error["loc"])
+            subject = f"setting {where}" if where else "settings"  # no field: a rule between settings
+            print(f"skyhand {args.command}: error: {subject}: {error['msg'].removeprefix('Value error, ')}",
+                  file=sys.stderr)
         return 2
     except (KeyGrammarError, FileNotFoundError, ValueError, BusError) as exc:  # ModelError is a ValueError
         print(f"skyhand {args.command}: error: {exc}", file=sys.stderr)

@@ -12,6 +12,8 @@ from services.cli import main
     (["run", "commander", "--drone", "bad/id"], "invalid drone id 'bad/id'"),
     (["run", "commander", "--set", "novalue"], "--set expects KEY=VALUE"),
     (["run", "commander", "--profile", "missing.yaml"], "deploy profile not found"),
+    (["run", "commander", "--set", "recover_to_m=8"],
+     "error: settings: recover_to_m (8.0) must be below recover_beyond_m (7.0)"),
 ])
 def test_bad_settings_stop_with_a_clear_message(argv, message, capsys):
     assert main(argv) == 2
