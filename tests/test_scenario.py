@@ -225,7 +225,7 @@ def test_operator_fails_when_the_drone_lands_on_its_own_or_drifts() -> None:
 
 
 # ---------------------------------------------------------------------- closed loop
-@pytest.mark.parametrize("name", ["short-hop", "square"])
+@pytest.mark.parametrize("name", ["short-hop", "square", "out-of-reach"])
 def test_an_ideal_pilot_completes_the_bundled_scenarios(tmp_path, name: str) -> None:
     """The operator, vehicle and world together, with a stand-in for vision + commander + agent that sees
     the displayed gesture 0.2 s late and flies the default gesture map's command in the operator's frame."""
