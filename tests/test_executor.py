@@ -146,6 +146,12 @@ def test_an_agent_that_never_heard_a_safety_monitor_goes_home_after_link_loss_s_
     assert not verdict.accepted and "no safety monitor heard" in verdict.reason
 
 
+def test_without_a_required_safety_monitor_takeoff_needs_none():
+    ex = CommandExecutor(FakeVehicle(), ExecutorSettings(require_safety_monitor=False))
+    ex.tick(0)
+    assert ex.on_command(cmd(Action.TAKEOFF, t=S), S).accepted
+
+
 def test_geofence_refuses_moves_out():
     v, ex = flying(ExecutorSettings(geofence=Geofence(radius_m=3.0, max_altitude_m=2.0)))
     verdict = ex.on_command(cmd(Action.MOVE, "forward", 0, (0.5, 0, 0), 1.2), 0)

@@ -131,6 +131,25 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
         flight_state = t.flight_state
         vehicle = VehicleView(t.flight_state, t.position_m, overridden=bool(t.safety_override or t.failsafe))
 
+    def recover(decision: Decision) -> Order | None:
+        """The range recovery's order for this slot, if it has one (it then replaces the policy's)."""
+        assert recovery is not None
+        was_approaching = recovery.approaching
+        commanded = decision.gesture is not None and gesture_map.command_for(decision.gesture, flight_state) is not None
+        approach = recovery.on_slot(time.monotonic(), commanded, vehicle)
+        distance = f"{vehicle.distance_m:.1f} m" if vehicle is not None else "?"
+        if recovery.approaching and not was_approaching:
+            log.warning("slot %d: no command understood for %g s with the drone %s from the operator: flying "
+                        "towards them", slot, recovery.after_s, distance)
+        elif was_approaching and not recovery.approaching:
+            log.info("slot %d: approach ended %s from the operator (%s)", slot, distance,
+                     "arrived" if approach is not None else "a command or the safety side took over")
+        if approach is None:
+            return None
+        # No gesture asked for it: the command names none, and no frame's capture time.
+        return Order(approach, settings.slot_s * policy.move_overlap if approach.is_move else 0.0,
+                     Decision(None, 0, 0.0, 0.0, "range recovery"))
+
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
     bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
     log.info("commander %s for drone %s: %.2f s slots, map %s", ctx.instance, ctx.drone, settings.slot_s,
@@ -149,20 +168,7 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
                     log.warning("slot %d: %s", slot, policy.refusal)  # once per spell, not every slot
                 refusing = policy.refusal is not None
                 if recovery is not None:
-                    was_approaching = recovery.approaching
-                    commanded = (decision.gesture is not None
-                                 and gesture_map.command_for(decision.gesture, flight_state) is not None)
-                    approach = recovery.on_slot(time.monotonic(), commanded, vehicle)
-                    distance = f"{vehicle.distance_m:.1f} m" if vehicle is not None else "?"
-                    if recovery.approaching and not was_approaching:
-                        log.warning("slot %d: no command understood for %g s with the drone %s from the operator: "
-                                    "flying towards them", slot, recovery.after_s, distance)
-                    elif was_approaching and not recovery.approaching:
-                        log.info("slot %d: approach ended %s from the operator (%s)", slot, distance,
-                                 "arrived" if approach is not None else "a command or the safety side took over")
-                    if approach is not None:  # no gesture asked for it: the command names none
-                        order = Order(approach, settings.slot_s * policy.move_overlap if approach.is_move else 0.0,
-                                      Decision(None, 0, 0.0, 0.0, "range recovery"))
+                    order = recover(decision) or order
                 if order is None:
                     continue
                 send(order.spec, order.duration_s, order.decision.newest_stamp_ns, order.decision.gesture or "",

@@ -133,6 +133,12 @@ class CommandExecutor:
         last = self._last_safety_ns if self._last_safety_ns is not None else self._started_ns
         return last is None or (now_ns - last) / 1e9 > self.settings.link_loss_s
 
+    def _may_take_off(self, now_ns: int) -> bool:
+        """Take-off needs a safety monitor heard, and lately: the grace an agent started in flight gets is not one."""
+        if not self.settings.require_safety_monitor:
+            return True
+        return self._last_safety_ns is not None and not self._link_lost(now_ns)
+
     def _check(self, command: Command, now_ns: int) -> Verdict:
         age_ms = (now_ns - command.publish_ns) / 1e6
         if age_ms > command.ttl_ms:
@@ -152,7 +158,7 @@ class CommandExecutor:
             case Action.TAKEOFF:
                 if not landed:
                     return Verdict(False, "already airborne")
-                if self._last_safety_ns is None or self._link_lost(now_ns):
+                if not self._may_take_off(now_ns):
                     return Verdict(False, "no safety monitor heard: take-off refused")
                 if state.battery_pct <= self.settings.land_battery_pct + 5:
                     return Verdict(False, f"battery {state.battery_pct:.0f}% too low to take off")
