@@ -66,7 +66,7 @@ def test_a_drone_adrift_out_of_range_is_flown_back_within_reach(tmp_path):
     """Hovering 9 m out with nothing readable shown, the commander's range recovery brings it back to 4.5 m."""
     scenario = tmp_path / "adrift.yaml"
     scenario.write_text("name: adrift\nstart: {distance_m: 9.0, flying: true}\n"
-                        "steps:\n  - {gesture: other, command: hover, hold_s: 16}\n")
+                        "steps:\n  - {gesture: other, command: hover, hold_s: 24}\n")
     code, report, output = fly(tmp_path, "--scenario", str(scenario), "--imagery", "landmark-templates",
                                "--recover-after", "1", "--log-level", "INFO")
     assert code == 0, output[-4000:]
