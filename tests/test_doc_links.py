@@ -43,7 +43,8 @@ def anchors(path: Path) -> set[str]:
 def test_slug_is_githubs() -> None:
     assert slug("The commander's slots near the camera (40 % within 4.5 m)") == (
         "the-commanders-slots-near-the-camera-40--within-45-m")
-    assert slug("Vision worker per frame (`bench/vision_latency.py`)") == "vision-worker-per-frame-benchvision_latencypy"
+    assert slug("Vision worker per frame (`bench/vision_latency.py`)") == (
+        "vision-worker-per-frame-benchvision_latencypy")
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)

@@ -1,8 +1,8 @@
 """Bring the drone back to where its operator can be understood, when it hovers out of reach of their gestures.
 
 Why: past about 7 m the operator's hand is too small to read (docs/numbers.md, "Long range"), and an unclear slot
-makes the drone hold. A drone that drifted out there (wind, a sideways move, an operator who stepped back) would
-then hover out of reach of every command but the failsafes, until its battery ran down. The range guard keeps
+makes the drone hold. A drone that drifted out there (wind, a sideways move along the limit) would then
+hover out of reach of every command but the failsafes, until its battery ran down. The range guard keeps
 the drone from being *sent* away past that range; this brings it back when it got there anyway.
 
 The distance is the vehicle's own: the telemetry's position in the operator's frame (the operator at the origin),
