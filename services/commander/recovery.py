@@ -80,6 +80,6 @@ class RangeRecovery:
 
     def _towards_operator(self, vehicle: VehicleView) -> CommandSpec:
         x, y, _ = vehicle.position_m
-        d = math.hypot(x, y)
+        d = vehicle.distance_m  # > to_m > 0 whenever an approach is flown
         return CommandSpec(name=APPROACH, action=Action.MOVE,
                            velocity_mps=(-self.speed_mps * x / d, -self.speed_mps * y / d, 0.0))

@@ -46,13 +46,11 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
         log_hint = f"; see {router.log_path}" if router and router.log_path else ""
         raise RuntimeError(f"the router did not open {endpoint} within 30 s{log_hint}")
     launcher.start("safety-monitor", ["run", "safety-monitor", *common, "--instance", "safety-1"])
-    max_range = getattr(args, "max_range", None)
-    recover_after = getattr(args, "recover_after", None)
-    commander_sets = []
-    if max_range is not None:
-        commander_sets += ["--set", f"max_range_m={'null' if max_range == 0 else max_range}"]
-    if recover_after is not None:
-        commander_sets += ["--set", f"recover_after_s={'null' if recover_after == 0 else recover_after}"]
+    commander_sets: list[str] = []
+    for setting, value in (("max_range_m", getattr(args, "max_range", None)),
+                           ("recover_after_s", getattr(args, "recover_after", None))):
+        if value is not None:  # 0 on the command line turns the feature off
+            commander_sets += ["--set", f"{setting}={'null' if value == 0 else value}"]
     launcher.start("commander", ["run", "commander", *common, "--instance", "commander-1", *commander_sets])
     for i in range(1, args.workers + 1):
         pipeline = ["--set", f"pipeline={args.pipeline}"] if getattr(args, "pipeline", None) else []
