@@ -29,15 +29,17 @@ from mediapipe.tasks.python.vision import PoseLandmarker, PoseLandmarkerOptions,
 
 from services.vision_worker import dataset as ds
 from services.vision_worker.evaluate import MAX_UPSCALE, range_frame, range_scale
+from services.vision_worker.native_log import quiet_notices
 from services.vision_worker.person import POSE_TASK_FILE
 from shared.config import data_dir, models_dir
 
 
 def landmarker(task: Path, mode: RunningMode) -> PoseLandmarker:
     # The confidences person.PoseLocator uses.
-    return PoseLandmarker.create_from_options(PoseLandmarkerOptions(
-        base_options=BaseOptions(model_asset_path=str(task)), running_mode=mode, num_poses=1,
-        min_pose_detection_confidence=0.3, min_pose_presence_confidence=0.3))
+    with quiet_notices():
+        return PoseLandmarker.create_from_options(PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_path=str(task)), running_mode=mode, num_poses=1,
+            min_pose_detection_confidence=0.3, min_pose_presence_confidence=0.3))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -364,6 +364,8 @@ def open_landmarker(task_path: str | Path | None = None, min_conf: float = 0.5) 
     from mediapipe.tasks.python.core.base_options import BaseOptions
     from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions, RunningMode
 
+    from services.vision_worker.native_log import quiet_notices
+
     if task_path is None:
         from shared.config import models_dir
 
@@ -376,7 +378,8 @@ def open_landmarker(task_path: str | Path | None = None, min_conf: float = 0.5) 
         min_hand_presence_confidence=min_conf,
         min_tracking_confidence=min_conf,
     )
-    return HandLandmarker.create_from_options(opts)
+    with quiet_notices():
+        return HandLandmarker.create_from_options(opts)
 
 
 def detect_points(landmarker: HandLandmarker, bgr: np.ndarray) -> np.ndarray | None:

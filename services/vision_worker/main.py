@@ -126,3 +126,5 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
                 last_report = time.monotonic()
     finally:
         bus.close()
+        pipeline.close()
+        log.info("vision worker %s stopped after %d frames", ctx.instance, processed)

@@ -17,6 +17,7 @@ from mediapipe.tasks.python.core.base_options import BaseOptions
 from mediapipe.tasks.python.vision import PoseLandmarker, PoseLandmarkerOptions, RunningMode
 
 from services.vision_worker import roi
+from services.vision_worker.native_log import quiet_notices
 
 POSE_TASK_FILE = "pose_landmarker_full.task"
 
@@ -50,7 +51,8 @@ class PoseLocator:
             min_pose_detection_confidence=min_detection_confidence,
             min_pose_presence_confidence=min_presence_confidence,
         )
-        self._landmarker = PoseLandmarker.create_from_options(options)
+        with quiet_notices():
+            self._landmarker = PoseLandmarker.create_from_options(options)
 
     def locate(self, rgb: np.ndarray, window: roi.Window | None = None) -> Person | None:
         """The person in `rgb[window]` (the whole frame if None), landmarks mapped back to frame pixels."""
@@ -68,4 +70,5 @@ class PoseLocator:
                       hand_boxes=roi.hand_boxes_from_pose(pts, vis))
 
     def close(self) -> None:
-        self._landmarker.close()
+        with quiet_notices():
+            self._landmarker.close()

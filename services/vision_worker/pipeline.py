@@ -17,6 +17,7 @@ from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions,
 from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier, best_labels
 from services.vision_worker.features import FRONT_ONLY, N_LANDMARKS, hand_batch, palm_faces_camera
+from services.vision_worker.native_log import quiet_notices
 from services.vision_worker.views import ViewPooler, ViewReading
 from services.vision_worker.window_landmarks import WindowLandmarkers
 from shared.messages import NO_HAND
@@ -151,14 +152,15 @@ class HandPipeline:
         # would leave its landmarkers to the garbage collector, whose close() at an arbitrary moment (in the middle
         # of an import) can deadlock MediaPipe's dispatcher.
         def landmarker(mode: RunningMode, hands: int = num_hands) -> HandLandmarker:
-            return HandLandmarker.create_from_options(HandLandmarkerOptions(
-                base_options=BaseOptions(model_asset_path=task),
-                running_mode=mode,
-                num_hands=hands,
-                min_hand_detection_confidence=min_hand_detection_confidence,
-                min_hand_presence_confidence=min_hand_presence_confidence,
-                min_tracking_confidence=min_tracking_confidence,
-            ))
+            with quiet_notices():
+                return HandLandmarker.create_from_options(HandLandmarkerOptions(
+                    base_options=BaseOptions(model_asset_path=task),
+                    running_mode=mode,
+                    num_hands=hands,
+                    min_hand_detection_confidence=min_hand_detection_confidence,
+                    min_hand_presence_confidence=min_hand_presence_confidence,
+                    min_tracking_confidence=min_tracking_confidence,
+                ))
 
         # IMAGE mode for the search and the person windows: every call is independent, so a tile one frame and
         # the whole frame the next is fine. The tracking window is read in VIDEO mode (window_landmarks.py), which
@@ -332,11 +334,12 @@ class HandPipeline:
         return counts
 
     def close(self) -> None:
-        self._landmarker.close()
-        for followers in self._followers.values():
-            followers.close()
-        if self._pose is not None:
-            self._pose.close()
+        with quiet_notices():
+            self._landmarker.close()
+            for followers in self._followers.values():
+                followers.close()
+            if self._pose is not None:
+                self._pose.close()
 
     def __enter__(self) -> HandPipeline:
         return self
