@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -77,3 +81,29 @@ def test_making_and_closing_the_pose_model_writes_no_notice(capfd: pytest.Captur
     err = capfd.readouterr().err
     assert "Sparsity tensors" not in err
     assert "LiteRT environment" not in err
+
+
+@pytest.mark.skipif(not (REPO_ROOT / "models" / "hand_landmarker.task").is_file(),
+                    reason="models missing: run `make models`")
+def test_a_vision_worker_stopped_before_it_found_a_router_logs_its_own_lines_only() -> None:
+    from services.launcher import free_port
+
+    env = {k: v for k, v in os.environ.items() if k != native_log.SHOW_ALL_ENV}
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "run", "vision-worker", "--connect", f"tcp/127.0.0.1:{free_port()}",
+         "--set", "pipeline=long-range-appearance"],  # the pipeline with the most models: hands and pose
+        cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        assert worker.stdout is not None
+        first = worker.stdout.readline()  # "starting vision-worker …", written before the models are made
+        assert "starting vision-worker" in first
+        time.sleep(min(4.0, max(0.0, deadline - time.monotonic())))  # the models are made, the router awaited
+        worker.send_signal(signal.SIGTERM)
+        rest, _ = worker.communicate(timeout=max(1.0, deadline - time.monotonic()))
+    finally:
+        if worker.poll() is None:
+            worker.kill()
+            worker.wait(10)
+    assert "stopped while waiting for a Zenoh router" in rest
+    assert not [line for line in rest.splitlines() if native_log.is_notice(line)], rest

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.vision_worker import ranging
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.model_swap import load_offered
-from services.vision_worker.pipeline import FrameDecodeError
+from services.vision_worker.pipeline import FrameDecodeError, HandPipeline
 from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName, pipeline_options
 from services.vision_worker.sharding import ShardPlan
 from shared.bus import Bus, QoS
@@ -39,9 +39,8 @@ class WorkerSettings(BaseModel):
     model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
 
 
-def build_pipeline(settings: WorkerSettings):
+def build_pipeline(settings: WorkerSettings) -> HandPipeline:
     from services.vision_worker.classifier import GestureClassifier
-    from services.vision_worker.pipeline import HandPipeline
 
     models = models_dir()
     task = settings.hand_task or models / "hand_landmarker.task"
@@ -55,7 +54,14 @@ def build_pipeline(settings: WorkerSettings):
 
 
 def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:
-    pipeline = build_pipeline(settings)
+    pipeline = build_pipeline(settings)  # first: a missing model stops the worker before it waits for a router
+    try:
+        serve(ctx, settings, stop, pipeline)
+    finally:
+        pipeline.close()
+
+
+def serve(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event, pipeline: HandPipeline) -> None:
     bus = Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance, stop)
     statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
     status_seq = 0
@@ -126,5 +132,4 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
                 last_report = time.monotonic()
     finally:
         bus.close()
-        pipeline.close()
         log.info("vision worker %s stopped after %d frames", ctx.instance, processed)
