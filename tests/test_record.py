@@ -42,6 +42,12 @@ def test_a_bad_source_is_refused_before_anything_is_written(tmp_path):
     assert not out.exists()
 
 
+def test_a_camera_that_is_not_there_is_refused_with_what_to_do(capfd):
+    with pytest.raises(RecordError, match=r"cannot open camera 99: no such camera.*video file"):
+        frames_from("99", 1)  # no test machine has a hundred cameras
+    assert "ERROR" not in capfd.readouterr().err  # OpenCV's own line about the index is kept out
+
+
 def test_video_frames_are_read_with_a_stride(tmp_path):
     path = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))

@@ -55,9 +55,15 @@ def frames_from(source: str, every: int) -> Iterator[tuple[str, np.ndarray, bool
             raise RecordError(f"no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in {path}")
         return _images(files[::every])
     if source.isdigit():
-        capture = cv2.VideoCapture(int(source))
+        quiet = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # our error below says it better
+        try:
+            capture = cv2.VideoCapture(int(source))
+        finally:
+            cv2.utils.logging.setLogLevel(quiet)
         if not capture.isOpened():
-            raise RecordError(f"cannot open camera {source}")
+            raise RecordError(f"cannot open camera {source}: no such camera, or another program holds it "
+                              "(give another index, a video file or a folder of images)")
         return _video(capture, f"camera{source}", every)
     if path.is_file():
         capture = cv2.VideoCapture(str(path))
