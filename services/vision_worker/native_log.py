@@ -3,7 +3,7 @@
 Why: every MediaPipe model made or closed writes lines such as `INFO: [environment.cc:36] Creating LiteRT
 environment` and, for the pose model, `Sparsity tensors may not yet be fully supported` three dozen times, straight
 to file descriptor 2 from C++; no environment variable of the wheel turns them off. A vision worker's log held about
-six of those lines for each of its own (53 of 61 in a demo flight). While a model is made or closed, descriptor 2
+six of those lines for each of its own (52 of 61 in a demo flight). While a model is made or closed, descriptor 2
 is pointed at a temporary file; the lines that match a known notice are dropped and every other line (a real error
 included) is written to the real stderr afterwards, in order. `SKYHAND_NATIVE_LOG=all` keeps everything.
 """
