@@ -62,6 +62,19 @@ def test_an_error_raised_in_the_block_still_restores_stderr_and_shows_what_was_w
     assert capfd.readouterr().err == REAL[0] + "stderr is back\n"
 
 
+def test_a_process_without_stderr_still_makes_its_models(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(native_log.SHOW_ALL_ENV, raising=False)
+
+    def no_stderr(fd: int) -> int:
+        raise OSError(9, "Bad file descriptor")
+
+    monkeypatch.setattr(native_log.os, "dup", no_stderr)
+    ran = False
+    with native_log.quiet_notices():
+        ran = True
+    assert ran
+
+
 def test_the_environment_setting_keeps_every_line(capfd: pytest.CaptureFixture[str],
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(native_log.SHOW_ALL_ENV, "all")

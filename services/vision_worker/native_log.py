@@ -60,7 +60,11 @@ def quiet_notices() -> Iterator[None]:
                 _depth -= 1
             return
         sys.stderr.flush()
-        saved = os.dup(2)
+        try:
+            saved = os.dup(2)
+        except OSError:  # no stderr at all (started with it closed): nothing to keep clean
+            yield
+            return
         with tempfile.TemporaryFile() as capture:
             os.dup2(capture.fileno(), 2)
             _depth = 1
