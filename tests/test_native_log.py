@@ -69,10 +69,13 @@ def test_a_process_without_stderr_still_makes_its_models(monkeypatch: pytest.Mon
         raise OSError(9, "Bad file descriptor")
 
     monkeypatch.setattr(native_log.os, "dup", no_stderr)
-    ran = False
+    ran = 0
     with native_log.quiet_notices():
-        ran = True
-    assert ran
+        ran += 1
+    monkeypatch.setattr(native_log.sys, "stderr", None)  # what Python sets when started with 2>&-
+    with native_log.quiet_notices():
+        ran += 1
+    assert ran == 2
 
 
 def test_the_environment_setting_keeps_every_line(capfd: pytest.CaptureFixture[str],

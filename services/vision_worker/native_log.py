@@ -41,6 +41,16 @@ def kept_lines(text: str) -> str:
     return "".join(line for line in text.splitlines(keepends=True) if not is_notice(line))
 
 
+def _dup_stderr() -> int | None:
+    """A copy of descriptor 2, or None where the process has no stderr."""
+    if sys.stderr is None:
+        return None
+    try:
+        return os.dup(2)
+    except OSError:
+        return None
+
+
 @contextmanager
 def quiet_notices() -> Iterator[None]:
     """Within the block, native writes to stderr lose their known notices; everything else is kept.
@@ -59,12 +69,11 @@ def quiet_notices() -> Iterator[None]:
             finally:
                 _depth -= 1
             return
-        sys.stderr.flush()
-        try:
-            saved = os.dup(2)
-        except OSError:  # no stderr at all (started with it closed): nothing to keep clean
+        saved = _dup_stderr()
+        if saved is None:  # started with stderr closed: nothing to keep clean
             yield
             return
+        sys.stderr.flush()
         with tempfile.TemporaryFile() as capture:
             os.dup2(capture.fileno(), 2)
             _depth = 1
