@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     half = args.window // 2
     try:
         for sb in ds.read_scenes(scenes)[:: args.every]:
-            modes["video"].close()
+            with quiet_notices():
+                modes["video"].close()
             modes["video"] = landmarker(task, RunningMode.VIDEO)
             clock_ms = 0
             image = cv2.imread(str(sb.image))
@@ -94,8 +95,9 @@ def main(argv: list[str] | None = None) -> int:
                     if mode == "video" and call > 0:
                         video_later.append(ms)
     finally:
-        for lm in modes.values():
-            lm.close()
+        with quiet_notices():
+            for lm in modes.values():
+                lm.close()
 
     n = len(times["image"])
     print(f"pose pass on {args.window} px windows around range-protocol hands at {args.distance:g} m: "

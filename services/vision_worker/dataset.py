@@ -447,7 +447,10 @@ def extract_photo_landmarks(
         splits.append(split)
         points.append(cached[h])
     if landmarker is not None:
-        landmarker.close()
+        from services.vision_worker.native_log import quiet_notices
+
+        with quiet_notices():
+            landmarker.close()
     if cache_file is not None and new:
         cache_file.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(

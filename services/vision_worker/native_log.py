@@ -28,7 +28,7 @@ NOTICE = re.compile(
     r"|WARNING: Read-only tensor #\d+ .* has an unaligned buffer)")
 
 _lock = threading.RLock()
-_depth = 0
+_capturing = False  # descriptor 2 already points at a capture: an inner block leaves it there
 
 
 def is_notice(line: str) -> bool:
@@ -57,17 +57,13 @@ def quiet_notices() -> Iterator[None]:
 
     Re-entrant, and one block at a time in the process (descriptor 2 is the process's, not the thread's): another
     thread's log lines written meanwhile come out when the block ends."""
-    global _depth
+    global _capturing
     if os.environ.get(SHOW_ALL_ENV, "").lower() == "all":
         yield
         return
     with _lock:
-        if _depth:
-            _depth += 1
-            try:
-                yield
-            finally:
-                _depth -= 1
+        if _capturing:
+            yield
             return
         saved = _dup_stderr()
         if saved is None:  # started with stderr closed: nothing to keep clean
@@ -76,11 +72,11 @@ def quiet_notices() -> Iterator[None]:
         sys.stderr.flush()
         with tempfile.TemporaryFile() as capture:
             os.dup2(capture.fileno(), 2)
-            _depth = 1
+            _capturing = True
             try:
                 yield
             finally:
-                _depth = 0
+                _capturing = False
                 sys.stderr.flush()
                 os.dup2(saved, 2)
                 os.close(saved)
