@@ -67,7 +67,7 @@ def gesture_message(seq: int) -> Gesture:
     hand = Hand(gesture="victory", score=0.97, handedness="Right", box_px=(600.0, 300.0, 40.0, 60.0),
                 landmarks=landmarks)
     stamp = now_ns()
-    return Gesture(drone="bench", seq=seq, stamp_ns=stamp, sender="onboard", frame_seq=seq, gesture="victory",
+    return Gesture(stamp_ns=stamp, frame_seq=seq, gesture="victory",
                    score=0.97, hands=[hand], frame_publish_ns=stamp, received_ns=stamp, publish_ns=stamp,
                    timings_ms={"decode": 2.1, "landmarks": 20.3, "classify": 0.6}, worker="onboard",
                    model_hash="c018b6fc5a2d", operator_distance_m=3.2, operator_distance_max_m=3.2)
@@ -78,7 +78,7 @@ def run_sender(endpoint: str, seconds: float, fps: float, quality: int, onboard:
     from shared.codec import encode
     from shared.config import BusSettings
     from shared.keys import Service, Topic
-    from shared.messages import CommandAck, Frame, now_ns
+    from shared.messages import ActionResult, CommandAck, Frame, now_ns
 
     jpeg = b"" if onboard else scene_jpeg(quality)
     # No shared memory: the two namespaces share this machine's memory, and frames must cross the link.
@@ -95,14 +95,12 @@ def run_sender(endpoint: str, seconds: float, fps: float, quality: int, onboard:
         now = time.monotonic()
         if now >= next_frame:
             frames.put(gesture_message(sent_frames) if onboard else
-                       Frame(drone="bench", seq=sent_frames, stamp_ns=now_ns(), width=1280, height=720, jpeg=jpeg,
-                             publish_ns=now_ns()))
+                       Frame(stamp_ns=now_ns(), width=1280, height=720, jpeg=jpeg, publish_ns=now_ns()))
             sent_frames += 1
             next_frame += 1.0 / fps
         if now >= next_ack:
-            acks.put(CommandAck(drone="bench", seq=sent_acks, stamp_ns=now_ns(), command_seq=sent_acks,
-                                command_sender="bench", name="hover", accepted=True, command_publish_ns=now_ns(),
-                                received_ns=now_ns()))
+            acks.put(CommandAck(stamp_ns=now_ns(), command_seq=sent_acks, command_sender="bench", name="hover",
+                                result=ActionResult.ACCEPTED, command_publish_ns=now_ns(), received_ns=now_ns()))
             sent_acks += 1
             next_ack += 1.0 / ACK_HZ
         time.sleep(max(0.0, min(next_frame, next_ack) - time.monotonic()))

@@ -78,8 +78,7 @@ def main() -> int:
     deadline = time.monotonic() + args.frames * period * 3 + 10
     seq = 0
     while not done.is_set() and time.monotonic() < deadline:
-        pub.put(Frame(drone="bench", seq=seq, stamp_ns=now_ns(), width=1280, height=720, jpeg=jpeg,
-                      publish_ns=now_ns()))
+        pub.put(Frame(stamp_ns=now_ns(), width=1280, height=720, jpeg=jpeg, publish_ns=now_ns()))
         seq += 1
         time.sleep(period)
     sender.close()

@@ -6,61 +6,29 @@ import argparse
 import logging
 import sys
 import threading
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from services.registry import SERVICES, ServiceEntry
 from services.vision_worker.pipeline_config import PIPELINES
 from shared.bus import Bus, BusError, StoppedWhileConnecting
 from shared.config import DEFAULT_ENDPOINT, load_profile
 from shared.keys import KeyGrammarError, check_id
 from shared.service import ServiceContext, setup_logging, stop_on_signals
 
-SERVICES = ("drone-agent", "vision-worker", "commander", "safety-monitor")
 log = logging.getLogger("skyhand")
 
 
-def _settings_model(service: str) -> type[BaseModel]:
-    if service == "drone-agent":
-        from services.drone_agent.main import AgentSettings
-        return AgentSettings
-    if service == "vision-worker":
-        from services.vision_worker.main import WorkerSettings
-        return WorkerSettings
-    if service == "commander":
-        from services.commander.main import CommanderSettings
-        return CommanderSettings
-    from services.safety_monitor.main import SafetySettings
-    return SafetySettings
-
-
-# A service's entry point: run(context, its settings, stop) until stop is set.
-ServiceRunner = Callable[[ServiceContext, Any, threading.Event], None]
-
-
-def _runner(service: str) -> ServiceRunner:
-    if service == "drone-agent":
-        from services.drone_agent.main import run as agent
-        return agent
-    if service == "vision-worker":
-        from services.vision_worker.main import run as worker
-        return worker
-    if service == "commander":
-        from services.commander.main import run as commander
-        return commander
-    from services.safety_monitor.main import run as safety
-    return safety
-
-
-def _assign(tree: dict[str, Any], dotted: str, raw: str) -> None:
+def _assign(tree: dict[str, Any], dotted: str, raw: object) -> None:
+    """Sets a dotted setting; text (from --set) is read as YAML, so `5`, `null` and `[a, b]` mean what they say."""
     *parents, leaf = dotted.replace("-", "_").split(".")
     node = tree
     for part in parents:
         node = node.setdefault(part, {})
-    node[leaf] = yaml.safe_load(raw)
+    node[leaf] = yaml.safe_load(raw) if isinstance(raw, str) else raw
 
 
 def _add_bus_args(p: argparse.ArgumentParser) -> None:
@@ -96,17 +64,18 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def service_settings(args: argparse.Namespace, per_service: dict) -> BaseModel:
     """The settings of `skyhand run SERVICE …`: the profile's, then the service's own flags, then each --set."""
+    entry = SERVICES[args.service]
     raw: dict[str, Any] = dict(per_service.get(args.service, {}))
-    for flag, dotted in _SERVICE_FLAGS.get(args.service, []):
-        value = getattr(args, flag, None)
+    for flag in entry.flags:
+        value = getattr(args, flag.dest, None)
         if value is not None:
-            raw[dotted] = value
+            _assign(raw, flag.setting, value)
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
         _assign(raw, key, value)
-    return _settings_model(args.service).model_validate(raw)
+    return entry.settings_model().model_validate(raw)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -116,7 +85,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     log.info("starting %s as %s on drone %s via %s", args.service, ctx.instance, ctx.drone,
              ", ".join(ctx.bus.connect) or ctx.bus.mode)
     try:
-        _runner(args.service)(ctx, settings, stop)
+        SERVICES[args.service].runner()(ctx, settings, stop)
     except StoppedWhileConnecting as exc:
         log.info("%s", exc)
     return 0
@@ -220,13 +189,16 @@ def cmd_train(argv: list[str]) -> int:
     return main(argv)
 
 
-# (argparse attribute, settings field) pairs for the most used per-service options.
-_SERVICE_FLAGS: dict[str, list[tuple[str, str]]] = {
-    "drone-agent": [("scenario", "scenario"), ("fps", "fps"), ("imagery", "imagery"), ("vehicle", "vehicle")],
-    "vision-worker": [("shard", "shard")],
-    "commander": [("slot_s", "slot_s"), ("map", "map_path")],
-    "safety-monitor": [],
-}
+def _add_service_parser(services: argparse._SubParsersAction, entry: ServiceEntry) -> None:
+    p = services.add_parser(entry.name, help=entry.summary, description=entry.summary)
+    _add_bus_args(p)
+    p.add_argument("--instance", help="instance id (default host-pid)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="any setting of this service, dotted for nested ones (e.g. executor.link_loss_s=5)")
+    for flag in entry.flags:
+        p.add_argument(flag.option, dest=flag.dest, type=flag.type, help=f"{flag.help} (= --set {flag.setting}=…)",
+                       choices=list(flag.choices()) if flag.choices else None)
+    p.set_defaults(func=cmd_run)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -242,20 +214,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=cmd_router)
 
-    p = sub.add_parser("run", help="run one service (each may run on its own host)")
-    p.add_argument("service", choices=SERVICES)
-    _add_bus_args(p)
-    p.add_argument("--instance", help="instance id (default host-pid)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="any service setting, dotted for nested ones (e.g. executor.link_loss_s=5)")
-    p.add_argument("--scenario", help="drone-agent: scenario name or file")
-    p.add_argument("--fps", type=float, help="drone-agent: camera frame rate")
-    p.add_argument("--imagery", choices=["auto", "photos", "landmark-templates"], help="drone-agent (sim)")
-    p.add_argument("--vehicle", choices=["sim"], help="drone-agent: vehicle backend")
-    p.add_argument("--shard", choices=["auto", "all"], help="vision-worker: split frames between workers")
-    p.add_argument("--slot-s", type=float, help="commander: decision slot length in seconds")
-    p.add_argument("--map", type=Path, help="commander: gesture map YAML")
-    p.set_defaults(func=cmd_run)
+    p = sub.add_parser("run", help="run one service (each may run on its own host)",
+                       description="Run one Skyhand service until Ctrl-C; each may run on its own host.")
+    services = p.add_subparsers(dest="service", required=True, metavar="SERVICE")
+    for entry in SERVICES.values():
+        _add_service_parser(services, entry)
 
     for name, helptext, func in (("up", "router + every service on this host, until Ctrl-C", cmd_up),
                                  ("demo", "fly a scripted scenario on the simulated drone and report", cmd_demo)):

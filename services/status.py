@@ -65,7 +65,7 @@ def summarise(obs: Observation) -> StatusReport:
         missing.append("no telemetry from the drone")
     else:
         extra = "".join(f", {k} {v}" for k, v in (("failsafe", t.failsafe), ("safety override", t.safety_override),
-                                                   ("imagery", t.imagery)) if v)
+                                                   ("vehicle", t.vehicle)) if v)
         lines.append(f"  telemetry       {t.flight_state.value}, battery {t.battery_pct:.0f} %, "
                      f"{t.distance_to_operator_m:.1f} m from the operator, action {t.active_action or 'none'}"
                      f"{extra} (from {t.sender or '?'})")

@@ -11,7 +11,6 @@ import re
 import threading
 import time
 from collections.abc import Callable, Sequence
-from enum import StrEnum
 from typing import Generic, NoReturn, TypeVar
 
 import zenoh
@@ -20,18 +19,12 @@ from shared import keys
 from shared.codec import DecodeError, DropLog, decode, encode
 from shared.config import BusSettings
 from shared.messages import Message
+from shared.port import Latest, QoS
+from shared.stamp import Stamp
 
 log = logging.getLogger("skyhand.bus")
 M = TypeVar("M", bound=Message)
 T = TypeVar("T")
-
-
-class QoS(StrEnum):
-    """Delivery profiles. Frames may be dropped under congestion; commands never are."""
-
-    FRAME = "frame"
-    COMMAND = "command"
-    STATE = "state"
 
 
 _QOS: dict[QoS, dict] = {
@@ -143,19 +136,22 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None, giv
 
 
 class Publisher(Generic[M]):
-    def __init__(self, session: zenoh.Session, key: str, qos: QoS) -> None:
+    """Sends messages on one key, each stamped with this bus's drone, its own next sequence number and the sender."""
+
+    def __init__(self, session: zenoh.Session, key: str, qos: QoS, stamp: Stamp) -> None:
         self.key = key
+        self._stamp = stamp
         self._pub = session.declare_publisher(key, **_QOS[qos])
 
-    def put(self, message: M) -> None:
-        self._pub.put(encode(message))
-
-    def put_bytes(self, payload: bytes) -> None:
-        self._pub.put(payload)
+    def put(self, message: M) -> M:
+        """Sends ``message`` stamped; returns it as sent."""
+        stamped = self._stamp(message)
+        self._pub.put(encode(stamped))
+        return stamped
 
 
 class Bus:
-    """One Zenoh session with Skyhand's typing and drop policy on top."""
+    """One Zenoh session with Skyhand's typing and drop policy on top. A context manager: ``with Bus(...) as bus``."""
 
     def __init__(self, settings: BusSettings, drone: str, service: keys.Service, instance: str,
                  stop: threading.Event | None = None, give_up_after_s: float | None = None) -> None:
@@ -166,12 +162,19 @@ class Bus:
         self.drops = DropLog(log)
         self._keep: list[object] = []
         self._token = self.session.liveliness().declare_token(keys.alive(drone, service, instance))
+        self._closed = False
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def key(self, which: keys.Topic) -> str:
         return keys.topic(self.drone, which)
 
     def publisher(self, which: keys.Topic, qos: QoS) -> Publisher:
-        return Publisher(self.session, self.key(which), qos)
+        return Publisher(self.session, self.key(which), qos, Stamp(self.drone, self.instance))
 
     def _decoder(self, expected: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
         def handle(sample: zenoh.Sample) -> None:
@@ -216,34 +219,15 @@ class Bus:
         self._keep.append(sub)
 
     def close(self) -> None:
+        """Ends the session and its liveliness token; closing twice is harmless."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self._token.undeclare()
         finally:
             self._keep.clear()
             self.session.close()
-
-
-class Latest(Generic[M]):
-    """A one-slot mailbox: ``set`` overwrites, ``take`` waits for something newer than last taken."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._value: M | None = None
-        self.overwritten = 0
-
-    def set(self, value: M) -> None:
-        with self._cond:
-            if self._value is not None:
-                self.overwritten += 1
-            self._value = value
-            self._cond.notify()
-
-    def take(self, timeout_s: float) -> M | None:
-        with self._cond:
-            if self._value is None:
-                self._cond.wait(timeout_s)
-            value, self._value = self._value, None
-            return value
 
 
 def run_router(listen: list[str], stop: threading.Event | None = None, *, connect: Sequence[str] = (),

@@ -8,6 +8,7 @@
     skyhand/v1/<drone>/safety             the safety monitor's verdict, 5 Hz
     skyhand/v1/<drone>/model              a gesture model offered to the running vision workers
     skyhand/v1/<drone>/model/status       each worker's answer: the model hash it now uses
+    skyhand/v1/<drone>/sim/scenario       the simulator's scenario progress (simulated drones only)
     skyhand/v1/<drone>/alive/<service>/<instance>   liveliness token of every running service
 """
 
@@ -30,6 +31,7 @@ class Topic(StrEnum):
     SAFETY = "safety"
     MODEL = "model"
     MODEL_STATUS = "model/status"
+    SCENARIO = "sim/scenario"
 
 
 class Service(StrEnum):
@@ -63,13 +65,6 @@ def alive(drone: str, service: Service, instance: str) -> str:
 def alive_pattern(drone: str, service: Service | None = None) -> str:
     tail = f"{service.value}/*" if service else "**"
     return f"{ROOT}/{check_id(drone, 'drone id')}/alive/{tail}"
-
-
-def drone_pattern(drone: str = "*") -> str:
-    """Everything about one drone (or every drone with '*'), for recorders and the zenoh CLI."""
-    if drone != "*":
-        check_id(drone, "drone id")
-    return f"{ROOT}/{drone}/**"
 
 
 @dataclass(frozen=True)

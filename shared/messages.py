@@ -2,7 +2,8 @@
 
 Each message carries the schema version, its kind, the drone id, the sender's sequence number and
 ``stamp_ns``: the capture time of the camera frame it derives from (wall clock, ns since the epoch),
-so any consumer can compute the age of what it acts on and drop stale data.
+so any consumer can compute the age of what it acts on and drop stale data. The bus's publisher stamps
+``drone``, ``seq`` and ``sender`` on every message it sends; the code that makes a message fills the rest.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-SCHEMA_VERSION = 1
+from shared.safety import Fault, SafetyLevel
+
+SCHEMA_VERSION = 2
 
 
 def now_ns() -> int:
@@ -25,8 +28,9 @@ class Message(BaseModel):
 
     schema_version: int = SCHEMA_VERSION
     kind: str
-    drone: str
-    seq: Annotated[int, Field(ge=0)]
+    # Stamped by the publisher (shared.bus.Publisher): which drone, the sender's count, the sender's instance id.
+    drone: str = ""
+    seq: Annotated[int, Field(ge=0)] = 0
     stamp_ns: Annotated[int, Field(ge=0)]
     sender: str = ""
 
@@ -43,8 +47,9 @@ class Frame(Message):
     # The camera's horizontal field of view: with the width it gives the focal length that turns a hand's pixel
     # size into a distance (the DJI Tello's 82.6° by default).
     hfov_deg: float = Field(82.6, gt=0.0, lt=180.0)
-    # Set only by the simulator when it has no photos: the landmarks it would have drawn.
-    synthetic_landmarks: list[tuple[float, float]] | None = None
+    # Hand landmarks (21 x, y pixels) the camera side already found, which a worker then reads instead of looking
+    # for hands: set by the simulator's landmark-template imagery; an empty list says "no hand in this frame".
+    landmarks_px: list[tuple[float, float]] | None = None
 
 
 class FlightState(StrEnum):
@@ -65,13 +70,13 @@ class Telemetry(Message):
     home_m: tuple[float, float, float]
     distance_to_operator_m: float
     active_action: str
-    safety_override: str | None = None
-    failsafe: str | None = None
-    # Simulator only: the scenario's progress, so a recorder knows when the flight is over.
-    scenario_step: int | None = None
-    scenario_done: bool = False
-    scenario_failed: str | None = None
-    imagery: str | None = None
+    # The safety monitor's verdict in force (None: nominal) and its fault.
+    safety_override: SafetyLevel | None = None
+    safety_fault: Fault | None = None
+    # An onboard failsafe in force, and why in words.
+    failsafe: Fault | None = None
+    failsafe_reason: str = ""
+    vehicle: str = ""  # the backend: sim, tello, mavlink, …
 
 
 class Hand(BaseModel):
@@ -84,11 +89,8 @@ class Hand(BaseModel):
     landmarks: list[tuple[float, float, float]]
 
 
-NO_HAND = "none"  # Gesture.gesture of a frame in which no hand was found
-
-
 class Gesture(Message):
-    """One processed frame. ``gesture`` is ``none`` (NO_HAND) when no hand was found."""
+    """One processed frame. ``gesture`` is ``NO_HAND`` (shared.vocabulary) when no hand was found."""
 
     kind: Literal["gesture"] = "gesture"
     frame_seq: int
@@ -136,27 +138,51 @@ class Command(Message):
     publish_ns: int
 
 
+class ActionResult(StrEnum):
+    """What became of a command or a vehicle action, as MAVSDK's ActionResult says it: one code per cause."""
+
+    ACCEPTED = "accepted"
+    DENIED_NOT_LANDED = "denied_not_landed"  # take-off while airborne
+    DENIED_LANDED = "denied_landed"  # a flight command while on the ground
+    DENIED_STATE = "denied_state"  # not in a state that allows it (a move while taking off, …)
+    DENIED_BATTERY = "denied_battery"
+    DENIED_GEOFENCE = "denied_geofence"
+    DENIED_SAFETY = "denied_safety"  # the safety monitor's override is in force
+    DENIED_FAILSAFE = "denied_failsafe"  # an onboard failsafe is in force
+    DENIED_NO_SAFETY_MONITOR = "denied_no_safety_monitor"
+    EXPIRED = "expired"  # older than its time to live
+    RATE_LIMITED = "rate_limited"
+    BUSY = "busy"  # the vehicle is still doing something that cannot be interrupted
+    TIMEOUT = "timeout"  # the vehicle did not answer in time
+    NOT_CONNECTED = "not_connected"
+    UNSUPPORTED = "unsupported"  # this vehicle cannot do it
+    FAILED = "failed"  # the vehicle answered with an error
+
+    @property
+    def accepted(self) -> bool:
+        return self is ActionResult.ACCEPTED
+
+
 class CommandAck(Message):
     kind: Literal["command_ack"] = "command_ack"
     command_seq: int
     command_sender: str
     name: str
-    accepted: bool
+    result: ActionResult
+    fault: Fault | None = None  # the failsafe behind a refusal, where one is
     reason: str = ""
     command_publish_ns: int
     received_ns: int
 
-
-class SafetyLevel(StrEnum):
-    NOMINAL = "nominal"
-    HOVER = "hover"
-    LAND = "land"
-    RETURN_HOME = "return_home"
+    @property
+    def accepted(self) -> bool:
+        return self.result.accepted
 
 
 class Safety(Message):
     kind: Literal["safety"] = "safety"
     level: SafetyLevel
+    fault: Fault | None = None  # the fault behind a level other than nominal
     reason: str = ""
     since_ns: int = 0
 
@@ -182,6 +208,19 @@ class ModelStatus(Message):
     model_hash: str
 
 
+class ScenarioStatus(Message):
+    """The simulator's scenario: which step the simulated operator is on, and whether the flight is over.
+
+    Simulator only, on its own key (``sim/scenario``): a recorder or a demo knows from it when the flight ended."""
+
+    kind: Literal["scenario_status"] = "scenario_status"
+    scenario: str
+    step: int | None = None
+    done: bool = False
+    failed: str | None = None  # why, when the scenario failed
+    imagery: str = ""  # photos or landmark-templates
+
+
 KINDS: dict[str, type[Message]] = {
     "frame": Frame,
     "telemetry": Telemetry,
@@ -191,4 +230,5 @@ KINDS: dict[str, type[Message]] = {
     "safety": Safety,
     "model_update": ModelUpdate,
     "model_status": ModelStatus,
+    "scenario_status": ScenarioStatus,
 }

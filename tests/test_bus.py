@@ -7,6 +7,7 @@ import pytest
 
 from services.launcher import free_port
 from shared.bus import Bus, QoS, run_router
+from shared.codec import encode
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import Safety, SafetyLevel
@@ -30,11 +31,14 @@ def test_typed_pubsub_drops_garbage_and_keeps_running(router):
         b.subscribe(Topic.SAFETY, Safety, got.append)
         pub = a.publisher(Topic.SAFETY, QoS.COMMAND)
         time.sleep(0.3)
-        pub.put_bytes(b"not a message")
-        pub.put(Safety(drone="other", seq=0, stamp_ns=1, level=SafetyLevel.HOVER))
-        pub.put(Safety(drone="sky1", seq=1, stamp_ns=1, level=SafetyLevel.LAND, reason="x"))
+        # What any session on the network could put on the key: garbage, and another drone's message.
+        a.session.put(pub.key, b"not a message")
+        a.session.put(pub.key, encode(Safety(drone="other", seq=0, stamp_ns=1, level=SafetyLevel.HOVER)))
+        sent = pub.put(Safety(stamp_ns=1, level=SafetyLevel.LAND, reason="x"))
+        assert (sent.drone, sent.seq, sent.sender) == ("sky1", 0, "a")  # stamped by the publisher
         assert wait_until(lambda: len(got) == 1)
-        assert got[0].level is SafetyLevel.LAND
+        assert got[0].level is SafetyLevel.LAND and got[0].sender == "a"
+        assert pub.put(Safety(stamp_ns=2, level=SafetyLevel.LAND)).seq == 1
         assert wait_until(lambda: b.drops.total == 2)
         assert any("not msgpack" in k for k in b.drops.counts)
         assert any("drone 'other'" in k for k in b.drops.counts)
@@ -79,8 +83,7 @@ def test_a_router_joined_to_another_carries_messages_and_liveliness_across():
                       give_up_after_s=10.0)
         assert wait_until(lambda: ("onboard", True) in events, 20.0), events
         pub = onboard.publisher(Topic.SAFETY, QoS.COMMAND)
-        assert wait_until(lambda: (pub.put(Safety(drone="sky1", seq=1, stamp_ns=1, level=SafetyLevel.HOVER))
-                                   or bool(got)), 10.0)
+        assert wait_until(lambda: (pub.put(Safety(stamp_ns=1, level=SafetyLevel.HOVER)) and bool(got)), 10.0)
         assert got[0].level is SafetyLevel.HOVER
     finally:
         if onboard is not None:

@@ -2,7 +2,7 @@ import msgpack
 import pytest
 
 from shared.codec import DecodeError, DropLog, decode, encode
-from shared.messages import Action, Command, Frame, Gesture, Hand, Safety, SafetyLevel
+from shared.messages import SCHEMA_VERSION, Action, Command, Frame, Gesture, Hand, Safety, SafetyLevel
 
 
 def _frame(**kw) -> Frame:
@@ -15,7 +15,7 @@ def _frame(**kw) -> Frame:
 def test_round_trip_every_kind():
     messages = [
         _frame(),
-        _frame(synthetic_landmarks=[(1.0, 2.0)] * 21),
+        _frame(landmarks_px=[(1.0, 2.0)] * 21),
         Gesture(drone="sky1", seq=1, stamp_ns=5, frame_seq=3, gesture="fist", score=0.9,
                 hands=[Hand(gesture="fist", score=0.9, handedness="Right", box_px=(1, 2, 3, 4),
                             landmarks=[(0.1, 0.2, 0.0)] * 21)],
@@ -39,7 +39,7 @@ def test_jpeg_stays_binary():
     (b"\xc1\xc1garbage", "not msgpack"),
     (msgpack.packb([1, 2, 3]), "expected a map"),
     (msgpack.packb({"kind": "frame"}), "unsupported schema version None"),
-    (msgpack.packb({"schema_version": 1, "kind": "teleport"}), "unknown message kind 'teleport'"),
+    (msgpack.packb({"schema_version": SCHEMA_VERSION, "kind": "teleport"}), "unknown message kind 'teleport'"),
 ])
 def test_malformed_bytes_give_clear_reasons(payload, reason):
     with pytest.raises(DecodeError) as exc:
@@ -49,8 +49,8 @@ def test_malformed_bytes_give_clear_reasons(payload, reason):
 
 def test_wrong_version_is_refused():
     raw = msgpack.unpackb(encode(_frame()), raw=False)
-    raw["schema_version"] = 2
-    with pytest.raises(DecodeError, match="unsupported schema version 2"):
+    raw["schema_version"] = SCHEMA_VERSION - 1
+    with pytest.raises(DecodeError, match=f"unsupported schema version {SCHEMA_VERSION - 1}"):
         decode(msgpack.packb(raw, use_bin_type=True))
 
 

@@ -9,7 +9,6 @@ def test_topics():
     assert keys.topic("sky1", Topic.COMMAND_ACK) == "skyhand/v1/sky1/cmd/ack"
     assert keys.alive("sky1", Service.VISION_WORKER, "edge-a-12") == "skyhand/v1/sky1/alive/vision-worker/edge-a-12"
     assert keys.alive_pattern("sky1", Service.COMMANDER) == "skyhand/v1/sky1/alive/commander/*"
-    assert keys.drone_pattern() == "skyhand/v1/*/**"
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "a*", "with space", "$x", "-lead", "x" * 65])

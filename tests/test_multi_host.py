@@ -37,17 +37,20 @@ import json, sys, threading, time
 from shared.bus import Bus
 from shared.config import BusSettings
 from shared.keys import Service, Topic
-from shared.messages import Gesture, Telemetry
+from shared.messages import Gesture, ScenarioStatus, Telemetry
 endpoint, deadline_s = sys.argv[1], float(sys.argv[2])
 seen = {"gestures": []}
 done = threading.Event()
 def on_telemetry(t):
-    seen.update(sender=t.sender, done=t.scenario_done, failed=t.scenario_failed, state=t.flight_state.value)
-    if t.scenario_done or t.scenario_failed:
+    seen.update(sender=t.sender, state=t.flight_state.value)
+def on_scenario(s):
+    seen.update(done=s.done, failed=s.failed)
+    if s.done or s.failed:
         done.set()
 bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "sky1", Service.RECORDER, "watch",
           give_up_after_s=deadline_s)
 bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
+bus.subscribe(Topic.SCENARIO, ScenarioStatus, on_scenario)
 def on_gesture(g):
     seen["gestures"].append((time.time(), g.worker))
     if len({w for _, w in seen["gestures"]}) == 2 and not seen.get("two"):
@@ -55,7 +58,8 @@ def on_gesture(g):
         print("two workers", flush=True)
 bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
 print("watching", flush=True)
-done.wait(deadline_s)
+if done.wait(deadline_s):
+    time.sleep(0.5)  # the telemetry of the moment the scenario ended, on its own key
 bus.close()
 print(json.dumps(seen), flush=True)
 """

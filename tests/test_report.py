@@ -1,16 +1,15 @@
 from services.demo.report import Recording, collapse, false_actions, path_deviation_cm, percentiles, stage_latencies
-from shared.messages import CommandAck, FlightState, Telemetry
+from shared.messages import ActionResult, CommandAck, ScenarioStatus
 
 
-def tel(t_ns: int, step: int) -> Telemetry:
-    return Telemetry(drone="d", seq=0, stamp_ns=t_ns, flight_state=FlightState.FLYING, position_m=(0, 0, 1),
-                     velocity_mps=(0, 0, 0), yaw_rad=0.0, battery_pct=90, home_m=(0, 0, 0),
-                     distance_to_operator_m=1.0, active_action="", scenario_step=step)
+def tel(t_ns: int, step: int) -> ScenarioStatus:
+    return ScenarioStatus(drone="d", stamp_ns=t_ns, scenario="s", step=step)
 
 
 def ack(name: str, stamp_ns: int, accepted: bool = True) -> CommandAck:
     return CommandAck(drone="d", seq=0, stamp_ns=stamp_ns, command_seq=0, command_sender="c", name=name,
-                      accepted=accepted, command_publish_ns=stamp_ns, received_ns=stamp_ns + 5)
+                      result=ActionResult.ACCEPTED if accepted else ActionResult.DENIED_STATE,
+                      command_publish_ns=stamp_ns, received_ns=stamp_ns + 5)
 
 
 def test_collapse_ignores_pauses_and_repeats():

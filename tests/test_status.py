@@ -17,7 +17,7 @@ from shared.messages import FlightState, Gesture, Safety, SafetyLevel, Telemetry
 def telemetry(drone: str = "sky1") -> Telemetry:
     return Telemetry(drone=drone, seq=0, stamp_ns=1, sender="companion", flight_state=FlightState.FLYING,
                      position_m=(1, 0, 1), velocity_mps=(0, 0, 0), yaw_rad=0.0, battery_pct=64.4, home_m=(0, 0, 0),
-                     distance_to_operator_m=3.25, active_action="forward", failsafe=None, imagery="photos")
+                     distance_to_operator_m=3.25, active_action="forward", failsafe=None, vehicle="sim")
 
 
 def everything_alive() -> Observation:
@@ -35,7 +35,7 @@ def test_a_full_set_of_services_is_ready_and_each_worker_is_listed():
     assert report.ready and report.missing == []
     text = "\n".join(report.lines)
     assert "edge-a, edge-b" in text
-    assert "flying, battery 64 %, 3.2 m from the operator, action forward, imagery photos (from companion)" in text
+    assert "flying, battery 64 %, 3.2 m from the operator, action forward, vehicle sim (from companion)" in text
     assert "nominal (all clear)" in text
     assert "edge-a: 15.0 frames/s, model c018b6fc5a2d, 22.0 ms p50 a frame" in text  # 30 gestures in 2 s
     assert report.lines[-1] == "ready to fly"

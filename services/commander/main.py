@@ -19,6 +19,7 @@ from shared.bus import Bus, QoS
 from shared.keys import Service, Topic
 from shared.messages import Command, FlightState, Gesture, Telemetry, now_ns
 from shared.service import ServiceContext
+from shared.vocabulary import NON_COMMANDS, UNCLEAR
 
 log = logging.getLogger("skyhand.commander")
 
@@ -70,10 +71,13 @@ class CommanderSettings(BaseModel):
             return None
         return RangeRecovery(self.recover_beyond_m, self.recover_after_s, self.recover_to_m, speed_mps)
 
-    def decision_window(self, non_commands: Iterable[str] = ("other", "none")) -> DecisionWindow:
+    def decision_window(self, non_commands: Iterable[str] = NON_COMMANDS) -> DecisionWindow:
         """The slot vote these settings describe; ``non_commands``: the gesture map's rejection list."""
         return DecisionWindow(self.confidence_floor, self.min_share, self.min_votes, near_share=self.near_share,
                               near_range_m=self.near_range_m, non_commands=non_commands)
+
+
+Settings = CommanderSettings
 
 
 def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event) -> None:
@@ -120,7 +124,7 @@ def run(ctx: ServiceContext, settings: CommanderSettings, stop: threading.Event)
             window.add(Vote(g.frame_seq, g.gesture, g.score, g.stamp_ns, received, g.operator_distance_max_m))
             if guard is not None:
                 guard.observe(g.operator_distance_m)
-            vote = g.gesture if g.score >= settings.confidence_floor else "unclear"
+            vote = g.gesture if g.score >= settings.confidence_floor else UNCLEAR
             early = policy.on_vote(vote)
             if early is not None:
                 send(early, 0.0, g.stamp_ns, g.gesture, 0, received)

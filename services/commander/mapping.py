@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from shared.frames import DIRECTIONS
 from shared.messages import Action, FlightState
+from shared.vocabulary import NON_COMMANDS
 
 DEFAULT_MAP = Path(__file__).with_name("gesture_map.yaml")
 
@@ -48,7 +49,7 @@ class GestureMap(BaseModel):
     speed_mps: float = Field(0.5, gt=0, le=5)
     vertical_speed_mps: float = Field(0.4, gt=0, le=3)
     commands: dict[str, str | dict[FlightState, str]]
-    rejection: list[str] = Field(default_factory=lambda: ["other", "none"])
+    rejection: list[str] = Field(default_factory=lambda: sorted(NON_COMMANDS))
 
     @field_validator("commands")
     @classmethod

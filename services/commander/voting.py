@@ -7,6 +7,8 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from shared.vocabulary import NON_COMMANDS
+
 
 @dataclass(frozen=True)
 class Vote:
@@ -48,7 +50,7 @@ class DecisionWindow:
 
     def __init__(self, confidence_floor: float = 0.6, min_share: float = 0.6, min_votes: int = 3, *,
                  near_share: float | None = None, near_range_m: float = 0.0,
-                 non_commands: Iterable[str] = ("other", "none")) -> None:
+                 non_commands: Iterable[str] = NON_COMMANDS) -> None:
         if not 0.0 <= confidence_floor <= 1.0 or not 0.0 < min_share <= 1.0 or min_votes < 1:
             raise ValueError("confidence_floor in [0,1], min_share in (0,1], min_votes >= 1")
         if near_share is not None and not 0.0 < near_share <= min_share:

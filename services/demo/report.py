@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.commander.recovery import APPROACH
-from shared.messages import Command, CommandAck, Gesture, Telemetry
+from shared.messages import Command, CommandAck, Gesture, ScenarioStatus, Telemetry
 
 # Stages in the order a frame travels through them.
 STAGES = ("capture_to_publish", "transport", "decode", "landmarks", "classify", "frame_to_gesture",
@@ -31,6 +31,7 @@ class Recording:
     commands: list[Command] = field(default_factory=list)
     acks: list[CommandAck] = field(default_factory=list)
     safety: list[tuple[int, str, str]] = field(default_factory=list)
+    scenario: list[ScenarioStatus] = field(default_factory=list)
 
 
 def collapse(names: Sequence[str]) -> list[str]:
@@ -52,20 +53,20 @@ def executed_commands(acks: Sequence[CommandAck]) -> list[str]:
     return collapse([a.name for a in sorted(acks, key=lambda a: a.received_ns) if a.accepted])
 
 
-def false_actions(acks: Sequence[CommandAck], telemetry: Sequence[Telemetry], intended_by_step: Sequence[str]
+def false_actions(acks: Sequence[CommandAck], scenario: Sequence[ScenarioStatus], intended_by_step: Sequence[str]
                   ) -> list[dict]:
     """Executed commands that were not what the operator was asking for at the time.
 
     A command is judged against the scenario step that was running when the newest frame that voted for it
     was captured (its ``stamp_ns``), so the slot's lag does not count against it.
     """
-    stamps = [t.stamp_ns for t in telemetry]
+    stamps = [s.stamp_ns for s in scenario]
     out: list[dict] = []
     for ack in acks:
         if not ack.accepted or ack.name in IMPLICIT:
             continue
         i = max(0, bisect.bisect_right(stamps, ack.stamp_ns) - 1)
-        step = telemetry[i].scenario_step if telemetry else None
+        step = scenario[i].step if scenario else None
         wanted = intended_by_step[step] if step is not None and step < len(intended_by_step) else None
         if ack.name != wanted:
             out.append({"command": ack.name, "step": step, "intended": wanted})

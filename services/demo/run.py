@@ -27,7 +27,7 @@ from services.launcher import Launcher, free_port, wait_for_port
 from shared.bus import Bus
 from shared.config import BusSettings
 from shared.keys import Service, Topic
-from shared.messages import Command, CommandAck, Gesture, Safety, Telemetry, now_ns
+from shared.messages import Command, CommandAck, Gesture, Safety, ScenarioStatus, Telemetry, now_ns
 from shared.service import stop_on_signals
 
 log = logging.getLogger("skyhand.demo")
@@ -92,6 +92,7 @@ class Recorder:
         self.lock = threading.Lock()
         self.done = threading.Event()
         self.last: Telemetry | None = None
+        self.scenario: ScenarioStatus | None = None
         self.flight_started_ns: int | None = None
         self.flight_ended_ns: int | None = None
         self.bus = Bus(BusSettings(connect=[endpoint]), drone, Service.RECORDER, "recorder")
@@ -100,6 +101,7 @@ class Recorder:
         self.bus.subscribe(Topic.COMMAND, Command, lambda m: self._keep(self.rec.commands, m))
         self.bus.subscribe(Topic.COMMAND_ACK, CommandAck, self._ack)
         self.bus.subscribe(Topic.SAFETY, Safety, self._safety)
+        self.bus.subscribe(Topic.SCENARIO, ScenarioStatus, self._scenario)
         self._last_level = "nominal"
 
     def _keep(self, bucket: list, message: object) -> None:
@@ -112,8 +114,13 @@ class Recorder:
             self.last = t
             if self.flight_started_ns is None and t.flight_state.value != "landed":
                 self.flight_started_ns = t.stamp_ns
-        if t.scenario_done or t.scenario_failed:
-            self.flight_ended_ns = self.flight_ended_ns or t.stamp_ns
+
+    def _scenario(self, s: ScenarioStatus) -> None:
+        with self.lock:
+            self.rec.scenario.append(s)
+            self.scenario = s
+        if s.done or s.failed:
+            self.flight_ended_ns = self.flight_ended_ns or s.stamp_ns
             self.done.set()
 
     def _ack(self, a: CommandAck) -> None:
@@ -138,23 +145,24 @@ def build_report(scenario_name: str, rec: Recording, started_ns: int | None,
 
     scenario = load_scenario(scenario_name)
     last = rec.telemetry[-1] if rec.telemetry else None
+    status = rec.scenario[-1] if rec.scenario else None
     home = last.home_m if last else (scenario.start.distance_m, 0.0, 0.0)
     planned = planned_waypoints(scenario, home)
     intended = intended_commands([s.command for s in scenario.steps])
     executed = executed_commands(rec.acks)
-    failure = last.scenario_failed if last else "no telemetry received"
-    completed = bool(last and last.scenario_done and not last.scenario_failed)
+    failure = status.failed if status else "no scenario status received"
+    completed = bool(status and status.done and not status.failed)
     return {
         "scenario": scenario.name,
         "completed": completed,
         "failure": failure,
-        "imagery": (last.imagery if last and last.imagery else "unknown"),
+        "imagery": (status.imagery if status and status.imagery else "unknown"),
         "commands_intended": intended,
         "commands_executed": executed,
         "commands_match": executed == intended,
         "commands_refused": sum(1 for a in rec.acks if not a.accepted),
         "approach_moves": sum(1 for a in rec.acks if a.accepted and a.name == APPROACH),
-        "false_actions": false_actions(rec.acks, rec.telemetry, [s.command for s in scenario.steps]),
+        "false_actions": false_actions(rec.acks, rec.scenario, [s.command for s in scenario.steps]),
         "path_deviation_cm": path_deviation_cm(flight_trajectory(rec), planned),
         "planned_path_m": [list(p) for p in planned],
         "latency_ms": stage_latencies(rec),
@@ -229,9 +237,9 @@ def _fly(launcher: Launcher, recorder: Recorder, args: argparse.Namespace) -> No
             names = ", ".join(f"{c.name} (exit {c.process.returncode}, log {c.log_path})" for c in dead)
             print(f"  a service exited early: {names}", flush=True)
             return
-        t = recorder.last
-        if t is not None and t.scenario_step != last_step:
-            last_step = t.scenario_step
+        t, status = recorder.last, recorder.scenario
+        if t is not None and status is not None and status.step != last_step:
+            last_step = status.step
             print(f"  step {last_step}: drone {t.flight_state.value} at "
                   f"({t.position_m[0]:.2f}, {t.position_m[1]:.2f}, {t.position_m[2]:.2f}) m", flush=True)
         started = recorder.flight_started_ns

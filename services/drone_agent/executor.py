@@ -10,13 +10,13 @@ Everything here is pure: time comes in as arguments, the vehicle is the small Ve
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.drone_agent.vehicle import Vehicle, VehicleState, world_to_body
-from shared.messages import Action, Command, FlightState, SafetyLevel
+from shared.messages import Action, ActionResult, Command, FlightState
+from shared.safety import Fault, RateLimiter, SafetyLevel
 
 
 class Geofence(BaseModel):
@@ -51,8 +51,16 @@ class ExecutorSettings(BaseModel):
 
 @dataclass(frozen=True)
 class Verdict:
-    accepted: bool
+    result: ActionResult
     reason: str = ""
+    fault: Fault | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.result.accepted
+
+
+ACCEPTED = Verdict(ActionResult.ACCEPTED)
 
 
 def operator_to_body(v: tuple[float, float, float], yaw_rad: float) -> tuple[float, float, float]:
@@ -72,22 +80,24 @@ class CommandExecutor:
         self.settings = settings or ExecutorSettings()
         self.safety_level = SafetyLevel.NOMINAL
         self.safety_reason = ""
-        self.failsafe: str | None = None
+        self.failsafe: Fault | None = None
+        self.failsafe_reason = ""
+        self.safety_fault: Fault | None = None
         self.active_action = "idle"
         self._move_until_ns: int | None = None
         self._last_safety_ns: int | None = None
         # When this executor first ran: a drone already in the air when its agent (re)starts gets link_loss_s from
         # then for a first verdict, instead of being sent home before the safety monitor could be heard at all.
         self._started_ns: int | None = None
-        self._recent: deque[int] = deque()
+        self._rate = RateLimiter(self.settings.max_commands_per_s)
 
     # -- inputs -------------------------------------------------------------------------------------
 
-    def on_safety(self, level: SafetyLevel, reason: str, now_ns: int) -> None:
+    def on_safety(self, level: SafetyLevel, reason: str, now_ns: int, fault: Fault | None = None) -> None:
         self._last_safety_ns = now_ns
         if level is self.safety_level:
             return
-        self.safety_level, self.safety_reason = level, reason
+        self.safety_level, self.safety_reason, self.safety_fault = level, reason, fault
         if self.failsafe is None and level is not SafetyLevel.NOMINAL:
             self._apply_safety(level)
 
@@ -110,14 +120,15 @@ class CommandExecutor:
         if not airborne:
             # On the ground a failsafe ends once its cause has: a low battery never does.
             if self.failsafe and state.battery_pct > self.settings.land_battery_pct and not self._link_lost(now_ns):
-                self.failsafe = None
+                self.failsafe, self.failsafe_reason = None, ""
             self.active_action = "landed" if self._move_until_ns is None else self.active_action
             return
         if self.failsafe is None and state.battery_pct <= self.settings.land_battery_pct:
-            self._raise_failsafe(f"battery {state.battery_pct:.0f}% <= {self.settings.land_battery_pct:.0f}%",
+            self._raise_failsafe(Fault.BATTERY_LOW,
+                                 f"battery {state.battery_pct:.0f}% <= {self.settings.land_battery_pct:.0f}%",
                                  Action.LAND)
         elif self.failsafe is None and self._link_lost(now_ns):
-            self._raise_failsafe("link to the edge lost", Action.RETURN_HOME)
+            self._raise_failsafe(Fault.LINK_LOST, "link to the edge lost", Action.RETURN_HOME)
         elif self.failsafe is None and self._move_until_ns is not None:
             breach = self.settings.geofence.violation(state.position_m, state.home_m)
             if breach and "floor" not in breach:
@@ -142,36 +153,39 @@ class CommandExecutor:
     def _check(self, command: Command, now_ns: int) -> Verdict:
         age_ms = (now_ns - command.publish_ns) / 1e6
         if age_ms > command.ttl_ms:
-            return Verdict(False, f"expired: {age_ms:.0f} ms old, ttl {command.ttl_ms} ms")
-        while self._recent and now_ns - self._recent[0] >= 1_000_000_000:
-            self._recent.popleft()
-        if len(self._recent) >= self.settings.max_commands_per_s:
-            return Verdict(False, f"over {self.settings.max_commands_per_s} commands/s")
-        self._recent.append(now_ns)
+            return Verdict(ActionResult.EXPIRED, f"expired: {age_ms:.0f} ms old, ttl {command.ttl_ms} ms",
+                           Fault.STALE_COMMAND)
+        if not self._rate.allow(now_ns):
+            return Verdict(ActionResult.RATE_LIMITED, f"over {self.settings.max_commands_per_s} commands/s",
+                           Fault.COMMAND_FLOOD)
         if self.failsafe is not None:
-            return Verdict(False, f"failsafe active: {self.failsafe}")
+            return Verdict(ActionResult.DENIED_FAILSAFE, f"failsafe active: {self.failsafe_reason}", self.failsafe)
         if self.safety_level is not SafetyLevel.NOMINAL:
-            return Verdict(False, f"safety override: {self.safety_level.value} ({self.safety_reason})")
+            return Verdict(ActionResult.DENIED_SAFETY,
+                           f"safety override: {self.safety_level.value} ({self.safety_reason})", self.safety_fault)
         state = self.vehicle.state()
         landed = state.flight_state is FlightState.LANDED
         match command.action:
             case Action.TAKEOFF:
                 if not landed:
-                    return Verdict(False, "already airborne")
+                    return Verdict(ActionResult.DENIED_NOT_LANDED, "already airborne")
                 if not self._may_take_off(now_ns):
-                    return Verdict(False, "no safety monitor heard: take-off refused")
+                    return Verdict(ActionResult.DENIED_NO_SAFETY_MONITOR, "no safety monitor heard: take-off refused",
+                                   Fault.NO_SAFETY_MONITOR)
                 if state.battery_pct <= self.settings.land_battery_pct + 5:
-                    return Verdict(False, f"battery {state.battery_pct:.0f}% too low to take off")
+                    return Verdict(ActionResult.DENIED_BATTERY,
+                                   f"battery {state.battery_pct:.0f}% too low to take off", Fault.BATTERY_LOW)
             case Action.MOVE:
                 if state.flight_state is not FlightState.FLYING:
-                    return Verdict(False, f"cannot move while {state.flight_state.value}")
+                    return Verdict(ActionResult.DENIED_STATE, f"cannot move while {state.flight_state.value}")
                 breach = self._fence_breach(state, command)
                 if breach:
-                    return Verdict(False, f"would leave the geofence: {breach}")
+                    return Verdict(ActionResult.DENIED_GEOFENCE, f"would leave the geofence: {breach}",
+                                   Fault.GEOFENCE)
             case Action.HOVER | Action.LAND | Action.RETURN_HOME:
                 if landed:
-                    return Verdict(False, "landed")
-        return Verdict(True)
+                    return Verdict(ActionResult.DENIED_LANDED, "landed")
+        return ACCEPTED
 
     def _fence_breach(self, state: VehicleState, command: Command) -> str | None:
         end = tuple(p + v * command.duration_s for p, v in zip(state.position_m, command.velocity_mps, strict=True))
@@ -206,8 +220,8 @@ class CommandExecutor:
             self.vehicle.return_home()
         self.active_action = f"safety {level.value}"
 
-    def _raise_failsafe(self, reason: str, action: Action) -> None:
-        self.failsafe = reason
+    def _raise_failsafe(self, fault: Fault, reason: str, action: Action) -> None:
+        self.failsafe, self.failsafe_reason = fault, reason
         self._move_until_ns = None
         (self.vehicle.land if action is Action.LAND else self.vehicle.return_home)()
         self.active_action = f"failsafe {action.value}"

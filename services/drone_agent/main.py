@@ -18,7 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.drone_agent.executor import CommandExecutor, ExecutorSettings
 from shared.bus import Bus, QoS
 from shared.keys import Service, Topic
-from shared.messages import Command, CommandAck, Frame, Safety, SafetyLevel, Telemetry, now_ns
+from shared.messages import Command, CommandAck, Frame, Safety, ScenarioStatus, Telemetry, now_ns
+from shared.safety import SafetyLevel
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.drone_agent")
@@ -37,6 +38,9 @@ class AgentSettings(BaseModel):
     executor: ExecutorSettings = Field(default_factory=ExecutorSettings)
 
 
+Settings = AgentSettings
+
+
 def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> None:
     from services.drone_agent.sim.world import SimWorld  # the only backend so far
 
@@ -51,30 +55,26 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
     frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
     telemetry = bus.publisher(Topic.TELEMETRY, QoS.STATE)
     acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)
-    ack_seq = 0
+    scenario = bus.publisher(Topic.SCENARIO, QoS.STATE)
 
     def on_command(cmd: Command) -> None:
-        nonlocal ack_seq
         received = now_ns()
         with lock:
             verdict = executor.on_command(cmd, received)
-            seq, ack_seq = ack_seq, ack_seq + 1
         log.info("command %s from %s: %s%s", cmd.name, cmd.sender, "done" if verdict.accepted else "refused",
                  f" ({verdict.reason})" if verdict.reason else "")
-        acks.put(CommandAck(drone=ctx.drone, seq=seq, stamp_ns=cmd.stamp_ns, sender=ctx.instance,
-                            command_seq=cmd.seq, command_sender=cmd.sender, name=cmd.name,
-                            accepted=verdict.accepted, reason=verdict.reason,
+        acks.put(CommandAck(stamp_ns=cmd.stamp_ns, command_seq=cmd.seq, command_sender=cmd.sender, name=cmd.name,
+                            result=verdict.result, fault=verdict.fault, reason=verdict.reason,
                             command_publish_ns=cmd.publish_ns, received_ns=received))
 
     def on_safety(msg: Safety) -> None:
         with lock:
-            executor.on_safety(msg.level, msg.reason, now_ns())
+            executor.on_safety(msg.level, msg.reason, now_ns(), msg.fault)
 
     bus.subscribe(Topic.COMMAND, Command, on_command)
     bus.subscribe(Topic.SAFETY, Safety, on_safety)
 
     def camera_loop() -> None:
-        seq = 0
         params = [int(cv2.IMWRITE_JPEG_QUALITY), settings.jpeg_quality]
         period = 1.0 / settings.fps
         next_at = time.monotonic()
@@ -87,10 +87,9 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
                 ok, jpeg = cv2.imencode(".jpg", image.bgr, params)
                 if ok:
                     h, w = image.bgr.shape[:2]
-                    frames.put(Frame(drone=ctx.drone, seq=seq, stamp_ns=image.capture_ns, sender=ctx.instance,
-                                     width=w, height=h, jpeg=jpeg.tobytes(), publish_ns=now_ns(),
-                                     synthetic_landmarks=image.synthetic_landmarks, hfov_deg=camera.hfov_deg))
-                    seq += 1
+                    frames.put(Frame(stamp_ns=image.capture_ns, width=w, height=h, jpeg=jpeg.tobytes(),
+                                     publish_ns=now_ns(), landmarks_px=image.synthetic_landmarks,
+                                     hfov_deg=camera.hfov_deg))
             delay = next_at - time.monotonic()
             if delay < -period:  # fell behind: skip frames rather than bursting
                 next_at = time.monotonic()
@@ -100,7 +99,6 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
     camera_thread.start()
     log.info("drone agent %s: drone %s, %s vehicle, scenario %s, %s imagery, %.0f fps", ctx.instance,
              ctx.drone, settings.vehicle, settings.scenario, world.imagery, settings.fps)
-    seq = 0
     period = 1.0 / settings.telemetry_hz
     try:
         while not stop.wait(period):
@@ -109,17 +107,19 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
                 executor.tick(now)
                 state = vehicle.state()
                 progress = world.operator.progress
+            overridden = executor.safety_level is not SafetyLevel.NOMINAL
             telemetry.put(Telemetry(
-                drone=ctx.drone, seq=seq, stamp_ns=now, sender=ctx.instance,
-                flight_state=state.flight_state, position_m=state.position_m, velocity_mps=state.velocity_mps,
-                yaw_rad=state.yaw_rad, battery_pct=state.battery_pct, home_m=state.home_m,
-                distance_to_operator_m=math.dist(state.position_m[:2], (0.0, 0.0)),
+                stamp_ns=now, flight_state=state.flight_state, position_m=state.position_m,
+                velocity_mps=state.velocity_mps, yaw_rad=state.yaw_rad, battery_pct=state.battery_pct,
+                home_m=state.home_m, distance_to_operator_m=math.dist(state.position_m[:2], (0.0, 0.0)),
                 active_action=executor.active_action,
-                safety_override=None if executor.safety_level is SafetyLevel.NOMINAL else executor.safety_level.value,
-                failsafe=executor.failsafe, scenario_step=progress.step_index, scenario_done=progress.done,
-                scenario_failed=progress.reason if progress.failed else None, imagery=world.imagery,
+                safety_override=executor.safety_level if overridden else None,
+                safety_fault=executor.safety_fault if overridden else None,
+                failsafe=executor.failsafe, failsafe_reason=executor.failsafe_reason, vehicle=settings.vehicle,
             ))
-            seq += 1
+            scenario.put(ScenarioStatus(stamp_ns=now, scenario=world.scenario.name, step=progress.step_index,
+                                        done=progress.done, failed=progress.reason if progress.failed else None,
+                                        imagery=world.imagery))
     finally:
         stop.set()
         camera_thread.join(timeout=2.0)

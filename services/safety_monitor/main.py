@@ -28,6 +28,9 @@ class SafetySettings(BaseModel):
     rules: SafetyRules = Field(default_factory=SafetyRules)
 
 
+Settings = SafetySettings
+
+
 def run(ctx: ServiceContext, settings: SafetySettings, stop: threading.Event) -> None:
     policy = SafetyPolicy(settings.rules, started_s=time.monotonic())
     lock = threading.Lock()

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.messages import SafetyLevel
+from shared.vocabulary import NO_HAND
 
 _SEVERITY = {SafetyLevel.NOMINAL: 0, SafetyLevel.HOVER: 1, SafetyLevel.RETURN_HOME: 2, SafetyLevel.LAND: 3}
 
@@ -55,7 +56,7 @@ class SafetyPolicy:
 
     def on_gesture(self, gesture: str, score: float, now_s: float) -> None:
         self._last_gesture_s = now_s
-        unsure = gesture != "none" and score < self.rules.confidence_floor
+        unsure = gesture != NO_HAND and score < self.rules.confidence_floor
         if not unsure:
             self._unsure_since_s = None
         elif self._unsure_since_s is None:

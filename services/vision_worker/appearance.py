@@ -32,7 +32,7 @@ from services.vision_worker.classifier import (
     open_session,
     read_labels,
 )
-from services.vision_worker.dataset import LABELS
+from shared.vocabulary import OTHER, PHOTO_GESTURES
 
 APPEARANCE_INPUT = 32
 # Window side = CONTEXT × the box's longer side. Large enough that a box off by ±15 % (a detector's error at range)
@@ -43,7 +43,7 @@ LABELS_FILE = "appearance_labels.json"
 INPUT_NAME = "image"
 OUTPUT_NAME = "probs"
 # The model's vocabulary: gesture_labels.json without the two sideways pointing classes (HaGRID has none).
-APPEARANCE_LABELS: tuple[str, ...] = tuple(c for c in LABELS if c not in ("point_left_user", "point_right_user"))
+APPEARANCE_LABELS: tuple[str, ...] = PHOTO_GESTURES
 Fill = Literal["image", "replicate"]
 
 
@@ -145,7 +145,7 @@ class AppearanceClassifier(OnnxModelFile):
         self.model_path = Path(model_path) if model_path is not None else default_models_dir() / MODEL_FILE
         self.labels_path = Path(labels_path) if labels_path is not None else self.model_path.with_name(LABELS_FILE)
         self.labels: list[str] = read_labels(self.labels_path, "appearance labels")
-        if "other" not in self.labels:
+        if OTHER not in self.labels:
             # Rejecting a low-confidence or unreadable hand means mapping it to `other`: it must be a label.
             raise ModelError(f"{self.labels_path} has no 'other' label: {self.labels}")
         self._session, self._sha256 = open_session(self.model_path, "appearance model")

@@ -26,49 +26,28 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from shared.vocabulary import GESTURES, NO_HAND, NON_COMMANDS, POINTING, UNCLEAR, gesture_of_hagrid
+
 if TYPE_CHECKING:  # annotations only: MediaPipe is imported inside the functions that need it
     from mediapipe.tasks.python.vision import HandLandmarker
 
-# The project's output vocabulary (model output order).
-LABELS: tuple[str, ...] = (
-    "open_palm",
-    "fist",
-    "thumbs_up",
-    "thumbs_down",
-    "pointing_up",
-    "victory",
-    "point_left_user",
-    "point_right_user",
-    "other",
-)
-POINTING: frozenset[str] = frozenset({"pointing_up", "point_left_user", "point_right_user"})
-NON_ACTION: frozenset[str] = frozenset({"other", "none"})
+# The project's output vocabulary (model output order), pointing, and what never acts: shared/vocabulary.py.
+LABELS = GESTURES
+NON_ACTION = NON_COMMANDS
 # A landmarks CSV target whose direction the source does not give: any of the three pointing classes is right.
 POINTING_ANY = "pointing_any"
 
-# Evaluation mapping of HaGRID class names (issue 3's contract): everything not listed is `other`.
-HAGRID_TO_LABEL: dict[str, str] = {
-    "palm": "open_palm",
-    "stop": "open_palm",
-    "fist": "fist",
-    "like": "thumbs_up",
-    "dislike": "thumbs_down",
-    "one": "pointing_up",
-    "peace": "victory",
-}
 
 KZ42_COLUMNS: tuple[str, ...] = tuple(f"{a}{i}" for i in range(21) for a in ("x", "y"))
 HELD_OUT_PERCENT = 20
 
 
-def hagrid_label(name: str) -> str:
-    """HaGRID class folder name → project label (unknown names, `none`, `no_gesture` → other)."""
-    return HAGRID_TO_LABEL.get(name, "other")
+hagrid_label = gesture_of_hagrid
 
 
 # A user's own class name (skyhand train --extra): lower-case letters, digits and underscores.
 NEW_LABEL_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")
-RESERVED_LABELS = frozenset({"none", "unknown", "unclear", POINTING_ANY})
+RESERVED_LABELS = frozenset({NO_HAND, "unknown", UNCLEAR, POINTING_ANY})
 
 
 def csv_target_label(target: str, *, allow_new: bool = False) -> str | None:

@@ -37,7 +37,7 @@ from services.vision_worker.classifier import ModelError
 from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
 from services.vision_worker.pipeline_config import PIPELINES
 from services.vision_worker.ranging import FIST_LENGTH_M, HAND_LENGTH_M, focal_px
-from shared.messages import NO_HAND
+from shared.vocabulary import NO_HAND
 
 if TYPE_CHECKING:  # annotations only: the pipeline and classifier are imported where they are used
     from services.vision_worker.classifier import GestureClassifier

@@ -257,7 +257,6 @@ def combine_shapes(shape_probs: np.ndarray, kz42: np.ndarray) -> np.ndarray:
 # photo shows HaGRID's peace_inverted (`other`), so a victory sign seen from the back was read as victory. (The
 # open palm's twin, stop_inverted, is in the training photos and depth separates them; adding the rule there lost
 # 4 % of held-out open palms for 3 fewer false actions, so it is left out.)
-FRONT_ONLY = frozenset({"victory"})
 
 
 def palm_faces_camera(points_px: np.ndarray | Sequence[Sequence[float]], handedness: str) -> bool | None:

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-OTHER = "other"
+from shared.vocabulary import OTHER
 
 
 def landmark_weight(hand_px: float, landmarks_only_px: float, weight_at_0px: float) -> float:

@@ -39,6 +39,9 @@ class WorkerSettings(BaseModel):
     model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
 
 
+Settings = WorkerSettings
+
+
 def build_pipeline(settings: WorkerSettings) -> HandPipeline:
     from services.vision_worker.classifier import GestureClassifier
 
@@ -103,8 +106,8 @@ def serve(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event, 
                 stale += 1
                 continue
             try:
-                if frame.synthetic_landmarks is not None:
-                    result = pipeline.process_landmarks(frame.synthetic_landmarks, (frame.width, frame.height))
+                if frame.landmarks_px is not None:
+                    result = pipeline.process_landmarks(frame.landmarks_px, (frame.width, frame.height))
                 else:
                     result = pipeline.process_jpeg(frame.jpeg)
             except FrameDecodeError as exc:

@@ -16,11 +16,11 @@ from mediapipe.tasks.python.vision import HandLandmarker, HandLandmarkerOptions,
 
 from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier, best_labels
-from services.vision_worker.features import FRONT_ONLY, N_LANDMARKS, hand_batch, palm_faces_camera
+from services.vision_worker.features import N_LANDMARKS, hand_batch, palm_faces_camera
 from services.vision_worker.native_log import quiet_notices
 from services.vision_worker.views import ViewPooler, ViewReading
 from services.vision_worker.window_landmarks import WindowLandmarkers
-from shared.messages import NO_HAND
+from shared.vocabulary import FRONT_ONLY, NO_HAND, OTHER
 
 TASK_FILE = "hand_landmarker.task"
 # Person-first search reads the hand window at a raised wrist as taken and mirrored in turn (False: as taken).
@@ -556,9 +556,9 @@ class HandPipeline:
         hands: list[HandResult] = []
         for f, box, (label, score) in zip(found, boxes, preds, strict=True):
             if self.back_of_hand_rule and label in FRONT_ONLY and palm_faces_camera(f.points_px, f.handedness) is False:
-                label = "other"  # a victory sign shown with the back of the hand is not a command
+                label = OTHER  # a victory sign shown with the back of the hand is not a command
             if score < self.small_hand_floor and self._is_small(box):
-                label = "other"
+                label = OTHER
             norm = roi.frame_px_to_norm(f.points_px, image_size)
             hands.append(
                 HandResult(
@@ -621,7 +621,7 @@ class HandPipeline:
         appearance_check. `known` holds readings already made (pooled over two views); the other commands are read
         here."""
         assert self.appearance is not None
-        asked = [i for i, (label, _) in enumerate(preds) if label != fusion.OTHER and self._is_checked(boxes[i])]
+        asked = [i for i, (label, _) in enumerate(preds) if label != OTHER and self._is_checked(boxes[i])]
         if not asked:
             return preds
         readings = {i: r for i in asked if known is not None and (r := known[i]) is not None}
@@ -635,7 +635,7 @@ class HandPipeline:
             k = index.get(label)
             # A command the appearance model has no class for (sideways pointing) is left to the landmarks.
             if k is not None and float(readings[i][k]) < self.appearance_check:
-                out[i] = (fusion.OTHER, score)
+                out[i] = (OTHER, score)
         return out
 
     def _classify_by_appearance(self, boxes: list[roi.Box], rgb: np.ndarray) -> list[HandResult]:

@@ -20,28 +20,15 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.config import data_path
+from shared.vocabulary import GESTURES, POINT_LEFT, POINT_RIGHT, hagrid_classes
 
-GESTURES: tuple[str, ...] = (
-    "open_palm", "fist", "thumbs_up", "thumbs_down", "pointing_up", "victory",
-    "point_left_user", "point_right_user", "other",
-)
-
-PHOTO_CLASSES: dict[str, tuple[str, ...]] = {
-    "open_palm": ("palm", "stop"),
-    "fist": ("fist",),
-    "thumbs_up": ("like",),
-    "thumbs_down": ("dislike",),
-    "pointing_up": ("one",),
-    "victory": ("peace",),
-    "other": ("call", "ok", "rock", "mute"),
-    "point_left_user": ("one",),
-    "point_right_user": ("one",),
-}
+# The HaGRID photo classes each gesture is shown with (shared/vocabulary.py holds the mapping).
+PHOTO_CLASSES: dict[str, tuple[str, ...]] = {g: hagrid_classes(g) for g in GESTURES}
 
 # cv2.rotate codes; see the module docstring for why left is clockwise.
 PHOTO_ROTATION: dict[str, int] = {
-    "point_left_user": cv2.ROTATE_90_CLOCKWISE,
-    "point_right_user": cv2.ROTATE_90_COUNTERCLOCKWISE,
+    POINT_LEFT: cv2.ROTATE_90_CLOCKWISE,
+    POINT_RIGHT: cv2.ROTATE_90_COUNTERCLOCKWISE,
 }
 
 # Real height of the hand box (the data README's range protocol): a fist is about 10 cm tall, an open
@@ -51,7 +38,6 @@ HAND_BOX_M = 0.19
 
 ImageryMode = Literal["photos", "landmark-templates"]
 
-TEMPLATES_FORMAT = "kz42-template-v1"
 DEFAULT_TEMPLATES = Path(__file__).resolve().parents[3] / "models" / "gesture_templates.json"
 
 # MediaPipe's 21-landmark hand skeleton.

@@ -14,7 +14,7 @@ steps:
 Commands are in the operator's frame (see :mod:`services.drone_agent.vehicle`): forward = +x (away from the
 operator), back = -x, left = +y, right = -y, up/down = ±z, each ``distance_m``; takeoff; land; hover for
 ``hold_s``. A step may set ``timeout_s``, a hover step ``max_drift_m``; ``gesture`` is what the operator
-shows for it (any gesture of :data:`.imagery.GESTURES`, so a hover step showing ``other`` with
+shows for it (any gesture of :data:`shared.vocabulary.GESTURES`, so a hover step showing ``other`` with
 ``max_drift_m`` checks that a non-command moves nothing).
 """
 
@@ -26,8 +26,8 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from services.drone_agent.sim.imagery import GESTURES
 from shared.frames import DIRECTIONS
+from shared.vocabulary import GESTURES
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "demo" / "scenarios"
 

@@ -20,13 +20,13 @@ import numpy as np
 
 from services.vision_worker.features import N_LANDMARKS
 from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE, hand_crop
+from shared.vocabulary import PHOTO_GESTURES
 
 if TYPE_CHECKING:  # annotations only: importing the pipeline loads MediaPipe
     from services.vision_worker.pipeline import HandResult
 
-# The labels the photos can teach (HaGRID has no sideways pointing): the project vocabulary less
-# point_left_user / point_right_user.
-TRAIN_LABELS: tuple[str, ...] = ("open_palm", "fist", "thumbs_up", "thumbs_down", "pointing_up", "victory", "other")
+# The labels the photos can teach (HaGRID has no sideways pointing).
+TRAIN_LABELS = PHOTO_GESTURES
 
 
 @dataclass(frozen=True)

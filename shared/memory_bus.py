@@ -1,0 +1,153 @@
+"""An in-memory bus with the Zenoh bus's interface, for testing a service's wiring without a router.
+
+Every bus made by one :class:`MemoryHub` sees the others' messages and liveliness, as Zenoh sessions joined to one
+router do. Messages go through the codec both ways, as on the wire, and are delivered on the publisher's thread in
+the order they were put (Zenoh delivers on its own threads: handlers must not assume either).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+from shared import keys
+from shared.codec import DecodeError, DropLog, decode, encode
+from shared.messages import Message
+from shared.port import Latest, QoS
+from shared.stamp import Stamp
+
+log = logging.getLogger("skyhand.memory_bus")
+M = TypeVar("M", bound=Message)
+
+
+class MemoryHub:
+    """The shared medium: subscribers by key and live services by drone."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self._subscribers: dict[str, list[Callable[[bytes], None]]] = defaultdict(list)
+        self._alive: dict[str, set[tuple[keys.Service, str]]] = defaultdict(set)
+        self._watchers: dict[str, list[tuple[keys.Service, Callable[[str, bool], None]]]] = defaultdict(list)
+        self.sent: list[tuple[str, Message]] = []  # every message put, in order: what a recorder would see
+
+    def bus(self, drone: str, service: keys.Service, instance: str) -> MemoryBus:
+        return MemoryBus(self, drone, service, instance)
+
+    def put(self, key: str, message: Message) -> None:
+        payload = encode(message)
+        with self._lock:
+            self.sent.append((key, message))
+            handlers = list(self._subscribers[key])
+        for handler in handlers:
+            handler(payload)
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        """Bytes as any session on the network could put them, valid or not."""
+        with self._lock:
+            handlers = list(self._subscribers[key])
+        for handler in handlers:
+            handler(payload)
+
+    def subscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+        with self._lock:
+            self._subscribers[key].append(handler)
+
+    def unsubscribe(self, handlers: list[Callable[[bytes], None]]) -> None:
+        with self._lock:
+            for subscribers in self._subscribers.values():
+                subscribers[:] = [h for h in subscribers if h not in handlers]
+
+    def set_alive(self, drone: str, service: keys.Service, instance: str, alive: bool) -> None:
+        with self._lock:
+            members = self._alive[drone]
+            if alive == ((service, instance) in members):
+                return
+            (members.add if alive else members.discard)((service, instance))
+            watchers = [w for s, w in self._watchers[drone] if s is service]
+        for watcher in watchers:
+            watcher(instance, alive)
+
+    def watch_alive(self, drone: str, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
+        with self._lock:
+            self._watchers[drone].append((service, on_change))
+            present = sorted(i for s, i in self._alive[drone] if s is service)
+        for instance in present:  # the history, as Zenoh's liveliness subscriber gives it
+            on_change(instance, True)
+
+    def messages(self, expected: type[M]) -> list[M]:
+        """Every message of one type sent so far."""
+        with self._lock:
+            return [m for _, m in self.sent if isinstance(m, expected)]
+
+
+class MemoryPublisher(Generic[M]):
+    def __init__(self, hub: MemoryHub, key: str, stamp: Stamp) -> None:
+        self.key = key
+        self._hub = hub
+        self._stamp = stamp
+
+    def put(self, message: M) -> M:
+        stamped = self._stamp(message)
+        self._hub.put(self.key, stamped)
+        return stamped
+
+
+class MemoryBus:
+    """One service's session on a :class:`MemoryHub`; see :class:`shared.port.MessageBus`."""
+
+    def __init__(self, hub: MemoryHub, drone: str, service: keys.Service, instance: str) -> None:
+        self.hub = hub
+        self.drone = keys.check_id(drone, "drone id")
+        self.service = service
+        self.instance = keys.check_id(instance, "instance id")
+        self.drops = DropLog(log)
+        self._handlers: list[Callable[[bytes], None]] = []
+        self._closed = False
+        hub.set_alive(drone, service, instance, True)
+
+    def __enter__(self) -> MemoryBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def key(self, which: keys.Topic) -> str:
+        return keys.topic(self.drone, which)
+
+    def publisher(self, which: keys.Topic, qos: QoS) -> MemoryPublisher:
+        return MemoryPublisher(self.hub, self.key(which), Stamp(self.drone, self.instance))
+
+    def subscribe(self, which: keys.Topic, expected: type[M], on_message: Callable[[M], None]) -> None:
+        key = self.key(which)
+
+        def handle(payload: bytes) -> None:
+            try:
+                message = decode(payload, expected)
+            except DecodeError as exc:
+                self.drops.drop(key, exc.reason)
+                return
+            if message.drone != self.drone:
+                self.drops.drop(key, f"message for drone {message.drone!r} on {self.drone!r}'s key")
+                return
+            on_message(message)
+
+        self._handlers.append(handle)
+        self.hub.subscribe(key, handle)
+
+    def latest(self, which: keys.Topic, expected: type[M]) -> Latest[M]:
+        latest: Latest[M] = Latest()
+        self.subscribe(which, expected, latest.set)
+        return latest
+
+    def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
+        self.hub.watch_alive(self.drone, service, on_change)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.hub.unsubscribe(self._handlers)
+        self.hub.set_alive(self.drone, self.service, self.instance, False)

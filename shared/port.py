@@ -1,0 +1,71 @@
+"""What a service's wiring needs of a bus, whichever carries it: Zenoh (shared.bus) or memory (shared.memory_bus).
+
+A service's ``serve`` takes a :class:`MessageBus`, so the same wiring runs over Zenoh in production and over a
+:class:`~shared.memory_bus.MemoryHub` in tests.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from enum import StrEnum
+from typing import Generic, Protocol, TypeVar
+
+from shared import keys
+from shared.codec import DropLog
+from shared.messages import Message
+
+M = TypeVar("M", bound=Message)
+
+
+class QoS(StrEnum):
+    """Delivery profiles. Frames may be dropped under congestion; commands never are."""
+
+    FRAME = "frame"
+    COMMAND = "command"
+    STATE = "state"
+
+
+class Latest(Generic[M]):
+    """A one-slot mailbox: ``set`` overwrites, ``take`` waits for something newer than last taken."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._value: M | None = None
+        self.overwritten = 0
+
+    def set(self, value: M) -> None:
+        with self._cond:
+            if self._value is not None:
+                self.overwritten += 1
+            self._value = value
+            self._cond.notify()
+
+    def take(self, timeout_s: float) -> M | None:
+        with self._cond:
+            if self._value is None:
+                self._cond.wait(timeout_s)
+            value, self._value = self._value, None
+            return value
+
+
+class PublisherPort(Protocol[M]):
+    key: str
+
+    def put(self, message: M) -> M: ...
+
+
+class MessageBus(Protocol):
+    """One service's session: typed publishers and subscribers on its drone's keys, and liveliness."""
+
+    drone: str
+    service: keys.Service
+    instance: str
+    drops: DropLog
+
+    def key(self, which: keys.Topic) -> str: ...
+    def publisher(self, which: keys.Topic, qos: QoS) -> PublisherPort: ...
+    def subscribe(self, which: keys.Topic, expected: type[M], on_message: Callable[[M], None]) -> None: ...
+    def latest(self, which: keys.Topic, expected: type[M]) -> Latest[M]: ...
+    def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None: ...
+    def close(self) -> None: ...
