@@ -1,5 +1,6 @@
 """The docs' links lead somewhere: every relative link names a file of the project, every #anchor a heading of
-that file (as GitHub makes anchors of headings), and docs/numbers.md's contents list every section it has."""
+that file (as GitHub makes anchors of headings), and the contents of docs/numbers.md and of the record of
+experiments list every section they have."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "records").glob("*.md"))]
+WITH_CONTENTS = [ROOT / "docs" / "numbers.md", ROOT / "records" / "experiments.md"]
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 HEADING = re.compile(r"^(#{1,6}) (.+)$")
 
@@ -62,11 +64,11 @@ def test_every_relative_link_resolves(doc: Path) -> None:
     assert not broken, f"{doc.name}: " + "; ".join(broken)
 
 
-def test_numbers_contents_list_every_section() -> None:
-    numbers = ROOT / "docs" / "numbers.md"
-    text = numbers.read_text()
+@pytest.mark.parametrize("doc", WITH_CONTENTS, ids=lambda p: p.name)
+def test_contents_list_every_section(doc: Path) -> None:
+    text = doc.read_text()
     contents = text[text.index("## Contents"):text.index("\n## ", text.index("## Contents") + 1)]
     listed = set(re.findall(r"\]\(#([^)]+)\)", contents))
-    sections = {slug(t) for level, t in headings(numbers) if level in (2, 3) and t != "Contents"}
+    sections = {slug(t) for level, t in headings(doc) if level in (2, 3) and t != "Contents"}
     assert sections - listed == set(), "sections missing from the contents"
     assert listed - sections == set(), "contents entries with no section"
