@@ -1,9 +1,9 @@
 """``skyhand status``: what is running for one drone, wherever it runs, read from the key space.
 
 For an operator about to fly, or after swapping an edge machine: which services are alive (their liveliness tokens),
-what the drone reports, the safety monitor's verdict, and which vision workers are reading frames, with what model
-and how fast. `collect` listens on the bus for a couple of seconds; `summarise` turns what it heard into the report
-and says what is missing for a flight (pure, so it is tested without Zenoh).
+what the drone reports, the safety monitor's verdict (its fault code and reason), and which vision workers are
+reading frames, with what model and how fast. `collect` listens on the bus for a couple of seconds; `summarise`
+turns what it heard into the report and says what is missing for a flight (pure, so it is tested without Zenoh).
 """
 
 from __future__ import annotations
@@ -74,7 +74,8 @@ def summarise(obs: Observation) -> StatusReport:
         lines.append("  safety          -- no verdict heard")
         missing.append("no safety verdict")
     else:
-        lines.append(f"  safety          {s.level.value}{f' ({s.reason})' if s.reason else ''}")
+        said = ": ".join(part for part in (s.fault.value if s.fault else "", s.reason) if part)
+        lines.append(f"  safety          {s.level.value}{f' ({said})' if said else ''}")
     if not obs.workers:
         lines.append("  recognition     -- no gesture heard (is the drone agent sending frames?)")
     for name in sorted(obs.workers):

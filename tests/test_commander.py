@@ -1,9 +1,10 @@
 import pytest
 
 from services.commander.mapping import DEFAULT_MAP, MapError, load_map
-from services.commander.policy import CommandPolicy, RateLimiter
+from services.commander.policy import CommandPolicy
 from services.commander.voting import Decision, DecisionWindow, Vote
 from shared.messages import Action, FlightState
+from shared.safety import RateLimiter
 
 LANDED, FLYING = FlightState.LANDED, FlightState.FLYING
 

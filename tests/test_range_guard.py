@@ -5,10 +5,12 @@ from __future__ import annotations
 import pytest
 
 from services.commander.mapping import load_map
-from services.commander.policy import CommandPolicy
+from services.commander.policy import CommandPolicy, Order
 from services.commander.range_guard import RangeGuard
+from services.commander.rules import RangeLimit, SlotView
 from services.commander.voting import Decision
 from shared.messages import FlightState, Frame, Gesture
+from shared.safety import Fault, Response
 
 FLYING = FlightState.FLYING
 
@@ -41,20 +43,29 @@ def test_guard_takes_the_median_so_one_bad_box_does_not_decide() -> None:
 
 
 def test_policy_stops_a_move_away_at_the_limit_and_still_comes_back() -> None:
+    gmap = load_map()
     guard = RangeGuard(max_range_m=7.0, window=3)
-    policy = CommandPolicy(load_map(), slot_s=1.0, range_guard=guard)
+    limit = RangeLimit(guard)
+    policy = CommandPolicy(gmap, slot_s=1.0)
+
+    def close(gesture: str) -> Order | None:
+        slot = decision(gesture)
+        return policy.on_slot(slot, FLYING, limit.check(SlotView(slot, gmap.command_for(gesture, FLYING), None), 0.0))
+
     for d in (5.0, 5.0, 5.0):
         guard.observe(d)
-    assert policy.on_slot(decision("victory"), FLYING).spec.name == "forward"
-    assert policy.refusal is None
+    assert close("victory").spec.name == "forward"
+    assert policy.ruled_by is None
     for d in (7.3, 7.3, 7.3):
         guard.observe(d)
-    order = policy.on_slot(decision("victory"), FLYING)
+    order = close("victory")
     assert order is not None and order.spec.name == "hold"  # the running move is stopped at once
-    assert policy.refusal is not None and "7.3 m" in policy.refusal
-    assert policy.on_slot(decision("victory"), FLYING) is None  # still refused; already holding
-    assert policy.on_slot(decision("thumbs_up"), FLYING).spec.name == "back"
-    assert policy.refusal is None
+    refusal = policy.ruled_by
+    assert refusal is not None and refusal.fault is Fault.RANGE_LIMIT and refusal.response is Response.REFUSE
+    assert "7.3 m" in refusal.reason
+    assert close("victory") is None  # still refused; already holding
+    assert close("thumbs_up").spec.name == "back"
+    assert policy.ruled_by is None
 
 
 def test_guard_settings_are_checked() -> None:

@@ -12,6 +12,7 @@ from shared.bus import Bus, QoS
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import FlightState, Gesture, Safety, SafetyLevel, Telemetry
+from shared.safety import Fault
 
 
 def telemetry(drone: str = "sky1") -> Telemetry:
@@ -49,6 +50,13 @@ def test_each_missing_service_is_named(service):
     assert not report.ready
     assert report.missing == [f"no {service.value} alive"]
     assert report.lines[-1] == f"not ready: no {service.value} alive"
+
+
+def test_a_verdict_shows_its_fault_code_beside_its_reason():
+    obs = everything_alive()
+    obs.safety = Safety(drone="sky1", seq=0, stamp_ns=1, level=SafetyLevel.HOVER, fault=Fault.GESTURES_STALE,
+                        reason="gestures stale (1.2 s)")
+    assert "  safety          hover (gestures_stale: gestures stale (1.2 s))" in summarise(obs).lines
 
 
 def test_no_telemetry_or_verdict_is_not_ready():

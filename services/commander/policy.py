@@ -1,14 +1,13 @@
-"""From slot decisions to flight commands: the map, latching of one-shot commands, and the rate cap."""
+"""From slot decisions to flight commands: the map, latching of one-shot commands, moves and their stop."""
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 from services.commander.mapping import CommandSpec, GestureMap
-from services.commander.range_guard import RangeGuard
 from services.commander.voting import Decision
 from shared.messages import Action, FlightState
+from shared.safety import Proposal
 
 HOLD = CommandSpec(name="hold", action=Action.HOVER)
 
@@ -30,19 +29,17 @@ class CommandPolicy:
     - One-shot commands (take-off, land) fire once; the gesture that fired one is latched until the
       operator shows something else, so a thumbs-up held through take-off does not become "up".
     - An unclear or rejected slot after a move sends "hold" (hover) at once instead of waiting for
-      the move to run out.
-    - With a range guard, a move away from the operator is refused (and a running one stopped) once they are
-      at the distance past which their gestures are no longer read reliably.
+      the move to run out. So does a slot the commander's rules rule on (services/commander/rules.py, such as
+      the range guard refusing a move away from the operator): its own command is not sent.
     - Stopping does not wait for the slot to close: once ``early_stop_frames`` frames in a row stop
       showing the moving gesture, :meth:`on_vote` asks for "hold" straight away. Starting a move needs
       a whole slot of evidence; stopping one is always safe, so it may be quick.
     """
 
     def __init__(self, gesture_map: GestureMap, slot_s: float = 1.0, move_overlap: float = 1.2,
-                 early_stop_frames: int = 6, range_guard: RangeGuard | None = None) -> None:
+                 early_stop_frames: int = 6) -> None:
         self.map = gesture_map
-        self.range_guard = range_guard
-        self.refusal: str | None = None  # why the last slot's command was refused (None: it was not)
+        self.ruled_by: Proposal | None = None  # the rules' ruling the last slot's order followed (None: its own)
         self.slot_s = slot_s
         self.move_overlap = move_overlap
         self.early_stop_frames = early_stop_frames
@@ -63,24 +60,23 @@ class CommandPolicy:
         self._last = HOLD
         return HOLD
 
-    def on_slot(self, decision: Decision, flight_state: FlightState) -> Order | None:
+    def on_slot(self, decision: Decision, flight_state: FlightState, ruling: Proposal | None = None) -> Order | None:
+        """The slot's order. ``ruling``: what the commander's rules decided of this slot, if anything (the most
+        severe proposal); it holds the slot's own command back and stops a running move."""
         gesture = decision.gesture
-        self.refusal = None
+        self.ruled_by = None
         let_go, self._let_go = self._let_go, None
         if gesture is not None and gesture == let_go:
             return None
         if gesture != self._latched:
             self._latched = None
-        if gesture is None or self._latched is not None:
+        if self._latched is not None:  # still showing the gesture that fired a one-shot command
             return self._stop_if_moving(decision)
-        spec = self.map.command_for(gesture, flight_state)
-        if spec is None:
-            return self._stop_if_moving(decision)
-        if not self._applies(spec, flight_state):
+        spec = self.map.command_for(gesture, flight_state) if gesture is not None else None
+        if spec is not None and not self._applies(spec, flight_state):
             return None
-        if self.range_guard is not None and self.range_guard.refuses(spec):
-            self.refusal = (f"{spec.name} refused: the operator is about {self.range_guard.estimate_m:.1f} m away, "
-                            f"at the reliable range limit ({self.range_guard.max_range_m:g} m)")
+        if ruling is not None or spec is None:
+            self.ruled_by = ruling
             return self._stop_if_moving(decision)
         if spec.is_one_shot:
             self._latched = gesture
@@ -105,20 +101,3 @@ class CommandPolicy:
             return landed
         return not landed
 
-
-class RateLimiter:
-    """At most ``max_per_s`` sends in any one-second window (the paper's 10 commands/s)."""
-
-    def __init__(self, max_per_s: int = 10) -> None:
-        if max_per_s < 1:
-            raise ValueError("max_per_s must be >= 1")
-        self.max_per_s = max_per_s
-        self._sent: deque[int] = deque()
-
-    def allow(self, now_ns: int) -> bool:
-        while self._sent and now_ns - self._sent[0] >= 1_000_000_000:
-            self._sent.popleft()
-        if len(self._sent) >= self.max_per_s:
-            return False
-        self._sent.append(now_ns)
-        return True

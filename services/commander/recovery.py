@@ -72,13 +72,14 @@ class RangeRecovery:
                 self.approaching = False
                 self._understood_at = now_s
                 return CommandSpec(name="hold", action=Action.HOVER)
-            return self._towards_operator(vehicle)
+            return self.towards_operator(vehicle)
         if distance >= self.beyond_m and now_s - self._understood_at >= self.after_s:
             self.approaching = True
-            return self._towards_operator(vehicle)
+            return self.towards_operator(vehicle)
         return None
 
-    def _towards_operator(self, vehicle: VehicleView) -> CommandSpec:
+    def towards_operator(self, vehicle: VehicleView) -> CommandSpec:
+        """One approach move: straight at the operator, at the recovery's speed."""
         x, y, _ = vehicle.position_m
         d = vehicle.distance_m  # > to_m > 0 whenever an approach is flown
         return CommandSpec(name=APPROACH, action=Action.MOVE,

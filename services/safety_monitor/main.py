@@ -1,7 +1,7 @@
 """Safety monitor: watches gestures and service liveliness, publishes its verdict at a steady rate.
 
 The drone agent obeys any verdict other than nominal over every command, and treats silence from the
-monitor as a lost link.
+monitor as a lost link. The decisions are the policy's (policy.py, rules.py); this only wires it to a bus.
 """
 
 from __future__ import annotations
@@ -9,13 +9,16 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.safety_monitor.policy import SafetyPolicy, SafetyRules
-from shared.bus import Bus, QoS
+from services.safety_monitor.policy import SafetyPolicy
+from services.safety_monitor.rules import WATCHED, SafetyRules
+from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import Gesture, Safety, SafetyLevel, now_ns
+from shared.messages import Gesture, now_ns
+from shared.port import MessageBus, QoS
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.safety")
@@ -32,39 +35,34 @@ Settings = SafetySettings
 
 
 def run(ctx: ServiceContext, settings: SafetySettings, stop: threading.Event) -> None:
-    policy = SafetyPolicy(settings.rules, started_s=time.monotonic())
+    # The startup grace runs from here: waiting for a router counts towards it.
+    policy = SafetyPolicy(settings.rules, started_s=time.monotonic(), started_ns=now_ns())
+    with Bus(ctx.bus, ctx.drone, Service.SAFETY_MONITOR, ctx.instance, stop) as bus:
+        log.info("safety monitor %s for drone %s", ctx.instance, ctx.drone)
+        serve(bus, policy, stop, 1.0 / settings.rate_hz)
+
+
+def serve(bus: MessageBus, policy: SafetyPolicy, stop: threading.Event, period_s: float) -> None:
+    """Publishes the verdict every ``period_s`` until ``stop`` is set. The bus delivers on its own threads: one
+    lock keeps the policy's calls one at a time."""
     lock = threading.Lock()
-    bus = Bus(ctx.bus, ctx.drone, Service.SAFETY_MONITOR, ctx.instance, stop)
 
-    def on_gesture(g: Gesture) -> None:
+    def on_gesture(gesture: Gesture) -> None:
         with lock:
-            policy.on_gesture(g.gesture, g.score, time.monotonic())
+            policy.on_gesture(gesture.gesture, gesture.score, time.monotonic())
 
-    def watcher(service: Service):
+    def watcher(service: Service) -> Callable[[str, bool], None]:
         def on_change(instance: str, alive: bool) -> None:
             log.info("%s %s %s", service.value, instance, "up" if alive else "gone")
             with lock:
-                policy.on_alive(service.value, instance, alive, time.monotonic())
+                policy.on_alive(service, instance, alive, time.monotonic())
         return on_change
 
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
-    bus.watch_alive(Service.VISION_WORKER, watcher(Service.VISION_WORKER))
-    bus.watch_alive(Service.COMMANDER, watcher(Service.COMMANDER))
+    for service in WATCHED:
+        bus.watch_alive(service, watcher(service))
     publisher = bus.publisher(Topic.SAFETY, QoS.COMMAND)
-    level, since = SafetyLevel.NOMINAL, now_ns()
-    seq = 0
-    period = 1.0 / settings.rate_hz
-    log.info("safety monitor %s for drone %s", ctx.instance, ctx.drone)
-    try:
-        while not stop.wait(period):
-            with lock:
-                verdict = policy.evaluate(time.monotonic())
-            if verdict.level != level:
-                log.warning("safety: %s -> %s (%s)", level.value, verdict.level.value, verdict.reason)
-                level, since = verdict.level, now_ns()
-            now = now_ns()
-            publisher.put(Safety(drone=ctx.drone, seq=seq, stamp_ns=now, sender=ctx.instance,
-                                 level=verdict.level, reason=verdict.reason, since_ns=since))
-            seq += 1
-    finally:
-        bus.close()
+    while not stop.wait(period_s):
+        with lock:
+            verdict = policy.verdict(time.monotonic(), now_ns())
+        publisher.put(verdict)

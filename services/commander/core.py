@@ -1,0 +1,151 @@
+"""The commander's decisions, pure: gestures and telemetry in, commands out, the time passed in.
+
+No threads and no bus: services/commander/main.py subscribes, keeps the slot clock and publishes what this
+returns. A command is made without drone, seq and sender: the publisher stamps them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+from services.commander.mapping import GestureMap, load_map
+from services.commander.policy import CommandPolicy, Order
+from services.commander.range_guard import RangeGuard
+from services.commander.recovery import VehicleView
+from services.commander.rules import CommandFlood, OutOfReach, SlotView, slot_rules
+from services.commander.settings import CommanderSettings
+from services.commander.voting import Decision, Vote
+from shared.messages import Command, FlightState, Gesture, Telemetry
+from shared.safety import Fault, Proposal, Response, evaluate
+from shared.vocabulary import UNCLEAR
+
+log = logging.getLogger("skyhand.commander")
+
+
+@dataclass(frozen=True, slots=True)
+class Instant:
+    """One moment on both clocks: monotonic seconds time the rules, wall-clock ns stamp and age the messages."""
+
+    monotonic_s: float
+    wall_ns: int
+
+    @classmethod
+    def now(cls) -> Instant:
+        return cls(time.monotonic(), time.time_ns())
+
+
+class Commander:
+    """Votes of one slot become at most one command when the slot closes (:meth:`on_slot`); a move let go of is
+    stopped as soon as the frames show it (:meth:`on_gesture`). Between the slot's vote and the command stand the
+    commander's rules (services/commander/rules.py), weighed by the one arbitration, and the rate cap."""
+
+    def __init__(self, settings: CommanderSettings, gesture_map: GestureMap | None = None) -> None:
+        self.settings = settings
+        self.map = gesture_map if gesture_map is not None else load_map(settings.map_path)
+        self.window = settings.decision_window(self.map.rejection)
+        self.guard = RangeGuard(settings.max_range_m) if settings.max_range_m is not None else None
+        self.policy = CommandPolicy(self.map, settings.slot_s, early_stop_frames=settings.early_stop_frames)
+        recovery = settings.range_recovery(self.map.speed_mps)
+        self.out_of_reach = OutOfReach(recovery) if recovery is not None else None
+        self.rules = slot_rules(self.map.rejection, self.guard, self.out_of_reach)
+        self.flood = CommandFlood(settings.max_rate_hz)
+        self.flight_state = FlightState.LANDED
+        self.vehicle: VehicleView | None = None
+        self.slot = 0
+        self.stale = 0  # gestures dropped for their age
+        self.ruling: Proposal | None = None  # what the rules decided of the last slot (None: nothing)
+        self._refusing = False
+
+    def on_gesture(self, gesture: Gesture, now: Instant) -> list[Command]:
+        """One reading of a frame: a vote in the slot, and "hold" at once when it shows a move let go of."""
+        if gesture.age_s(now.wall_ns) > self.settings.max_gesture_age_s:
+            self.stale += 1
+            return []
+        self.window.add(Vote(gesture.frame_seq, gesture.gesture, gesture.score, gesture.stamp_ns, now.wall_ns,
+                             gesture.operator_distance_max_m))
+        if self.guard is not None:
+            self.guard.observe(gesture.operator_distance_m)
+        vote = gesture.gesture if gesture.score >= self.settings.confidence_floor else UNCLEAR
+        early = self.policy.on_vote(vote)
+        if early is None:
+            return []
+        # It answers this frame, not a slot: no votes behind it.
+        let_go = Decision(gesture.gesture, 0, 0.0, 0.0, "let go of", gesture.stamp_ns, now.wall_ns)
+        sent = self._send(Order(early, 0.0, let_go), now)
+        log.info("slot %d: move let go of (%s) -> hold before the slot ends", self.slot, gesture.gesture)
+        return sent
+
+    def on_telemetry(self, telemetry: Telemetry) -> None:
+        self.flight_state = telemetry.flight_state
+        self.vehicle = VehicleView(telemetry.flight_state, telemetry.position_m,
+                                   overridden=bool(telemetry.safety_override or telemetry.failsafe))
+
+    def on_slot(self, now: Instant) -> list[Command]:
+        """Closes the slot: its vote, the rules on it, the policy's order or the recovery's, under the rate cap."""
+        self.slot += 1
+        decision = self.window.close()
+        gesture = decision.gesture
+        spec = self.map.command_for(gesture, self.flight_state) if gesture is not None else None
+        was_approaching = self.out_of_reach is not None and self.out_of_reach.recovery.approaching
+        self.ruling = evaluate(self.rules, SlotView(decision, spec, self.vehicle), now.monotonic_s)
+        order = self.policy.on_slot(decision, self.flight_state, self.ruling)
+        log.debug("slot %d: %s (%s)", self.slot, gesture, self.ruling.reason if self.ruling else decision.reason)
+        self._note_refusal(self.policy.ruled_by)
+        self._note_recovery(was_approaching)
+        if self.ruling is not None and self.ruling.fault is Fault.OUT_OF_REACH:
+            order = self._recovery_order()
+        if order is None:
+            return []
+        sent = self._send(order, now)
+        log.info("slot %d: %s -> %s (%d votes, %.0f%%)", self.slot, gesture or "unclear", order.spec.name,
+                 decision.votes, 100 * decision.share)
+        return sent
+
+    def finish(self) -> None:
+        """The commander stops: what it ignored, said once."""
+        if self.stale:
+            log.info("ignored %d stale gestures (older than %.2f s)", self.stale, self.settings.max_gesture_age_s)
+
+    def _send(self, order: Order, now: Instant) -> list[Command]:
+        decision = order.decision
+        command = Command(
+            stamp_ns=decision.newest_stamp_ns or now.wall_ns, action=order.spec.action, name=order.spec.name,
+            velocity_mps=order.spec.velocity_mps, duration_s=order.duration_s, ttl_ms=self.settings.ttl_ms,
+            slot=self.slot, gesture=decision.gesture or "", votes=decision.votes,
+            last_gesture_received_ns=decision.last_received_ns, publish_ns=now.wall_ns,
+        )
+        refused = self.flood.check(command, now.monotonic_s)
+        if refused is not None:
+            log.warning("%s", refused.reason)
+            return []
+        return [command]
+
+    def _recovery_order(self) -> Order | None:
+        move = self.out_of_reach.move if self.out_of_reach is not None else None
+        if move is None:
+            return None
+        duration = self.settings.slot_s * self.policy.move_overlap if move.is_move else 0.0
+        # No gesture asked for it: the command names none, and no frame's capture time.
+        return Order(move, duration, Decision(None, 0, 0.0, 0.0, "range recovery"))
+
+    def _note_refusal(self, ruled_by: Proposal | None) -> None:
+        """A refusal is logged when it starts, not every slot it lasts."""
+        refusing = ruled_by is not None and ruled_by.response is Response.REFUSE
+        if ruled_by is not None and refusing and not self._refusing:
+            log.warning("slot %d: %s", self.slot, ruled_by.reason)
+        self._refusing = refusing
+
+    def _note_recovery(self, was_approaching: bool) -> None:
+        if self.out_of_reach is None:
+            return
+        recovery = self.out_of_reach.recovery
+        distance = f"{self.vehicle.distance_m:.1f} m" if self.vehicle is not None else "?"
+        if recovery.approaching and not was_approaching:
+            log.warning("slot %d: no command understood for %g s with the drone %s from the operator: flying "
+                        "towards them", self.slot, recovery.after_s, distance)
+        elif was_approaching and not recovery.approaching:
+            log.info("slot %d: approach ended %s from the operator (%s)", self.slot, distance,
+                     "arrived" if self.out_of_reach.move is not None else "a command or the safety side took over")
+
