@@ -2,7 +2,7 @@
 
 The simulator's camera falls back on these when no hand photos are present: it places the template of the
 gesture the simulated operator shows, adds noise and hands the points to the vision worker as
-``CameraImage.synthetic_landmarks``.
+``CameraImage.landmarks_px``.
 
 Each template is the per-``target`` median of the 42 normalised values of
 ``$SKYHAND_DATA/landmarks/landmarks_kz42.csv`` (wrist-relative, divided by the largest absolute value),

@@ -64,7 +64,10 @@ def summarise(obs: Observation) -> StatusReport:
         lines.append("  telemetry       -- none heard")
         missing.append("no telemetry from the drone")
     else:
-        extra = "".join(f", {k} {v}" for k, v in (("failsafe", t.failsafe), ("safety override", t.safety_override),
+        failsafe = f"{t.failsafe} ({t.failsafe_reason})" if t.failsafe and t.failsafe_reason else t.failsafe
+        override = (f"{t.safety_override} ({t.safety_fault})" if t.safety_override and t.safety_fault
+                    else t.safety_override)
+        extra = "".join(f", {k} {v}" for k, v in (("failsafe", failsafe), ("safety override", override),
                                                    ("vehicle", t.vehicle)) if v)
         lines.append(f"  telemetry       {t.flight_state.value}, battery {t.battery_pct:.0f} %, "
                      f"{t.distance_to_operator_m:.1f} m from the operator, action {t.active_action or 'none'}"

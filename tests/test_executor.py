@@ -3,9 +3,11 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from services.drone_agent.executor import CommandExecutor, ExecutorSettings, Geofence, operator_to_body
-from services.drone_agent.vehicle import VehicleState
-from shared.messages import Action, Command, FlightState, SafetyLevel
+from services.drone_agent.executor import CommandExecutor, ExecutorSettings, operator_to_body
+from services.drone_agent.geofence import FenceLimit, Geofence
+from services.drone_agent.vehicle import BodyVelocity, VehicleState
+from shared.messages import Action, ActionResult, Command, FlightState, SafetyLevel
+from shared.safety import Fault
 
 S = 1_000_000_000
 
@@ -16,30 +18,35 @@ class FakeVehicle:
     position: tuple = (2.0, 0.0, 0.0)
     battery: float = 90.0
     calls: list = field(default_factory=list)
+    is_connected: bool = True
+    answer: ActionResult = ActionResult.ACCEPTED  # what every action answers
 
     def takeoff(self):
         self.calls.append("takeoff")
-        self.flight_state = FlightState.FLYING
-        self.position = (2.0, 0.0, 1.0)
+        if self.answer.accepted:
+            self.flight_state = FlightState.FLYING
+            self.position = (2.0, 0.0, 1.0)
+        return self.answer
 
     def land(self):
         self.calls.append("land")
+        return self.answer
 
     def hover(self):
         self.calls.append("hover")
+        return self.answer
 
     def return_home(self):
         self.calls.append("return_home")
+        return self.answer
 
-    def set_body_velocity(self, forward, left, up, yaw_rate=0.0):
-        self.calls.append(("velocity", forward, left, up))
+    def set_body_velocity(self, setpoint: BodyVelocity) -> BodyVelocity:
+        self.calls.append(("velocity", setpoint.forward, setpoint.left, setpoint.up))
+        return setpoint
 
     def state(self):
         return VehicleState(flight_state=self.flight_state, position_m=self.position, velocity_mps=(0, 0, 0),
                             yaw_rad=math.pi, battery_pct=self.battery, home_m=(2.0, 0.0, 0.0), time_s=0.0)
-
-    def close(self):
-        pass
 
 
 def cmd(action, name=None, t=0, velocity=(0.0, 0.0, 0.0), duration=0.0, ttl_ms=500, seq=0):
@@ -170,3 +177,136 @@ def test_nothing_but_takeoff_on_the_ground(action):
     ex.on_safety(SafetyLevel.NOMINAL, "", 0)
     assert not ex.on_command(cmd(action, velocity=(0.5, 0, 0), duration=1.0), 0).accepted
     assert v.calls == []
+
+
+def test_refusals_are_typed_with_their_fault():
+    _, ex = flying(ExecutorSettings(geofence=Geofence(radius_m=3.0), max_commands_per_s=2))
+    verdict = ex.on_command(cmd(Action.MOVE, "forward", 0, (0.5, 0, 0), 1.0, ttl_ms=300), int(0.4 * S))
+    assert (verdict.result, verdict.fault) == (ActionResult.EXPIRED, Fault.STALE_COMMAND)
+    verdict = ex.on_command(cmd(Action.MOVE, "forward", S, (4.0, 0, 0), 1.0), S)
+    assert (verdict.result, verdict.fault) == (ActionResult.DENIED_GEOFENCE, Fault.GEOFENCE)
+    assert verdict.reason == "would leave the geofence: 4.0 m from home (fence 3 m)"
+    ex.on_command(cmd(Action.HOVER, t=S), S)
+    verdict = ex.on_command(cmd(Action.HOVER, t=S), S)
+    assert (verdict.result, verdict.fault) == (ActionResult.RATE_LIMITED, Fault.COMMAND_FLOOD)
+    assert ex.on_command(cmd(Action.TAKEOFF, t=3 * S), 3 * S).result is ActionResult.DENIED_NOT_LANDED
+
+
+def test_a_takeoff_on_a_low_battery_is_refused_as_such():
+    v = FakeVehicle(battery=20.0)
+    ex = CommandExecutor(v)
+    ex.on_safety(SafetyLevel.NOMINAL, "", 0)
+    verdict = ex.on_command(cmd(Action.TAKEOFF), 0)
+    assert (verdict.result, verdict.fault) == (ActionResult.DENIED_BATTERY, Fault.BATTERY_LOW)
+    assert verdict.reason == "battery 20% too low to take off" and v.calls == []
+
+
+def test_the_vehicles_own_refusal_is_the_commands_result():
+    v = FakeVehicle(answer=ActionResult.BUSY)
+    ex = CommandExecutor(v)
+    ex.on_safety(SafetyLevel.NOMINAL, "", 0)
+    verdict = ex.on_command(cmd(Action.TAKEOFF), 0)
+    assert verdict.result is ActionResult.BUSY and "busy" in verdict.reason
+    assert v.calls == ["takeoff"] and ex.active_action == "idle"
+    v.answer, v.is_connected = ActionResult.ACCEPTED, False
+    verdict = ex.on_command(cmd(Action.TAKEOFF, t=S), S)
+    assert verdict.result is ActionResult.NOT_CONNECTED and v.calls == ["takeoff"]
+
+
+def test_a_move_reports_the_setpoint_the_vehicle_applied():
+    _, ex = flying()
+    verdict = ex.on_command(cmd(Action.MOVE, "left", 0, (0.0, 0.5, 0.0), 1.0), 0)
+    assert verdict.applied is not None
+    assert (verdict.applied.forward, verdict.applied.left, verdict.applied.up) == pytest.approx((0.0, -0.5, 0.0))
+
+
+def test_a_drift_out_of_the_fence_stops_the_move_but_the_floor_does_not():
+    v, ex = flying(ExecutorSettings(geofence=Geofence(radius_m=3.0, max_altitude_m=2.0, min_altitude_m=0.3)))
+    assert ex.on_command(cmd(Action.MOVE, "down", 0, (0, 0, -0.2), 1.0), 0).accepted
+    v.position = (2.0, 0.0, 0.25)  # below the floor: the move goes on
+    ex.tick(int(0.5 * S))
+    assert "hover" not in v.calls and ex.active_action == "down"
+    v.position = (2.0, 0.0, 1.0)
+    assert ex.on_command(cmd(Action.MOVE, "forward", S, (0.5, 0, 0), 1.0), S).accepted
+    v.position = (5.5, 0.0, 1.0)  # a gust carried it past the radius
+    ex.tick(int(1.5 * S))
+    assert v.calls[-1] == "hover" and ex.active_action == "hover (geofence: 3.5 m from home (fence 3 m))"
+    assert ex.failsafe is None  # a stop, not a latched failsafe
+    assert ex.on_command(cmd(Action.MOVE, "back", 2 * S, (-0.5, 0, 0), 1.0), 2 * S).accepted
+
+
+def test_geofence_violations_say_which_limit():
+    fence = Geofence(radius_m=3.0, max_altitude_m=2.0, min_altitude_m=0.3)
+    home = (0.0, 0.0, 0.0)
+    assert fence.violation((1.0, 1.0, 1.0), home) is None
+    assert [fence.violation(p, home).limit for p in ((4.0, 0.0, 1.0), (0.0, 0.0, 2.5), (0.0, 0.0, 0.1))] == [
+        FenceLimit.RADIUS, FenceLimit.CEILING, FenceLimit.FLOOR]
+    assert [fence.violation(p, home).stops_a_move for p in ((4.0, 0.0, 1.0), (0.0, 0.0, 2.5), (0.0, 0.0, 0.1))] == [
+        True, True, False]
+    assert str(fence.violation((0.0, 0.0, 0.1), home)) == "altitude 0.10 m (floor 0.30 m)"
+
+
+def test_a_verdict_is_acted_on_once_and_again_only_when_it_changes():
+    v, ex = flying()
+    for t in range(5):
+        ex.on_safety(SafetyLevel.HOVER, "gestures stale", t * 100, Fault.GESTURES_STALE)
+        ex.tick(t * 100 + 50)
+    assert v.calls == ["hover"] and ex.active_action == "safety hover"
+    ex.on_safety(SafetyLevel.NOMINAL, "", 1000)
+    ex.on_safety(SafetyLevel.HOVER, "gestures stale", 2000, Fault.GESTURES_STALE)
+    assert v.calls == ["hover", "hover"]
+    verdict = ex.on_command(cmd(Action.MOVE, "forward", 3000, (0.5, 0, 0), 1.0), 3000)
+    assert (verdict.result, verdict.fault) == (ActionResult.DENIED_SAFETY, Fault.GESTURES_STALE)
+
+
+def test_an_onboard_failsafe_wins_over_the_monitors_verdict():
+    v, ex = flying(ExecutorSettings(link_loss_s=3.0))
+    ex.on_safety(SafetyLevel.LAND, "no commander for 10 s", S, Fault.NO_COMMANDER)
+    assert v.calls == ["land"]
+    ex.tick(int(4.5 * S))  # the verdict is 3.5 s old: the link is lost, and its failsafe takes over
+    assert v.calls[-1] == "return_home" and ex.failsafe is Fault.LINK_LOST
+    ex.on_safety(SafetyLevel.LAND, "no commander for 10 s", 5 * S, Fault.NO_COMMANDER)  # the link is back
+    ex.tick(int(5.1 * S))
+    assert v.calls == ["land", "return_home"]  # the failsafe holds the vehicle until it lands
+    verdict = ex.on_command(cmd(Action.LAND, t=6 * S), 6 * S)
+    assert (verdict.result, verdict.fault) == (ActionResult.DENIED_FAILSAFE, Fault.LINK_LOST)
+    assert verdict.reason == "failsafe active: link to the edge lost"
+
+
+def test_a_failsafe_raised_first_holds_in_the_air():
+    v, ex = flying(ExecutorSettings(link_loss_s=3.0))
+    ex.tick(int(3.5 * S))
+    assert ex.failsafe is Fault.LINK_LOST
+    v.battery = 10.0
+    ex.tick(4 * S)
+    assert ex.failsafe is Fault.LINK_LOST and v.calls == ["return_home"]
+
+
+def test_a_low_battery_stays_latched_on_the_ground_and_a_link_loss_clears_with_the_link_back():
+    v, ex = flying(ExecutorSettings(link_loss_s=3.0))
+    v.battery = 12.0
+    ex.tick(S)
+    assert ex.failsafe is Fault.BATTERY_LOW and ex.failsafe_reason == "battery 12% <= 15%"
+    v.flight_state = FlightState.LANDED
+    ex.on_safety(SafetyLevel.NOMINAL, "", 2 * S)
+    ex.tick(2 * S)
+    assert ex.failsafe is Fault.BATTERY_LOW and ex.active_action == "landed"
+    assert ex.on_command(cmd(Action.TAKEOFF, t=2 * S), 2 * S).result is ActionResult.DENIED_FAILSAFE
+
+    v, ex = flying(ExecutorSettings(link_loss_s=3.0))
+    ex.tick(int(3.5 * S))
+    assert ex.failsafe is Fault.LINK_LOST
+    v.flight_state = FlightState.LANDED
+    ex.tick(4 * S)
+    assert ex.failsafe is Fault.LINK_LOST  # landed, but the link is still down
+    ex.on_safety(SafetyLevel.NOMINAL, "", 5 * S)
+    assert ex.failsafe is None and ex.failsafe_reason == ""
+    assert ex.on_command(cmd(Action.TAKEOFF, t=5 * S), 5 * S).accepted
+
+
+def test_the_agent_names_the_faults_it_detects():
+    from services.drone_agent.failsafes import DETECTED
+
+    assert {rule.fault for rule in CommandExecutor(FakeVehicle()).rules} <= DETECTED
+    assert {Fault.BATTERY_LOW, Fault.LINK_LOST, Fault.GEOFENCE, Fault.STALE_COMMAND,
+                        Fault.COMMAND_FLOOD, Fault.NO_SAFETY_MONITOR} == DETECTED

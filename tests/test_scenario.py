@@ -16,7 +16,7 @@ from services.drone_agent.sim.scenario import (
     planned_waypoints,
 )
 from services.drone_agent.sim.world import SimWorld
-from services.drone_agent.vehicle import FlightState, VehicleState, world_to_body
+from services.drone_agent.vehicle import BodyVelocity, FlightState, VehicleState, world_to_body
 
 DEFAULT_GESTURES = {"open_palm", "fist", "thumbs_up", "thumbs_down", "pointing_up", "point_left_user",
                     "point_right_user", "victory"}
@@ -246,7 +246,8 @@ def test_an_ideal_pilot_completes_the_bundled_scenarios(tmp_path, name: str) -> 
             v.land()
         elif spec is not None and spec.action is Action.MOVE:
             vx, vy, vz = spec.velocity_mps
-            v.set_body_velocity(*world_to_body(vx, vy, s.yaw_rad), vz)
+            forward, left = world_to_body(vx, vy, s.yaw_rad)
+            v.set_body_velocity(BodyVelocity(forward=forward, left=left, up=vz))
         else:
             v.hover()
         if world.progress.done:

@@ -19,8 +19,8 @@ from services.drone_agent.sim.imagery import (
     photos_available,
 )
 from services.drone_agent.sim.operator import OperatorConfig, ScenarioOperator
+from services.drone_agent.sim.physics import yaw_facing_operator
 from services.drone_agent.sim.scenario import parse_scenario
-from services.drone_agent.sim.vehicle import yaw_facing_operator
 from services.drone_agent.sim.world import SimWorld
 from services.drone_agent.vehicle import Camera, FlightState, VehicleState
 
@@ -166,7 +166,7 @@ def test_template_mode_gives_21_points_when_there_is_no_data(tmp_path: Path) -> 
     state = state_at(1.8, 0.0, 1.0)
     world.camera.set_display(Display(gesture="open_palm", show_id=1, hand_m=HAND))
     image = world.camera.render(state=state)
-    pts = np.array(image.synthetic_landmarks)
+    pts = np.array(image.landmarks_px)
     assert pts.shape == (21, 2)
     assert np.all((pts >= 0) & (pts < (1280, 720)))
     u, v = expected_pixel(state, HAND)
@@ -176,7 +176,7 @@ def test_template_mode_gives_21_points_when_there_is_no_data(tmp_path: Path) -> 
     assert size == pytest.approx(F * 0.19 / math.dist(HAND, (1.8, 0.0, 1.05)), rel=0.12)
     # The skeleton is drawn, for people watching the stream.
     blank = world.camera.render(state=state, display=Display(gesture=None, hand_m=HAND))
-    assert blank.synthetic_landmarks == []  # template mode, no hand up
+    assert blank.landmarks_px == []  # template mode, no hand up
     assert np.abs(image.bgr.astype(int) - blank.bgr.astype(int)).sum() > 0
 
 
@@ -185,20 +185,20 @@ def test_template_pointing_direction_in_the_unmirrored_image(tmp_path: Path) -> 
     cam = SimCamera(lambda: state, templates=LandmarkTemplates.load(), config=EXACT)
     for gesture, sign in (("point_left_user", 1), ("point_right_user", -1)):
         image = cam.render(display=Display(gesture=gesture, show_id=1, hand_m=HAND))
-        pts = np.array(image.synthetic_landmarks)
+        pts = np.array(image.landmarks_px)
         assert sign * (pts[8, 0] - pts[0, 0]) > 20  # index tip beyond the wrist, toward image right for left
     image = cam.render(display=Display(gesture="pointing_up", show_id=1, hand_m=HAND))
-    pts = np.array(image.synthetic_landmarks)
+    pts = np.array(image.landmarks_px)
     assert pts[8, 1] < pts[0, 1] - 20
 
 
-def test_photo_mode_leaves_synthetic_landmarks_unset(tmp_path: Path) -> None:
+def test_photo_mode_leaves_landmarks_px_unset(tmp_path: Path) -> None:
     data = fake_photos(tmp_path)
     state = state_at(2.0, 0.0, 1.0)
     cam = SimCamera.create(lambda: state, data, "auto")
     assert cam.imagery == "photos"
     cam.set_display(Display(gesture="fist", show_id=1, hand_m=HAND))
-    assert cam.render().synthetic_landmarks is None
+    assert cam.render().landmarks_px is None
 
 
 def test_read_paces_frames_at_fps(tmp_path: Path) -> None:
@@ -241,7 +241,7 @@ def test_a_landed_drone_still_sees_the_operators_lowered_hand() -> None:
     assert display.gesture == "thumbs_up" and display.hand_m[2] < 1.0
     cam = SimCamera(lambda: state, templates=LandmarkTemplates.load())
     cam.set_display(display)
-    assert len(cam.render().synthetic_landmarks or []) == 21
+    assert len(cam.render().landmarks_px or []) == 21
     assert cam.last_truth is not None and cam.last_truth.in_frame
     # In flight at hand height, the hand goes back beside the head.
     assert op.update(0.1, state_at(1.8, 0.0, 1.3)).hand_m[2] == pytest.approx(1.5)

@@ -8,15 +8,15 @@ import time
 import numpy as np
 import pytest
 
-from services.drone_agent.sim.vehicle import (
-    SimVehicle,
-    SimVehicleConfig,
-    wrap_angle,
-    yaw_facing_operator,
-)
-from services.drone_agent.vehicle import FlightState, Vehicle, body_to_world, world_to_body
+from services.drone_agent.sim.physics import wrap_angle, yaw_facing_operator
+from services.drone_agent.sim.vehicle import SimVehicle, SimVehicleConfig
+from services.drone_agent.vehicle import ActionResult, BodyVelocity, FlightState, body_to_world, world_to_body
 
 CALM = {"wind_sigma_mps": 0.0}
+
+
+def body(forward: float = 0.0, left: float = 0.0, up: float = 0.0, yaw_rate: float = 0.0) -> BodyVelocity:
+    return BodyVelocity(forward=forward, left=left, up=up, yaw_rate=yaw_rate)
 
 
 def run_until(v: SimVehicle, done, limit_s: float, dt: float = 0.02) -> float:
@@ -38,11 +38,29 @@ def flying(config: SimVehicleConfig | None = None) -> SimVehicle:
     return v
 
 
-def test_implements_the_protocol() -> None:
+def test_implements_the_protocol(tmp_path) -> None:
+    from services.drone_agent.sim.backend import SimBackend
+    from services.drone_agent.sim.world import SimWorld
+    from services.drone_agent.vehicle import ScenarioReporter, Vehicle
+
+    backend = SimBackend(SimWorld.from_scenario("short-hop", data_dir=tmp_path))
+    assert isinstance(backend, Vehicle) and isinstance(backend, ScenarioReporter)
+    assert backend.scenario_status(1).scenario == "short-hop" and not backend.is_connected
     v = SimVehicle()
-    assert isinstance(v, Vehicle)
     s = v.state()
     assert s.flight_state is FlightState.LANDED and s.position_m == s.home_m == (2.0, 0.0, 0.0)
+
+
+def test_every_action_answers_with_its_result() -> None:
+    v = SimVehicle(SimVehicleConfig(**CALM))
+    assert (v.land(), v.hover(), v.return_home()) == (ActionResult.DENIED_LANDED,) * 3
+    assert v.takeoff() is ActionResult.ACCEPTED
+    assert v.takeoff() is ActionResult.DENIED_NOT_LANDED
+    assert v.return_home() is ActionResult.ACCEPTED and v.return_home() is ActionResult.ACCEPTED  # already going
+    assert v.land() is ActionResult.ACCEPTED and v.land() is ActionResult.ACCEPTED  # already landing
+    assert v.return_home() is ActionResult.DENIED_STATE
+    low = SimVehicle(SimVehicleConfig(battery_start_pct=4.0, **CALM))
+    assert low.takeoff() is ActionResult.DENIED_BATTERY
 
 
 def test_a_vehicle_may_start_hovering_above_home() -> None:
@@ -68,14 +86,17 @@ def test_takeoff_reaches_altitude_in_a_realistic_time() -> None:
 def test_velocity_follows_a_first_order_lag_and_respects_limits() -> None:
     # With no acceleration limit, the response to a step is 1 - exp(-t/τ): 63 % after τ = 0.3 s.
     v = flying(SimVehicleConfig(max_accel_xy_mps2=1000.0, **CALM))
-    v.set_body_velocity(0.6, 0.0, 0.0)
+    v.set_body_velocity(body(0.6, 0.0, 0.0))
     v.step(0.3)
     assert abs(math.hypot(*v.state().velocity_mps[:2]) / 0.6 - (1 - math.exp(-1))) < 0.03
 
     v = flying()
+    applied = v.set_body_velocity(body(3.0, 4.0, -2.0, yaw_rate=9.0))
+    assert (applied.forward, applied.left, applied.up) == pytest.approx((0.6, 0.8, -0.8))  # what the limits leave
+    assert applied.yaw_rate == pytest.approx(math.radians(100.0))
     speeds = []
     for _ in range(150):  # 3 s asking for 5 m/s, far beyond the limit
-        v.set_body_velocity(5.0, 0.0, 0.0)
+        v.set_body_velocity(body(5.0, 0.0, 0.0))
         v.step(0.02)
         speeds.append(math.hypot(*v.state().velocity_mps[:2]))
     assert max(speeds) <= 1.0 + 1e-9
@@ -86,7 +107,7 @@ def test_velocity_follows_a_first_order_lag_and_respects_limits() -> None:
 
     climbs = []
     for _ in range(75):
-        v.set_body_velocity(0.0, 0.0, 3.0)
+        v.set_body_velocity(body(0.0, 0.0, 3.0))
         v.step(0.02)
         climbs.append(v.state().velocity_mps[2])
     assert max(climbs) <= 0.8 + 1e-9 and climbs[-1] > 0.75
@@ -97,7 +118,7 @@ def test_body_forward_flies_toward_the_operator_and_body_left_to_their_right() -
     x0, y0, _ = v.state().position_m
     assert abs(wrap_angle(v.state().yaw_rad - math.pi)) < 0.05  # facing the operator from +x
     for _ in range(100):
-        v.set_body_velocity(0.5, 0.0, 0.0)
+        v.set_body_velocity(body(0.5, 0.0, 0.0))
         v.step(0.02)
     x1, y1, _ = v.state().position_m
     assert x0 - x1 > 0.7 and abs(y1 - y0) < 0.05
@@ -105,7 +126,7 @@ def test_body_forward_flies_toward_the_operator_and_body_left_to_their_right() -
 
     v = flying()
     for _ in range(50):
-        v.set_body_velocity(0.0, 0.5, 0.0)
+        v.set_body_velocity(body(0.0, 0.5, 0.0))
         v.step(0.02)
     assert v.state().position_m[1] < -0.3  # body left = world -y = the operator's right
 
@@ -121,7 +142,7 @@ def test_yaw_keeps_facing_the_operator_while_moving_sideways() -> None:
     v = flying()
     errors = []
     for _ in range(200):  # 4 s orbiting: body-left with the nose kept on the operator
-        v.set_body_velocity(0.0, 0.6, 0.0)
+        v.set_body_velocity(body(0.0, 0.6, 0.0))
         v.step(0.02)
         s = v.state()
         errors.append(abs(wrap_angle(s.yaw_rad - yaw_facing_operator(s.position_m))))
@@ -129,7 +150,7 @@ def test_yaw_keeps_facing_the_operator_while_moving_sideways() -> None:
     assert max(errors[25:]) < 0.15
 
     # A commanded yaw rate takes over from the face-the-operator loop.
-    v.set_body_velocity(0.0, 0.0, 0.0, yaw_rate=0.5)
+    v.set_body_velocity(body(0.0, 0.0, 0.0, yaw_rate=0.5))
     yaw0 = v.state().yaw_rad
     v.step(0.5)
     assert wrap_angle(v.state().yaw_rad - yaw0) == pytest.approx(0.25, abs=0.02)
@@ -187,7 +208,7 @@ def test_land_takes_realistic_time_and_ends_on_the_ground() -> None:
     assert 0.4 < took < 0.7
     s = v.state()
     assert s.position_m[2] == 0.0 and s.velocity_mps == (0.0, 0.0, 0.0)
-    v.set_body_velocity(1.0, 0.0, 0.0)  # on the ground a setpoint moves nothing
+    assert v.set_body_velocity(body(1.0, 0.0, 0.0)) == BodyVelocity()  # on the ground a setpoint moves nothing
     v.step(1.0)
     assert v.state().position_m == s.position_m
 
@@ -195,13 +216,13 @@ def test_land_takes_realistic_time_and_ends_on_the_ground() -> None:
 def test_return_home_flies_back_above_home_then_lands() -> None:
     v = flying()
     for _ in range(100):
-        v.set_body_velocity(-0.8, 0.6, 0.3)  # away from the operator, to their left, and up
+        v.set_body_velocity(body(-0.8, 0.6, 0.3))  # away from the operator, to their left, and up
         v.step(0.02)
     away = v.state().position_m
     assert math.dist(away[:2], v.state().home_m[:2]) > 1.0
     v.return_home()
     assert v.state().flight_state is FlightState.RETURNING
-    v.set_body_velocity(1.0, 0.0, 0.0)  # the return is not interrupted by stray setpoints
+    v.set_body_velocity(body(1.0, 0.0, 0.0))  # the return is not interrupted by stray setpoints
     heights = []
     for _ in range(1000):  # at most 20 s
         v.step(0.02)
@@ -219,18 +240,18 @@ def test_return_home_flies_back_above_home_then_lands() -> None:
 def test_altitude_floor_and_ceiling() -> None:
     v = flying(SimVehicleConfig(max_altitude_m=2.0, **CALM))
     for _ in range(300):
-        v.set_body_velocity(0.0, 0.0, 0.8)
+        v.set_body_velocity(body(0.0, 0.0, 0.8))
         v.step(0.02)
     assert 1.95 < v.state().position_m[2] <= 2.0
     for _ in range(400):
-        v.set_body_velocity(0.0, 0.0, -0.8)
+        v.set_body_velocity(body(0.0, 0.0, -0.8))
         v.step(0.02)
     assert 0.3 <= v.state().position_m[2] < 0.35
 
 
 def test_a_stale_setpoint_times_out_into_a_hover() -> None:
     v = flying()
-    v.set_body_velocity(-0.8, 0.0, 0.0)  # body back: away from the operator
+    v.set_body_velocity(body(-0.8, 0.0, 0.0))  # body back: away from the operator
     v.step(2.9)
     assert math.hypot(*v.state().velocity_mps[:2]) > 0.7  # a held setpoint is kept for the timeout
     v.step(1.5)
@@ -242,7 +263,7 @@ def test_same_seed_same_flight() -> None:
     def fly(seed: int) -> tuple[float, float, float]:
         v = flying(SimVehicleConfig(seed=seed))
         for _ in range(50):
-            v.set_body_velocity(0.3, 0.2, 0.0)
+            v.set_body_velocity(body(0.3, 0.2, 0.0))
             v.step(0.05)
         return v.state().position_m
 

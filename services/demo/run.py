@@ -57,7 +57,7 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
         launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}", *pipeline])
     launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1",
                                    "--scenario", args.scenario, "--imagery", args.imagery, "--fps", str(args.fps),
-                                   "--set", f"seed={args.seed}"])
+                                   "--set", f"sim.seed={args.seed}"])
     return endpoint
 
 

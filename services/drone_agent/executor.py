@@ -2,41 +2,27 @@
 
 Priority, highest first:
 1. onboard failsafes: battery at or below the landing threshold -> land; link to the edge lost -> return home;
+   a move drifting out of the geofence -> hover;
 2. the safety monitor's verdict (hover / land / return home) when it is not nominal;
 3. commands from the commander, each checked for age, rate, state and the geofence.
+1 and 2 are the rules of services/drone_agent/failsafes.py, weighed by one arbitration (``CommandExecutor._decide``);
+3 is ``CommandExecutor._check``, which answers every refusal with a typed result, its fault and a reason.
 Everything here is pure: time comes in as arguments, the vehicle is the small Vehicle interface.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.drone_agent.vehicle import Vehicle, VehicleState, world_to_body
+from services.drone_agent.failsafes import LATCHING, AgentView, agent_rules, link_lost
+from services.drone_agent.geofence import FenceViolation, Geofence
+from services.drone_agent.vehicle import BodyVelocity, Vehicle, VehicleState, world_to_body
 from shared.messages import Action, ActionResult, Command, FlightState
-from shared.safety import Fault, RateLimiter, SafetyLevel
+from shared.safety import Fault, Proposal, RateLimiter, Response, SafetyLevel, evaluate
 
-
-class Geofence(BaseModel):
-    """A cylinder around home: horizontal radius plus altitude limits."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    radius_m: float = Field(20.0, gt=0)
-    max_altitude_m: float = Field(10.0, gt=0)
-    min_altitude_m: float = Field(0.3, ge=0)
-
-    def violation(self, point: tuple[float, float, float], home: tuple[float, float, float]) -> str | None:
-        horizontal = math.hypot(point[0] - home[0], point[1] - home[1])
-        if horizontal > self.radius_m:
-            return f"{horizontal:.1f} m from home (fence {self.radius_m:.0f} m)"
-        if point[2] > self.max_altitude_m:
-            return f"altitude {point[2]:.1f} m (ceiling {self.max_altitude_m:.0f} m)"
-        if point[2] < self.min_altitude_m:
-            return f"altitude {point[2]:.2f} m (floor {self.min_altitude_m:.2f} m)"
-        return None
+__all__ = ["ACCEPTED", "CommandExecutor", "ExecutorSettings", "Geofence", "Verdict", "operator_to_body"]
 
 
 class ExecutorSettings(BaseModel):
@@ -51,9 +37,12 @@ class ExecutorSettings(BaseModel):
 
 @dataclass(frozen=True)
 class Verdict:
+    """What became of a command: the result, the fault behind a refusal where one is, and why in words."""
+
     result: ActionResult
     reason: str = ""
     fault: Fault | None = None
+    applied: BodyVelocity | None = None  # a move's setpoint as the vehicle applies it, after its limits
 
     @property
     def accepted(self) -> bool:
@@ -80,10 +69,12 @@ class CommandExecutor:
         self.settings = settings or ExecutorSettings()
         self.safety_level = SafetyLevel.NOMINAL
         self.safety_reason = ""
-        self.failsafe: Fault | None = None
-        self.failsafe_reason = ""
         self.safety_fault: Fault | None = None
         self.active_action = "idle"
+        self._link_loss_s = self.settings.link_loss_s if self.settings.require_safety_monitor else None
+        self.rules = agent_rules(self.settings.geofence, self.settings.land_battery_pct, self._link_loss_s)
+        self._failsafe: Proposal | None = None  # the onboard failsafe in force, as it was raised
+        self._acting_on: Proposal | None = None  # the last decision acted on, so each is acted on once
         self._move_until_ns: int | None = None
         self._last_safety_ns: int | None = None
         # When this executor first ran: a drone already in the air when its agent (re)starts gets link_loss_s from
@@ -91,64 +82,92 @@ class CommandExecutor:
         self._started_ns: int | None = None
         self._rate = RateLimiter(self.settings.max_commands_per_s)
 
+    @property
+    def failsafe(self) -> Fault | None:
+        return self._failsafe.fault if self._failsafe is not None else None
+
+    @property
+    def failsafe_reason(self) -> str:
+        return self._failsafe.reason if self._failsafe is not None else ""
+
     # -- inputs -------------------------------------------------------------------------------------
 
     def on_safety(self, level: SafetyLevel, reason: str, now_ns: int, fault: Fault | None = None) -> None:
         self._last_safety_ns = now_ns
-        if level is self.safety_level:
-            return
-        self.safety_level, self.safety_reason, self.safety_fault = level, reason, fault
-        if self.failsafe is None and level is not SafetyLevel.NOMINAL:
-            self._apply_safety(level)
+        if level is not self.safety_level:
+            self.safety_level, self.safety_reason, self.safety_fault = level, reason, fault
+        self._decide(now_ns)
 
     def on_command(self, command: Command, now_ns: int) -> Verdict:
         verdict = self._check(command, now_ns)
-        if verdict.accepted:
-            self._execute(command, now_ns)
-        return verdict
+        return self._execute(command, now_ns) if verdict.accepted else verdict
 
     def tick(self, now_ns: int) -> None:
         """Call often (10–50 Hz): ends moves, and raises onboard failsafes."""
         if self._started_ns is None:
             self._started_ns = now_ns
-        state = self.vehicle.state()
-        airborne = state.flight_state is not FlightState.LANDED
         if self._move_until_ns is not None and now_ns >= self._move_until_ns:
             self._move_until_ns = None
             self.vehicle.hover()
             self.active_action = "hover"
-        if not airborne:
-            # On the ground a failsafe ends once its cause has: a low battery never does.
-            if self.failsafe and state.battery_pct > self.settings.land_battery_pct and not self._link_lost(now_ns):
-                self.failsafe, self.failsafe_reason = None, ""
-            self.active_action = "landed" if self._move_until_ns is None else self.active_action
+        self._decide(now_ns)
+        if self.vehicle.state().flight_state is FlightState.LANDED and self._move_until_ns is None:
+            self.active_action = "landed"
+
+    # -- the decision point -------------------------------------------------------------------------
+
+    def _view(self, state: VehicleState) -> AgentView:
+        return AgentView(state=state, moving=self._move_until_ns is not None, safety_level=self.safety_level,
+                         safety_fault=self.safety_fault, safety_reason=self.safety_reason,
+                         safety_heard_s=None if self._last_safety_ns is None else self._last_safety_ns / 1e9,
+                         started_s=None if self._started_ns is None else self._started_ns / 1e9)
+
+    def _decide(self, now_ns: int) -> None:
+        """Every rule's proposal, one arbitration, and each new decision acted on once.
+
+        An onboard failsafe raised in the air is final there (the first one raised holds the vehicle); on the ground
+        nothing is acted on, and a failsafe ends once no latching rule proposes any more (a low battery never ends).
+        """
+        state = self.vehicle.state()
+        airborne = state.flight_state is not FlightState.LANDED
+        if self._failsafe is not None and airborne:
             return
-        if self.failsafe is None and state.battery_pct <= self.settings.land_battery_pct:
-            self._raise_failsafe(Fault.BATTERY_LOW,
-                                 f"battery {state.battery_pct:.0f}% <= {self.settings.land_battery_pct:.0f}%",
-                                 Action.LAND)
-        elif self.failsafe is None and self._link_lost(now_ns):
-            self._raise_failsafe(Fault.LINK_LOST, "link to the edge lost", Action.RETURN_HOME)
-        elif self.failsafe is None and self._move_until_ns is not None:
-            breach = self.settings.geofence.violation(state.position_m, state.home_m)
-            if breach and "floor" not in breach:
-                self._move_until_ns = None
+        chosen = evaluate(self.rules, self._view(state), now_ns / 1e9)
+        if not airborne:
+            if self._failsafe is not None and (chosen is None or chosen.fault not in LATCHING):
+                self._failsafe = None
+            self._acting_on = None
+            return
+        previous, self._acting_on = self._acting_on, chosen
+        if chosen is None or (previous is not None and (previous.fault, previous.response) ==
+                              (chosen.fault, chosen.response)):
+            return
+        self._move_until_ns = None
+        if chosen.fault in LATCHING:
+            self._failsafe = chosen
+            self.active_action = f"failsafe {chosen.response.value}"
+        elif chosen.fault is Fault.GEOFENCE:
+            self.active_action = f"{chosen.response.value} ({chosen.reason})"
+        else:
+            self.active_action = f"safety {chosen.response.value}"
+        self._respond(chosen.response)
+
+    def _respond(self, response: Response) -> None:
+        match response:
+            case Response.HOVER:
                 self.vehicle.hover()
-                self.active_action = f"hover (geofence: {breach})"
+            case Response.LAND:
+                self.vehicle.land()
+            case Response.RETURN_HOME:
+                self.vehicle.return_home()
 
-    # -- internals ----------------------------------------------------------------------------------
+    # -- commands -----------------------------------------------------------------------------------
 
-    def _link_lost(self, now_ns: int) -> bool:
-        if not self.settings.require_safety_monitor:
-            return False
-        last = self._last_safety_ns if self._last_safety_ns is not None else self._started_ns
-        return last is None or (now_ns - last) / 1e9 > self.settings.link_loss_s
-
-    def _may_take_off(self, now_ns: int) -> bool:
+    def _may_take_off(self, view: AgentView, now_ns: int) -> bool:
         """Take-off needs a safety monitor heard, and lately: the grace an agent started in flight gets is not one."""
-        if not self.settings.require_safety_monitor:
+        if self._link_loss_s is None:
             return True
-        return self._last_safety_ns is not None and not self._link_lost(now_ns)
+        return view.safety_heard_s is not None and not link_lost(view, now_ns / 1e9, self._link_loss_s)
 
     def _check(self, command: Command, now_ns: int) -> Verdict:
         age_ms = (now_ns - command.publish_ns) / 1e6
@@ -158,18 +177,22 @@ class CommandExecutor:
         if not self._rate.allow(now_ns):
             return Verdict(ActionResult.RATE_LIMITED, f"over {self.settings.max_commands_per_s} commands/s",
                            Fault.COMMAND_FLOOD)
-        if self.failsafe is not None:
-            return Verdict(ActionResult.DENIED_FAILSAFE, f"failsafe active: {self.failsafe_reason}", self.failsafe)
+        if self._failsafe is not None:
+            return Verdict(ActionResult.DENIED_FAILSAFE, f"failsafe active: {self._failsafe.reason}",
+                           self._failsafe.fault)
         if self.safety_level is not SafetyLevel.NOMINAL:
             return Verdict(ActionResult.DENIED_SAFETY,
                            f"safety override: {self.safety_level.value} ({self.safety_reason})", self.safety_fault)
-        state = self.vehicle.state()
+        return self._check_action(command, self._view(self.vehicle.state()), now_ns)
+
+    def _check_action(self, command: Command, view: AgentView, now_ns: int) -> Verdict:
+        state = view.state
         landed = state.flight_state is FlightState.LANDED
         match command.action:
             case Action.TAKEOFF:
                 if not landed:
                     return Verdict(ActionResult.DENIED_NOT_LANDED, "already airborne")
-                if not self._may_take_off(now_ns):
+                if not self._may_take_off(view, now_ns):
                     return Verdict(ActionResult.DENIED_NO_SAFETY_MONITOR, "no safety monitor heard: take-off refused",
                                    Fault.NO_SAFETY_MONITOR)
                 if state.battery_pct <= self.settings.land_battery_pct + 5:
@@ -179,7 +202,7 @@ class CommandExecutor:
                 if state.flight_state is not FlightState.FLYING:
                     return Verdict(ActionResult.DENIED_STATE, f"cannot move while {state.flight_state.value}")
                 breach = self._fence_breach(state, command)
-                if breach:
+                if breach is not None:
                     return Verdict(ActionResult.DENIED_GEOFENCE, f"would leave the geofence: {breach}",
                                    Fault.GEOFENCE)
             case Action.HOVER | Action.LAND | Action.RETURN_HOME:
@@ -187,41 +210,32 @@ class CommandExecutor:
                     return Verdict(ActionResult.DENIED_LANDED, "landed")
         return ACCEPTED
 
-    def _fence_breach(self, state: VehicleState, command: Command) -> str | None:
+    def _fence_breach(self, state: VehicleState, command: Command) -> FenceViolation | None:
         end = tuple(p + v * command.duration_s for p, v in zip(state.position_m, command.velocity_mps, strict=True))
         return self.settings.geofence.violation(end, state.home_m)  # type: ignore[arg-type]
 
-    def _execute(self, command: Command, now_ns: int) -> None:
+    def _execute(self, command: Command, now_ns: int) -> Verdict:
+        """Hands an accepted command to the vehicle; the vehicle's own refusal (busy, not connected, …) is the
+        command's result."""
+        if not self.vehicle.is_connected:
+            return Verdict(ActionResult.NOT_CONNECTED, "the vehicle is not connected")
         self._move_until_ns = None
+        applied: BodyVelocity | None = None
         match command.action:
             case Action.TAKEOFF:
-                self.vehicle.takeoff()
+                result = self.vehicle.takeoff()
             case Action.LAND:
-                self.vehicle.land()
+                result = self.vehicle.land()
             case Action.HOVER:
-                self.vehicle.hover()
+                result = self.vehicle.hover()
             case Action.RETURN_HOME:
-                self.vehicle.return_home()
+                result = self.vehicle.return_home()
             case Action.MOVE:
-                yaw = self.vehicle.state().yaw_rad
-                self.vehicle.set_body_velocity(*operator_to_body(command.velocity_mps, yaw))
+                forward, left, up = operator_to_body(command.velocity_mps, self.vehicle.state().yaw_rad)
+                applied = self.vehicle.set_body_velocity(BodyVelocity(forward=forward, left=left, up=up))
+                result = ActionResult.ACCEPTED
                 self._move_until_ns = now_ns + int(command.duration_s * 1e9)
+        if not result.accepted:
+            return Verdict(result, f"the vehicle answered {result.value}")
         self.active_action = command.name
-
-    def _apply_safety(self, level: SafetyLevel) -> None:
-        if self.vehicle.state().flight_state is FlightState.LANDED:
-            return
-        self._move_until_ns = None
-        if level is SafetyLevel.HOVER:
-            self.vehicle.hover()
-        elif level is SafetyLevel.LAND:
-            self.vehicle.land()
-        elif level is SafetyLevel.RETURN_HOME:
-            self.vehicle.return_home()
-        self.active_action = f"safety {level.value}"
-
-    def _raise_failsafe(self, fault: Fault, reason: str, action: Action) -> None:
-        self.failsafe, self.failsafe_reason = fault, reason
-        self._move_until_ns = None
-        (self.vehicle.land if action is Action.LAND else self.vehicle.return_home)()
-        self.active_action = f"failsafe {action.value}"
+        return Verdict(result, applied=applied)

@@ -1,5 +1,11 @@
 """The vehicle interface every backend (sim, Tello, MAVLink) implements.
 
+One object per vehicle, as MAVSDK's ``System``: an explicit lifecycle (``connect``, ``is_connected``, ``close``) as
+LeRobot's ``Robot`` has, actions that each answer with a typed :class:`~shared.messages.ActionResult`, a velocity
+setpoint that answers with what the backend actually applied after its own limits, the state, and the camera.
+Whatever a backend must do regularly (the simulator: let its operator react; a Tello: its keep-alive) happens in
+``poll``, which the drone agent calls every camera period.
+
 Frames of reference
 -------------------
 World: x, y, z in metres, right-handed and z up, with the operator standing at the origin facing +x.
@@ -19,9 +25,10 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.messages import FlightState
+from shared.messages import ActionResult, FlightState, ScenarioStatus
 
-__all__ = ["Camera", "CameraImage", "FlightState", "Vehicle", "VehicleState", "body_to_world", "world_to_body"]
+__all__ = ["ActionResult", "BodyVelocity", "Camera", "CameraImage", "FlightState", "ScenarioReporter", "Vehicle",
+           "VehicleState", "body_to_world", "world_to_body"]
 
 
 def body_to_world(forward: float, left: float, yaw: float) -> tuple[float, float]:
@@ -32,6 +39,18 @@ def body_to_world(forward: float, left: float, yaw: float) -> tuple[float, float
 def world_to_body(vx: float, vy: float, yaw: float) -> tuple[float, float]:
     c, s = math.cos(yaw), math.sin(yaw)
     return vx * c + vy * s, -vx * s + vy * c
+
+
+class BodyVelocity(BaseModel):
+    """A body-frame velocity setpoint: metres per second along the body's axes, and a yaw rate in radians per second
+    (0: the vehicle keeps its own heading, facing the operator where it can)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    forward: float = 0.0
+    left: float = 0.0
+    up: float = 0.0
+    yaw_rate: float = 0.0
 
 
 class VehicleState(BaseModel):
@@ -48,31 +67,67 @@ class VehicleState(BaseModel):
     time_s: float
 
 
-@runtime_checkable
-class Vehicle(Protocol):
-    """Small on purpose: each call is a setpoint; the backend owns its own control loop."""
-
-    def takeoff(self) -> None: ...
-    def land(self) -> None: ...
-    def hover(self) -> None: ...
-    def return_home(self) -> None: ...
-    def set_body_velocity(self, forward: float, left: float, up: float, yaw_rate: float = 0.0) -> None: ...
-    def state(self) -> VehicleState: ...
-    def close(self) -> None: ...
-
-
 class CameraImage(BaseModel):
-    """One captured image; ``synthetic_landmarks`` is set only when no photo imagery is available."""
+    """One captured image; ``landmarks_px`` is set only by a camera that already knows where the hand is (the
+    simulator's landmark templates), as :class:`shared.messages.Frame` carries it."""
 
     model_config = ConfigDict(arbitrary_types_allowed=True, frozen=True)
 
     bgr: np.ndarray
     capture_ns: int
-    synthetic_landmarks: list[tuple[float, float]] | None = None
+    landmarks_px: list[tuple[float, float]] | None = None
 
 
 @runtime_checkable
 class Camera(Protocol):
-    hfov_deg: float  # horizontal field of view, sent with every frame
+    """The vehicle's camera; read from the agent's camera loop while the vehicle is commanded from other threads."""
 
-    def read(self) -> CameraImage | None: ...
+    @property
+    def hfov_deg(self) -> float:
+        """The horizontal field of view, sent with every frame."""
+        ...
+
+    def read(self) -> CameraImage | None:
+        """The next image when one is due, else None (the agent calls this at its frame rate)."""
+        ...
+
+
+@runtime_checkable
+class Vehicle(Protocol):
+    """Small on purpose: each call is a setpoint; the backend owns its own control loop."""
+
+    def connect(self) -> None:
+        """Start talking to the vehicle (the simulator: start its clock). Called once the bus is up."""
+        ...
+
+    @property
+    def is_connected(self) -> bool: ...
+
+    def close(self) -> None:
+        """Let go of the vehicle; closing twice is harmless."""
+        ...
+
+    def poll(self, now_s: float) -> None:
+        """The backend's regular work, once a camera period; ``now_s`` is the agent's monotonic clock."""
+        ...
+
+    def takeoff(self) -> ActionResult: ...
+    def land(self) -> ActionResult: ...
+    def hover(self) -> ActionResult: ...
+    def return_home(self) -> ActionResult: ...
+
+    def set_body_velocity(self, setpoint: BodyVelocity) -> BodyVelocity:
+        """Fly ``setpoint`` until the next one; returns what the vehicle applies after its own limits."""
+        ...
+
+    def state(self) -> VehicleState: ...
+
+    @property
+    def camera(self) -> Camera: ...
+
+
+@runtime_checkable
+class ScenarioReporter(Protocol):
+    """A backend that flies a scripted scenario (the simulator): the agent publishes its progress on its own key."""
+
+    def scenario_status(self, stamp_ns: int) -> ScenarioStatus: ...

@@ -15,7 +15,7 @@ and a 1.75 m person standing at the origin. When the operator shows a gesture, e
   A photo is kept for a whole showing, with small per-frame jitter (±2 px, ±3 % scale) as a held pose has;
 * ``landmark-templates`` (no photo data): the gesture's 21-point template is placed the same way (its
   longer bounding-box side = f·L/d), Gaussian noise that grows with distance is added, the points are
-  drawn as a skeleton for people to look at, and returned in ``CameraImage.synthetic_landmarks``.
+  drawn as a skeleton for people to look at, and returned in ``CameraImage.landmarks_px``.
   There an empty list means "template mode, no hand in view"; photo mode always leaves it None.
 
 Pacing is explicit: :meth:`SimCamera.read` (the ``Camera`` protocol) returns None until the next frame is
@@ -270,7 +270,7 @@ class SimCamera:
                 landmarks = [(float(x), float(y)) for x, y in landmarks_px]
         self.last_truth = truth
         return CameraImage(bgr=frame, capture_ns=capture_ns if capture_ns is not None else self._clock_ns(),
-                           synthetic_landmarks=landmarks)
+                           landmarks_px=landmarks)
 
     # ------------------------------------------------------------------ hand
     def _draw_hand(self, frame: np.ndarray, state: VehicleState, display: Display, photo: np.ndarray | None,

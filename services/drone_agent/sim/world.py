@@ -1,10 +1,10 @@
 """One simulated flight: the vehicle, the operator flying a scenario, and the camera that films them.
 
-The drone agent drives ``world.vehicle`` (a :class:`~services.drone_agent.vehicle.Vehicle`) and reads
-``world.camera`` (a :class:`~services.drone_agent.vehicle.Camera`); something calls ``world.tick(now)``
-regularly (every frame is enough) so the operator reacts to the drone. Two ways to run it:
+Something calls ``world.tick(now)`` regularly (every frame is enough) so the operator reacts to the drone. Two ways
+to run it:
 
-* real time: ``world.start()`` runs the physics thread; call ``tick(time.monotonic())`` from your loop;
+* real time: ``world.vehicle.start()`` runs the physics thread; call ``tick(time.monotonic())`` from your loop (the
+  drone agent does, through :class:`~services.drone_agent.sim.backend.SimBackend`);
 * deterministic: ``world.step(dt)`` advances the physics and ticks the operator on simulated time.
 """
 
@@ -95,9 +95,3 @@ class SimWorld:
         """Deterministic mode: advance the physics by ``dt``, then tick on simulated time."""
         self.vehicle.step(dt)
         return self.tick(self.vehicle.state().time_s)
-
-    def start(self) -> None:
-        self.vehicle.start()
-
-    def close(self) -> None:
-        self.vehicle.close()

@@ -1,0 +1,83 @@
+"""The drone agent's core: messages in, messages out; no threads and no bus.
+
+:func:`services.drone_agent.main.serve` wires it: ``on_command`` and ``on_safety`` from the subscriptions, ``poll``
+and ``frame`` once a camera period, ``tick`` at the telemetry rate, and it publishes what they return. Messages are
+made without drone, seq and sender: the publisher stamps them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+
+from services.drone_agent.executor import CommandExecutor, ExecutorSettings
+from services.drone_agent.vehicle import ScenarioReporter, Vehicle
+from shared.messages import Command, CommandAck, Frame, Safety, ScenarioStatus, Telemetry, now_ns
+from shared.safety import SafetyLevel
+
+
+@dataclass(frozen=True)
+class Readings:
+    """What the agent sends at each telemetry tick: the telemetry, and a scenario's progress where the vehicle
+    flies one (the simulator; on its own key)."""
+
+    telemetry: Telemetry
+    scenario: ScenarioStatus | None = None
+
+
+class DroneAgent:
+    def __init__(self, vehicle: Vehicle, executor: ExecutorSettings | None = None, *, vehicle_name: str = "",
+                 jpeg_quality: int = 80) -> None:
+        self.vehicle = vehicle
+        self.vehicle_name = vehicle_name
+        self.executor = CommandExecutor(vehicle, executor)
+        self._jpeg_params = [int(cv2.IMWRITE_JPEG_QUALITY), jpeg_quality]
+        self._scenario = vehicle if isinstance(vehicle, ScenarioReporter) else None
+
+    def on_command(self, command: Command, now_ns: int) -> CommandAck:
+        """Executes the command or refuses it; the acknowledgement says which, and why."""
+        verdict = self.executor.on_command(command, now_ns)
+        return CommandAck(stamp_ns=command.stamp_ns, command_seq=command.seq, command_sender=command.sender,
+                          name=command.name, result=verdict.result, fault=verdict.fault, reason=verdict.reason,
+                          command_publish_ns=command.publish_ns, received_ns=now_ns)
+
+    def on_safety(self, safety: Safety, now_ns: int) -> None:
+        self.executor.on_safety(safety.level, safety.reason, now_ns, safety.fault)
+
+    def poll(self, now_s: float) -> None:
+        """The vehicle's regular work (``now_s``: a monotonic clock), once a camera period."""
+        self.vehicle.poll(now_s)
+
+    def tick(self, now_ns: int) -> Readings:
+        """Ends moves that ran out, weighs the failsafes, and reports."""
+        ex = self.executor
+        ex.tick(now_ns)
+        state = self.vehicle.state()
+        overridden = ex.safety_level is not SafetyLevel.NOMINAL
+        telemetry = Telemetry(
+            stamp_ns=now_ns, flight_state=state.flight_state, position_m=state.position_m,
+            velocity_mps=state.velocity_mps, yaw_rad=state.yaw_rad, battery_pct=state.battery_pct,
+            home_m=state.home_m, distance_to_operator_m=math.dist(state.position_m[:2], (0.0, 0.0)),
+            active_action=ex.active_action,
+            safety_override=ex.safety_level if overridden else None,
+            safety_fault=ex.safety_fault if overridden else None,
+            failsafe=ex.failsafe, failsafe_reason=ex.failsafe_reason, vehicle=self.vehicle_name,
+        )
+        scenario = self._scenario.scenario_status(now_ns) if self._scenario is not None else None
+        return Readings(telemetry, scenario)
+
+    def frame(self) -> Frame | None:
+        """The camera's next image as a JPEG frame, when one is due. Reads only the camera, which is safe to read
+        beside the vehicle's other calls: the wiring encodes frames outside the lock that the other calls share."""
+        camera = self.vehicle.camera
+        image = camera.read()
+        if image is None:
+            return None
+        ok, jpeg = cv2.imencode(".jpg", image.bgr, self._jpeg_params)
+        if not ok:
+            return None
+        height, width = image.bgr.shape[:2]
+        return Frame(stamp_ns=image.capture_ns, width=width, height=height, jpeg=jpeg.tobytes(), publish_ns=now_ns(),
+                     landmarks_px=image.landmarks_px, hfov_deg=camera.hfov_deg)

@@ -1,0 +1,122 @@
+"""The drone agent's failsafes (docs/safety.md rows 1–3) and the safety monitor's verdict, as rules.
+
+Each rule is small and pure: it looks at an :class:`AgentView` at ``now_s`` (seconds, the clock the executor's time
+comes in on) and proposes a response or nothing, whatever the flight state; the executor gathers the proposals and
+decides by one arbitration (:func:`shared.safety.evaluate`): the most severe wins, the first of equals. The rules are
+listed by priority, so an onboard failsafe wins over a verdict of the same severity, and a verdict not heard for
+``link_loss_s`` proposes nothing: by then the link-loss failsafe speaks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from services.drone_agent.geofence import Geofence
+from services.drone_agent.vehicle import VehicleState
+from shared.messages import FlightState
+from shared.safety import Fault, Proposal, Response, Rule, SafetyLevel
+
+# Every fault the drone agent itself detects: its failsafes here, and its command checks (rows 10–12, the take-off
+# battery and the geofence of a move) in services/drone_agent/executor.py.
+DETECTED = frozenset({Fault.BATTERY_LOW, Fault.LINK_LOST, Fault.GEOFENCE, Fault.STALE_COMMAND, Fault.COMMAND_FLOOD,
+                      Fault.NO_SAFETY_MONITOR})
+# Raised in the air, these hold until the drone has landed and their cause has ended (a low battery never does).
+LATCHING = frozenset({Fault.BATTERY_LOW, Fault.LINK_LOST})
+
+
+@dataclass(frozen=True, slots=True)
+class AgentView:
+    """What the rules see: the vehicle, whether a move runs, and the safety monitor's last verdict."""
+
+    state: VehicleState
+    moving: bool
+    safety_level: SafetyLevel = SafetyLevel.NOMINAL
+    safety_fault: Fault | None = None
+    safety_reason: str = ""
+    safety_heard_s: float | None = None  # the last verdict of any level
+    started_s: float | None = None  # the executor's first tick
+
+    @property
+    def airborne(self) -> bool:
+        return self.state.flight_state is not FlightState.LANDED
+
+
+def link_lost(view: AgentView, now_s: float, link_loss_s: float | None) -> bool:
+    """No verdict for ``link_loss_s`` (None: no safety monitor is required). An agent that has heard none counts from
+    its first tick: a drone already in the air when its agent (re)starts is not sent home before a verdict could
+    have come."""
+    if link_loss_s is None:
+        return False
+    last = view.safety_heard_s if view.safety_heard_s is not None else view.started_s
+    return last is None or now_s - last > link_loss_s
+
+
+class BatteryLow:
+    """Row 1: at or below the landing threshold, land where the drone is."""
+
+    fault = Fault.BATTERY_LOW
+
+    def __init__(self, land_pct: float) -> None:
+        self.land_pct = land_pct
+
+    def check(self, view: AgentView, now_s: float) -> Proposal | None:
+        battery = view.state.battery_pct
+        if battery > self.land_pct:
+            return None
+        return Proposal(self.fault, Response.LAND, f"battery {battery:.0f}% <= {self.land_pct:.0f}%")
+
+
+class LinkLost:
+    """Row 2: no word from the safety monitor for ``link_loss_s``, fly back above home and land."""
+
+    fault = Fault.LINK_LOST
+
+    def __init__(self, link_loss_s: float | None) -> None:
+        self.link_loss_s = link_loss_s
+
+    def check(self, view: AgentView, now_s: float) -> Proposal | None:
+        if not link_lost(view, now_s, self.link_loss_s):
+            return None
+        return Proposal(self.fault, Response.RETURN_HOME, "link to the edge lost")
+
+
+class GeofenceDrift:
+    """Row 3, in flight: a move that drifted past the radius or the ceiling is stopped (a move that would end outside
+    is refused before it starts, by the executor's command checks)."""
+
+    fault = Fault.GEOFENCE
+
+    def __init__(self, geofence: Geofence) -> None:
+        self.geofence = geofence
+
+    def check(self, view: AgentView, now_s: float) -> Proposal | None:
+        if not view.moving:
+            return None
+        breach = self.geofence.violation(view.state.position_m, view.state.home_m)
+        if breach is None or not breach.stops_a_move:
+            return None
+        return Proposal(self.fault, Response.HOVER, f"geofence: {breach}")
+
+
+class MonitorVerdict:
+    """The safety monitor's verdict (rows 4–7, detected there) as one more proposal, under the fault it names.
+
+    ``fault`` is the code of the agent's own rule about the monitor (row 12); a verdict that names no fault (from a
+    monitor that predates fault codes) is weighed under it. Only the arbitration sees it: telemetry and refusals
+    report the verdict's own fault.
+    """
+
+    fault = Fault.NO_SAFETY_MONITOR
+
+    def __init__(self, link_loss_s: float | None) -> None:
+        self.link_loss_s = link_loss_s
+
+    def check(self, view: AgentView, now_s: float) -> Proposal | None:
+        if view.safety_level is SafetyLevel.NOMINAL or link_lost(view, now_s, self.link_loss_s):
+            return None
+        return Proposal(view.safety_fault or self.fault, Response(view.safety_level.value), view.safety_reason)
+
+
+def agent_rules(geofence: Geofence, land_battery_pct: float, link_loss_s: float | None) -> tuple[Rule[AgentView], ...]:
+    """The drone agent's rules by priority: the onboard failsafes, most severe first, then the monitor's verdict."""
+    return (BatteryLow(land_battery_pct), LinkLost(link_loss_s), GeofenceDrift(geofence), MonitorVerdict(link_loss_s))
