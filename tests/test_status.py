@@ -12,6 +12,7 @@ from shared.bus import Bus, QoS
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import FlightState, Gesture, Safety, SafetyLevel, Telemetry
+from shared.safety import Fault
 
 
 def telemetry(drone: str = "sky1") -> Telemetry:
@@ -39,6 +40,15 @@ def test_a_full_set_of_services_is_ready_and_each_worker_is_listed():
     assert "nominal (all clear)" in text
     assert "edge-a: 15.0 frames/s, model c018b6fc5a2d, 22.0 ms p50 a frame" in text  # 30 gestures in 2 s
     assert report.lines[-1] == "ready to fly"
+
+
+def test_a_failsafe_is_reported_with_its_reason_and_an_override_with_its_fault():
+    obs = everything_alive()
+    obs.telemetry = telemetry().model_copy(update={
+        "failsafe": Fault.BATTERY_LOW, "failsafe_reason": "battery 14% <= 15%", "safety_override": SafetyLevel.HOVER,
+        "safety_fault": Fault.GESTURES_STALE})
+    text = "\n".join(summarise(obs).lines)
+    assert "failsafe battery_low (battery 14% <= 15%), safety override hover (gestures_stale), vehicle sim" in text
 
 
 @pytest.mark.parametrize("service", NEEDED)
