@@ -42,6 +42,15 @@ def test_a_full_set_of_services_is_ready_and_each_worker_is_listed():
     assert report.lines[-1] == "ready to fly"
 
 
+def test_a_failsafe_is_reported_with_its_reason_and_an_override_with_its_fault():
+    obs = everything_alive()
+    obs.telemetry = telemetry().model_copy(update={
+        "failsafe": Fault.BATTERY_LOW, "failsafe_reason": "battery 14% <= 15%", "safety_override": SafetyLevel.HOVER,
+        "safety_fault": Fault.GESTURES_STALE})
+    text = "\n".join(summarise(obs).lines)
+    assert "failsafe battery_low (battery 14% <= 15%), safety override hover (gestures_stale), vehicle sim" in text
+
+
 @pytest.mark.parametrize("service", NEEDED)
 def test_each_missing_service_is_named(service):
     obs = everything_alive()
