@@ -34,12 +34,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline.evaluate import gate, is_correct, is_false_action, range_samples
+from offline.train import TRAIN_PHOTOS_FILE, resolve_data_dir
+from offline.train_appearance import load_photos, read_train_ids, synth_crop
 from services.vision_worker.appearance import CONTEXT, AppearanceClassifier
 from services.vision_worker.classifier import ModelError
-from services.vision_worker.evaluate import gate, is_correct, is_false_action, range_samples
-from services.vision_worker.train import TRAIN_PHOTOS_FILE, resolve_data_dir
-from services.vision_worker.train_appearance import load_photos, read_train_ids, synth_crop
 from shared.config import models_dir
 
 HEIGHTS_PX = (9, 14, 20, 28, 46)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The paper's comparative study, reproduced: four hand classifiers (and the production one) on the same detections.
 
-Methods (services/vision_worker/methods/compared.py): 1. landmarks (kz42) → keypoint MLP; 2. the paper's method,
+Methods (offline/methods/compared.py): 1. landmarks (kz42) → keypoint MLP; 2. the paper's method,
 landmark skeleton on a blank 224×224 image → CNN; 3. raw hand crop → CNN; 4. skin-segmented crop → CNN;
 5. Skyhand's current model (models/gesture_classifier.onnx). All share one MediaPipe detection per image; 1-4 are
 trained here on the same photos (the training split of photos/, `dataset.photo_split`), cached under OUT/models/.
@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
-from services.vision_worker.methods import compared as cm
-from services.vision_worker.methods import data as md
-from services.vision_worker.methods.base import TRAIN_LABELS, HandMethod, HandSample
-from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE, SKELETON_SIZE
+from offline import dataset as ds
+from offline import evaluate as ev
+from offline.methods import compared as cm
+from offline.methods import data as md
+from offline.methods.base import TRAIN_LABELS, HandMethod, HandSample
+from offline.methods.render import CROP_PAD, CROP_SIZE, SKELETON_SIZE
 from shared.config import REPO_ROOT, data_dir, models_dir
 
 DISTANCES = (1, 2, 3, 5, 8, 10, 12, 15)

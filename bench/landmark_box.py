@@ -23,9 +23,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from services.vision_worker import dataset as ds
-from services.vision_worker.evaluate import open_pipeline, training_photo_hashes
-from services.vision_worker.train import resolve_data_dir
+from offline import dataset as ds
+from offline.evaluate import open_pipeline, training_photo_hashes
+from offline.train import resolve_data_dir
 
 
 def ratios(data_dir: str | None, limit: int, seed: int) -> tuple[np.ndarray, np.ndarray, int]:

@@ -27,8 +27,8 @@ from mediapipe import Image, ImageFormat
 from mediapipe.tasks.python.core.base_options import BaseOptions
 from mediapipe.tasks.python.vision import PoseLandmarker, PoseLandmarkerOptions, RunningMode
 
-from services.vision_worker import dataset as ds
-from services.vision_worker.evaluate import MAX_UPSCALE, range_frame, range_scale
+from offline import dataset as ds
+from offline.evaluate import MAX_UPSCALE, range_frame, range_scale
 from services.vision_worker.native_log import quiet_notices
 from services.vision_worker.person import POSE_TASK_FILE
 from shared.config import data_dir, models_dir

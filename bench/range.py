@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Accuracy and hand-detection rate against distance, old pipeline against new, on the range protocol.
 
-Runs `skyhand eval range` (services/vision_worker/evaluate.py: the shared scenes rescaled for a 1280×720, 82.6°
+Runs `skyhand eval range` (offline/evaluate.py: the shared scenes rescaled for a 1280×720, 82.6°
 Tello camera, JPEG q70, scored on the hand nearest the labelled box) for:
 - whole-frame, 1 frame: the palm detector on the whole frame, each frame on its own (the common set-up and the
   protocol read literally);
@@ -27,7 +27,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from services.vision_worker import evaluate as ev
+from offline import evaluate as ev
 from shared.config import REPO_ROOT, data_dir
 
 DOC_PNG = REPO_ROOT / "docs" / "img" / "range.png"

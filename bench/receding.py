@@ -37,12 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
+from offline import dataset as ds
+from offline import evaluate as ev
+from offline.dataset import NON_ACTION
 from services.commander.main import CommanderSettings
 from services.commander.voting import DecisionWindow, Vote
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
 from services.vision_worker import ranging
-from services.vision_worker.dataset import NON_ACTION
 from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
 from shared.config import data_dir
 

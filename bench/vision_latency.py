@@ -28,9 +28,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline.evaluate import MAX_UPSCALE, range_frame, range_scale
 from services.vision_worker.classifier import GestureClassifier
-from services.vision_worker.evaluate import MAX_UPSCALE, range_frame, range_scale
 from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import data_dir, models_dir

@@ -22,9 +22,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline.evaluate import MAX_UPSCALE, range_frame, range_scale
 from services.vision_worker import roi
-from services.vision_worker.evaluate import MAX_UPSCALE, range_frame, range_scale
 from services.vision_worker.visual_track import VisualTracker
 from shared.config import data_dir
 

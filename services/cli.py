@@ -185,7 +185,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 def cmd_train(argv: list[str]) -> int:
-    from services.vision_worker.train import main
+    from offline.train import main
     return main(argv)
 
 
@@ -278,10 +278,10 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["train"]:
         return cmd_train(argv[1:])
     if argv[:1] == ["record"]:
-        from services.vision_worker.record import main as record_main
+        from offline.record import main as record_main
         return record_main(argv[1:])
     if argv[:1] == ["eval"]:
-        from services.vision_worker.evaluate import main as eval_main
+        from offline.evaluate import main as eval_main
         return eval_main(argv[1:])
     args = parser().parse_args(argv)
     setup_logging(args.log_level)

@@ -238,7 +238,7 @@ def test_committed_model_predicts_a_label_with_probabilities(clf: AppearanceClas
 @pytest.mark.parametrize("hand_px", ["48,5", "0,20", "5", "five,ten"])
 def test_training_refuses_a_bad_hand_size_range(hand_px: str, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("torch")
-    from services.vision_worker.train_appearance import main
+    from offline.train_appearance import main
 
     assert main(["--hand-px", hand_px, "--quiet"]) == 2
     assert "--hand-px" in capsys.readouterr().err

@@ -141,8 +141,8 @@ def test_every_skyhand_command_in_the_docs_code_blocks_parses():
     import re
     import shlex
 
+    from offline import evaluate, record, train
     from services.cli import parser
-    from services.vision_worker import evaluate, record, train
 
     own = {"eval": evaluate.build_parser, "record": record.build_parser, "train": train.build_parser}
     root = Path(__file__).resolve().parent.parent

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
+from offline import dataset as ds
+from offline import evaluate as ev
 from shared.config import REPO_ROOT, data_dir
 
 DATA = data_dir()

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
+from offline import dataset as ds
+from offline import evaluate as ev
 from services.vision_worker import features as F
 from services.vision_worker.classifier import GestureClassifier
 from shared.config import REPO_ROOT
@@ -127,7 +127,7 @@ def test_committed_model_takes_depth_and_kz42() -> None:
 def test_train_extra_adds_a_user_class(tmp_path: Path) -> None:
     pytest.importorskip("torch")
     pytest.importorskip("onnx")
-    from services.vision_worker import train
+    from offline import train
 
     rng = np.random.default_rng(0)
 
@@ -181,7 +181,7 @@ def test_eval_card_refuses_another_model(tmp_path: Path, capsys) -> None:
 
 def test_augment_keeps_depth_where_the_label_needs_it() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     f = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * 4)
     cfg = train.TrainConfig(z_drop=1.0)
@@ -194,7 +194,7 @@ def test_augment_keeps_depth_where_the_label_needs_it() -> None:
 
 def test_out_of_plane_turn_is_a_rotation_of_hands_with_depth() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     with_depth = np.stack([F.hand_features(palm_px(z), mirrored=False) for z in (-0.4, -0.2, 0.0, 0.3)])
     flat = F.pad_to_input(row(OPEN_PALM_ROW)[None, :])
@@ -218,7 +218,7 @@ def test_out_of_plane_turn_is_a_rotation_of_hands_with_depth() -> None:
 
 def test_synthetic_four_puts_the_thumb_inside_the_palm() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     n = 20
     feat = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * n)
@@ -271,7 +271,7 @@ def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
     pytest.importorskip("onnx")
     import onnxruntime as ort
 
-    from services.vision_worker import train
+    from offline import train
 
     trainer = train._Trainer(train.TrainConfig(ensemble=3))
     torch.manual_seed(0)
@@ -295,7 +295,7 @@ def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
 
 def test_small_photo_copies_fall_in_their_photos_fold() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     hashes = np.array([ds.content_hash(bytes([k])) for k in range(40)])
     pts = np.stack([palm_px(0.1)] * 40)

@@ -17,8 +17,8 @@ if SCENES is None or not (SCENES / "boxes.csv").is_file():
 if not all(t.is_file() for t in TASKS):
     pytest.skip("models missing: run `make models`", allow_module_level=True)
 
-from services.vision_worker import dataset as ds  # noqa: E402
-from services.vision_worker.evaluate import range_samples  # noqa: E402
+from offline import dataset as ds  # noqa: E402
+from offline.evaluate import range_samples  # noqa: E402
 from services.vision_worker.pipeline import HandPipeline  # noqa: E402
 from services.vision_worker.pipeline_config import pipeline_options  # noqa: E402
 

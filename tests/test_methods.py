@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline.methods import base, data, render
 from services.vision_worker.features import kz42_features
-from services.vision_worker.methods import base, data, render
 from shared.config import REPO_ROOT, data_dir
 
 # A g01 "Open" palm of the landmarks CSV (kz42, mirrored convention), as in test_evaluate.py.
@@ -216,7 +216,7 @@ def _one_torch_thread():
 
 def test_network_forward_shapes():
     torch = pytest.importorskip("torch")
-    from services.vision_worker.methods.nets import KeypointMLP, PaperCNN
+    from offline.methods.nets import KeypointMLP, PaperCNN
 
     assert KeypointMLP(7)(torch.zeros(5, 42)).shape == (5, 7)
     assert PaperCNN(7, 224, (4, 8, 16, 32))(torch.zeros(2, 3, 224, 224)).shape == (2, 7)
@@ -240,7 +240,7 @@ def _frame_and_hand() -> tuple[np.ndarray, base.Hand]:
 
 def test_every_trained_method_classifies_a_hand_through_the_interface():
     torch = pytest.importorskip("torch")
-    from services.vision_worker.methods import compared as cm
+    from offline.methods import compared as cm
 
     torch.manual_seed(0)
     frame, hand = _frame_and_hand()
@@ -262,7 +262,7 @@ def test_every_trained_method_classifies_a_hand_through_the_interface():
 
 def test_mlp_learns_palm_vs_fist_and_survives_save_and_load(tmp_path):
     pytest.importorskip("torch")
-    from services.vision_worker.methods import compared as cm
+    from offline.methods import compared as cm
 
     rng = np.random.default_rng(0)
 
@@ -290,8 +290,8 @@ def test_mlp_learns_palm_vs_fist_and_survives_save_and_load(tmp_path):
 
 def test_skyhand_row_is_the_production_classifier_on_the_same_landmarks():
     pytest.importorskip("torch")
+    from offline.methods import compared as cm
     from services.vision_worker.classifier import GestureClassifier
-    from services.vision_worker.methods import compared as cm
 
     if not (REPO_ROOT / "models" / "gesture_classifier.onnx").is_file():
         pytest.skip("no production model")

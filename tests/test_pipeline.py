@@ -264,7 +264,7 @@ def test_missing_bundle_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_victory_counts_only_with_the_palm_towards_the_camera(whole: HandPipeline) -> None:
-    from services.vision_worker import dataset as ds
+    from offline import dataset as ds
 
     wide = DATA / "photos_wide"
     if not (wide / "peace_inverted").is_dir():

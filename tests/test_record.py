@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from services.vision_worker.dataset import read_landmarks_csv
-from services.vision_worker.record import RecordError, frames_from, landmark_row, record
+from offline.dataset import read_landmarks_csv
+from offline.record import RecordError, frames_from, landmark_row, record
 from shared.config import data_dir, models_dir
 
 needs_models = pytest.mark.skipif(not (models_dir() / "hand_landmarker.task").is_file(),

@@ -1,8 +1,8 @@
 """Appearance classifier: reads a gesture from the low-resolution pixels of a hand box, for hands too small for
 MediaPipe's landmarks (about 28 px tall at 5 m, 14 px at 10 m, 9 px at 15 m on the Tello camera).
 
-onnxruntime and OpenCV only, no torch: the model is trained by train_appearance.py and exported to ONNX, and a running
-service stays small. The contract of the ONNX graph:
+onnxruntime and OpenCV only, no torch: the model is trained by offline/train_appearance.py and exported to ONNX,
+and a running service stays small. The contract of the ONNX graph:
 - input  "image" float32 [N, 3, S, S]: RGB in [0, 1], S = APPEARANCE_INPUT (the graph normalises it itself);
 - output "probs" float32 [N, len(labels)]: softmax of the logits divided by a fitted temperature, so a score of 0.7
   is right about 70 % of the time on range-like crops (the model card says on which data). The graph averages the

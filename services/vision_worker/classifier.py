@@ -1,6 +1,6 @@
 """Gesture classifier: the trained MLP (ONNX) run by onnxruntime on kz42 or kz42+z features.
 
-onnxruntime, not torch, so a running service stays small; torch is only ever imported by train.py.
+onnxruntime, not torch, so a running service stays small; torch is only ever imported by offline/.
 
 Two input widths are accepted (features.py): [N, 42] kz42 (older models) and [N, 64] kz42+z (kz42, the depth of the
 21 landmarks and a has-depth flag). Callers may pass either width to either model: kz42 rows given to a kz42+z model

@@ -117,7 +117,8 @@ def normalize_kz42(features: np.ndarray) -> np.ndarray:
 # -- shape features and the direction rules (the model's pre- and post-processing) ----------------------------------
 #
 # The shipped model takes kz42 rows (so the pipeline, the simulator and the CSV feed it unchanged) and does, inside
-# its ONNX graph, exactly what `shape_features` and `combine_shapes` do here in numpy (train.py checks the two agree):
+# its ONNX graph, exactly what `shape_features` and `combine_shapes` do here in numpy (offline/train.py checks the
+# two agree):
 #
 # 1. The hand *shape* is classified from features that ignore handedness, in-plane rotation and size: the hand is
 #    mirrored if needed so that the index knuckle is on a fixed side of the wrist→middle-knuckle axis (a left hand

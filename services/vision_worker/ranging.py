@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # the range protocol (evaluate.py) takes the hand sizes from here without loading MediaPipe
+if TYPE_CHECKING:  # the range protocol (offline/evaluate.py) takes the hand sizes from here without loading MediaPipe
     from services.vision_worker.pipeline import HandResult
 
 HAND_LENGTH_M = 0.19

@@ -6,6 +6,6 @@ helpers (skeleton drawing, hand crop, skin segmentation), `compared` the five me
 scores them; docs/comparison.md reports the result.
 """
 
-from services.vision_worker.methods.base import TRAIN_LABELS, Hand, HandMethod, HandSample, make_sample
+from offline.methods.base import TRAIN_LABELS, Hand, HandMethod, HandSample, make_sample
 
 __all__ = ["TRAIN_LABELS", "Hand", "HandMethod", "HandSample", "make_sample"]

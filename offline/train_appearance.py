@@ -41,7 +41,8 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline.train import TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
 from services.vision_worker.appearance import (
     APPEARANCE_INPUT,
     APPEARANCE_LABELS,
@@ -52,7 +53,6 @@ from services.vision_worker.appearance import (
     OUTPUT_NAME,
     resize_to_input,
 )
-from services.vision_worker.train import TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
 
 if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside train()
     import torch

@@ -32,9 +32,9 @@ from typing import TYPE_CHECKING, Protocol, TypeVar
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
 from services.vision_worker.classifier import ModelError
-from services.vision_worker.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
 from services.vision_worker.pipeline_config import PIPELINES
 from services.vision_worker.ranging import FIST_LENGTH_M, HAND_LENGTH_M, focal_px
 from shared.vocabulary import NO_HAND
@@ -320,7 +320,7 @@ def classify_photo(pipeline: HandPipeline, bgr: np.ndarray, frames: int = 3) -> 
 
 
 def training_photo_hashes(model_path: Path) -> set[str]:
-    from services.vision_worker.train import TRAIN_PHOTOS_FILE
+    from offline.train import TRAIN_PHOTOS_FILE
 
     f = model_path.with_name(TRAIN_PHOTOS_FILE)
     if not f.is_file():

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
 from services.vision_worker.features import kz42_features
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".webp"}

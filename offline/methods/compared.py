@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from offline.methods.base import HandMethod, HandSample
+from offline.methods.render import CROP_SIZE, SKELETON_SIZE, draw_skeleton, low_resolution, skin_segment
 from services.vision_worker.features import kz42_features
-from services.vision_worker.methods.base import HandMethod, HandSample
-from services.vision_worker.methods.render import CROP_SIZE, SKELETON_SIZE, draw_skeleton, low_resolution, skin_segment
 
 if TYPE_CHECKING:  # annotations only: torch is imported inside the methods that train
     import torch
@@ -180,7 +180,7 @@ class MLPMethod(TorchMethod):
     fit_defaults = FitConfig(max_epochs=1000, patience=20, batch=128, flip=False, log_every=50)
 
     def build(self) -> torch.nn.Module:
-        from services.vision_worker.methods.nets import KeypointMLP
+        from offline.methods.nets import KeypointMLP
 
         return KeypointMLP(len(self.labels))
 
@@ -194,12 +194,12 @@ class _ImageMethod(TorchMethod):
     channels: tuple[int, int, int, int] = (8, 16, 32, 32)
 
     def build(self) -> torch.nn.Module:
-        from services.vision_worker.methods.nets import PaperCNN
+        from offline.methods.nets import PaperCNN
 
         return PaperCNN(len(self.labels), self.size, self.channels)
 
     def to_tensor(self, inputs: np.ndarray) -> torch.Tensor:
-        from services.vision_worker.methods.nets import images_to_tensor
+        from offline.methods.nets import images_to_tensor
 
         return images_to_tensor(np.ascontiguousarray(inputs, dtype=np.uint8))
 

@@ -27,7 +27,7 @@ class makes the drone do nothing until it is mapped to a command in the commande
 
 Validation: group K-fold. The CSV's groups are dealt into K folds (person-disjoint); the train photos into K folds
 by hash. Fold k's model trains without CSV fold k and photo fold k and scores both. The fold models are written to
---cv-out (default build/cv_models/) so `python -m services.vision_worker.evaluate landmarks CSV --cv build/cv_models`
+--cv-out (default build/cv_models/) so `python -m offline.evaluate landmarks CSV --cv build/cv_models`
 scores every CSV row with a model that never saw its recorder. The shipped model trains on everything allowed.
 
 Outputs (in --out, default models/): gesture_classifier.onnx, gesture_labels.json, gesture_model_card.json and
@@ -54,9 +54,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
 from services.vision_worker import features as F
 from services.vision_worker.classifier import LABELS_FILE, MODEL_FILE
+from shared.config import REPO_ROOT
 
 if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside the trainer
     import torch
@@ -145,11 +146,11 @@ def resolve_data_dir(arg: str | None) -> Path:
     path = Path(raw)
     if path.is_absolute() or path.exists():
         return path
-    return Path(__file__).resolve().parents[2] / path
+    return REPO_ROOT / path
 
 
 def repo_root() -> Path:
-    return Path(__file__).resolve().parents[2]
+    return REPO_ROOT
 
 
 @dataclass
@@ -649,7 +650,7 @@ def read_extra(paths: Sequence[Path]) -> ds.LandmarkRows | None:
 
 def floor_table(probs: np.ndarray, truths: Sequence[str], classes: Sequence[str]) -> list[dict]:
     """Accuracy / false-action rate of out-of-fold predictions for candidate confidence floors (validation only)."""
-    from services.vision_worker import evaluate as ev
+    from offline import evaluate as ev
 
     pred = [classes[i] for i in probs.argmax(axis=1)]
     score = probs.max(axis=1)
@@ -820,7 +821,7 @@ def main(argv: list[str] | None = None) -> int:
     temperature = fit_temperature(oof_logits[real], data.shape[real]) if folds else 1.0
     _log(f"temperature (fitted on out-of-fold shape logits): {temperature:.3f}")
 
-    from services.vision_worker import evaluate as ev
+    from offline import evaluate as ev
 
     validation: dict | None = None
     if folds:
@@ -949,7 +950,7 @@ def main(argv: list[str] | None = None) -> int:
         "operating_point": OPERATING_POINT,
         "known_limits": KNOWN_LIMITS,
         "evaluation": {
-            "how": "`python -m services.vision_worker.evaluate {landmarks,photos,range} ... --card "
+            "how": "`python -m offline.evaluate {landmarks,photos,range} ... --card "
             "models/gesture_model_card.json` scores the shipped model on held-out data and records its figures "
             "here under `results` (only while the card's sha256 is the model's)",
             "results": {},

@@ -20,10 +20,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
-from services.vision_worker.methods.base import Hand, HandSample, make_sample
-from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE
+from offline import dataset as ds
+from offline import evaluate as ev
+from offline.methods.base import Hand, HandSample, make_sample
+from offline.methods.render import CROP_PAD, CROP_SIZE
 
 
 def prep_geometry(hand_px: int, pad: float) -> tuple[float, float]:

@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from offline.methods.render import CROP_PAD, CROP_SIZE, hand_crop
 from services.vision_worker.features import N_LANDMARKS
-from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE, hand_crop
 from shared.vocabulary import PHOTO_GESTURES
 
 if TYPE_CHECKING:  # annotations only: importing the pipeline loads MediaPipe
