@@ -35,8 +35,8 @@ import cv2
 import numpy as np
 
 from offline import dataset as ds
+from offline.dataset import TRAIN_PHOTOS_FILE, resolve_data_dir
 from offline.evaluate import gate, is_correct, is_false_action, range_samples
-from offline.train import TRAIN_PHOTOS_FILE, resolve_data_dir
 from offline.train_appearance import load_photos, read_train_ids, synth_crop
 from services.vision_worker.appearance import CONTEXT, AppearanceClassifier
 from services.vision_worker.classifier import ModelError

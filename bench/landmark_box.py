@@ -24,8 +24,8 @@ import numpy as np
 from tqdm import tqdm
 
 from offline import dataset as ds
+from offline.dataset import resolve_data_dir
 from offline.evaluate import open_pipeline, training_photo_hashes
-from offline.train import resolve_data_dir
 
 
 def ratios(data_dir: str | None, limit: int, seed: int) -> tuple[np.ndarray, np.ndarray, int]:

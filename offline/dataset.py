@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import hashlib
+import os
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from shared.config import REPO_ROOT
 from shared.vocabulary import GESTURES, NO_HAND, NON_COMMANDS, POINTING, UNCLEAR, gesture_of_hagrid
 
 if TYPE_CHECKING:  # annotations only: MediaPipe is imported inside the functions that need it
@@ -36,6 +38,32 @@ LABELS = GESTURES
 NON_ACTION = NON_COMMANDS
 # A landmarks CSV target whose direction the source does not give: any of the three pointing classes is right.
 POINTING_ANY = "pointing_any"
+
+
+# Where the layouts lie in the shared data folder.
+CSV_REL = Path("landmarks") / "landmarks_kz42.csv"
+PHOTOS_REL = Path("photos")
+# Beside a gesture model: the 12-hex content-hash prefixes of the photos it trained on (`skyhand train` writes it;
+# `skyhand eval photos` leaves them out, the appearance trainer trains on them only).
+TRAIN_PHOTOS_FILE = "gesture_train_photos.txt"
+
+
+def resolve_data_dir(arg: str | None) -> Path:
+    """--data, else SKYHAND_DATA, else ../shared/data: a relative path is taken from the current directory first,
+    then from the repository root (so `skyhand train` works from either)."""
+    raw = arg or os.environ.get("SKYHAND_DATA") or "../shared/data"
+    path = Path(raw)
+    if path.is_absolute() or path.exists():
+        return path
+    return REPO_ROOT / path
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 KZ42_COLUMNS: tuple[str, ...] = tuple(f"{a}{i}" for i in range(21) for a in ("x", "y"))

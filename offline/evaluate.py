@@ -320,9 +320,7 @@ def classify_photo(pipeline: HandPipeline, bgr: np.ndarray, frames: int = 3) -> 
 
 
 def training_photo_hashes(model_path: Path) -> set[str]:
-    from offline.train import TRAIN_PHOTOS_FILE
-
-    f = model_path.with_name(TRAIN_PHOTOS_FILE)
+    f = model_path.with_name(ds.TRAIN_PHOTOS_FILE)
     if not f.is_file():
         return set()
     return {line.strip() for line in f.read_text().splitlines() if line.strip()}

@@ -41,10 +41,8 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import hashlib
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -63,9 +61,6 @@ if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside 
     import torch
 
 CARD_FILE = "gesture_model_card.json"
-TRAIN_PHOTOS_FILE = "gesture_train_photos.txt"
-CSV_REL = Path("landmarks") / "landmarks_kz42.csv"
-PHOTOS_REL = Path("photos")
 CLASSES = ds.LABELS
 SHAPES = F.SHAPES
 
@@ -137,20 +132,6 @@ SMALL_PHOTO_HEIGHTS: tuple[int, ...] = (46, 35, 28)
 
 def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def resolve_data_dir(arg: str | None) -> Path:
-    """--data, else SKYHAND_DATA, else ../shared/data: a relative path is taken from the current directory first,
-    then from the repository root (so `skyhand train` works from either)."""
-    raw = arg or os.environ.get("SKYHAND_DATA") or "../shared/data"
-    path = Path(raw)
-    if path.is_absolute() or path.exists():
-        return path
-    return REPO_ROOT / path
-
-
-def repo_root() -> Path:
-    return REPO_ROOT
 
 
 @dataclass
@@ -577,14 +558,6 @@ def export_onnx(model: object, temperature: float, path: Path, n_classes: int = 
     return data
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def write_model(out_dir: Path, model: object, temperature: float, classes: Sequence[str] = CLASSES) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
@@ -705,12 +678,12 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"error: training needs torch and onnx: .venv/bin/pip install torch==2.13.0 onnx==1.23.2 ({exc})")
         return 2
 
-    data_dir = resolve_data_dir(args.data)
-    csv_path = data_dir / CSV_REL
+    data_dir = ds.resolve_data_dir(args.data)
+    csv_path = data_dir / ds.CSV_REL
     if not csv_path.is_file():
         _log(f"error: {csv_path} not found; set SKYHAND_DATA to the shared data folder")
         return 2
-    root = repo_root()
+    root = REPO_ROOT
     out_dir = args.out if args.out is not None else root / "models"
     cv_dir = args.cv_out if args.cv_out is not None else root / "build" / "cv_models"
     cache_dir = args.cache if args.cache is not None else root / "build" / "landmark_cache"
@@ -752,7 +725,7 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"extra: {len(extra.target)} rows from {len(args.extra)} file(s), new labels {added or 'none'}")
     photo_info: dict = {"used": False}
     if not args.no_photos:
-        photos_dir = data_dir / PHOTOS_REL
+        photos_dir = data_dir / ds.PHOTOS_REL
         photos = ds.list_photos(photos_dir)
         ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=not args.quiet)
         part = photo_part(ext, cfg.folds, shapes)
@@ -761,7 +734,7 @@ def main(argv: list[str] | None = None) -> int:
         is_train = ext["split"] == "train"
         photo_info = {
             "used": True,
-            "folder": f"$SKYHAND_DATA/{PHOTOS_REL.as_posix()}",
+            "folder": f"$SKYHAND_DATA/{ds.PHOTOS_REL.as_posix()}",
             "split": f"sha256 of the photo bytes: first 8 hex digits as an integer mod 100 < {ds.HELD_OUT_PERCENT} "
             "= held out (never trained on), else train",
             "photos_in_folder": len(photos),
@@ -876,9 +849,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_photos:
         # Every photo of the train part, hand found or not: the held-out figure must be the held-out part only.
         train_hashes = sorted({h[:12] for h in ext["hash"][ext["split"] == "train"]})
-        (out_dir / TRAIN_PHOTOS_FILE).write_text("\n".join(train_hashes) + "\n", encoding="utf-8")
+        (out_dir / ds.TRAIN_PHOTOS_FILE).write_text("\n".join(train_hashes) + "\n", encoding="utf-8")
 
-    onnx_sha = file_sha256(onnx_path)
+    onnx_sha = ds.file_sha256(onnx_path)
     card = {
         "model": MODEL_FILE,
         "sha256": onnx_sha,
@@ -920,8 +893,8 @@ def main(argv: list[str] | None = None) -> int:
         },
         "data": {
             "landmarks_csv": {
-                "file": f"$SKYHAND_DATA/{CSV_REL.as_posix()}",
-                "sha256": file_sha256(csv_path),
+                "file": f"$SKYHAND_DATA/{ds.CSV_REL.as_posix()}",
+                "sha256": ds.file_sha256(csv_path),
                 "rows_scorable": len(rows.target),
                 "rows_trained_on": int(use[: len(rows.target)].sum()),
                 "skipped": rows.skipped,

@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 
 from offline import dataset as ds
-from offline.train import TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
+from offline.dataset import PHOTOS_REL, TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
 from services.vision_worker.appearance import (
     APPEARANCE_INPUT,
     APPEARANCE_LABELS,
@@ -58,7 +58,6 @@ if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside 
     import torch
 
 CARD_FILE = "appearance_model_card.json"
-PHOTOS_REL = Path("photos")
 JPEG_QUALITY = ds.RANGE_JPEG_QUALITY
 # Normalisation inside the graph: x' = (x - MEAN) / STD, x in [0, 1].
 MEAN, STD = 0.5, 0.25
