@@ -41,6 +41,7 @@ from offline.train_appearance import load_photos, read_train_ids, synth_crop
 from services.vision_worker.appearance import CONTEXT, AppearanceClassifier
 from services.vision_worker.classifier import ModelError
 from shared.config import models_dir
+from shared.vocabulary import OTHER, gesture_of_hagrid
 
 HEIGHTS_PX = (9, 14, 20, 28, 46)
 DISTANCES_M = (1, 2, 3, 5, 8, 10, 12, 15)
@@ -56,7 +57,7 @@ def rates(truths: Sequence[str], preds: Sequence[str], scores: Sequence[float],
     g = gate(preds, scores, floor)
     acc = float(np.mean([is_correct(t, p) for t, p in zip(truths, g, strict=True)]))
     far = float(np.mean([is_false_action(t, p) for t, p in zip(truths, g, strict=True)]))
-    cmd = [is_correct(t, p) for t, p in zip(truths, g, strict=True) if t != "other"]
+    cmd = [is_correct(t, p) for t, p in zip(truths, g, strict=True) if t != OTHER]
     return acc, far, float(np.mean(cmd)) if cmd else float("nan")
 
 
@@ -70,7 +71,7 @@ def classify(clf: AppearanceClassifier, crops: list[np.ndarray]) -> tuple[list[s
 def bench_photos(clf: AppearanceClassifier, photos_dir: Path, train_list: Path, context: float,
                  quiet: bool) -> dict:
     held = load_photos(photos_dir, read_train_ids(train_list), "heldout", progress=not quiet)
-    truths = [ds.hagrid_label(c) for c in held.hagrid]
+    truths = [gesture_of_hagrid(c) for c in held.hagrid]
     res: dict = {"n": len(truths), "by_height": {}}
     for h in HEIGHTS_PX:
         crops = [synth_crop(im, h, context=context, size=clf.input_size) for im in held.images]

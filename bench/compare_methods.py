@@ -31,9 +31,10 @@ from offline import dataset as ds
 from offline import evaluate as ev
 from offline.methods import compared as cm
 from offline.methods import data as md
-from offline.methods.base import TRAIN_LABELS, HandMethod, HandSample
+from offline.methods.base import HandMethod, HandSample
 from offline.methods.render import CROP_PAD, CROP_SIZE, SKELETON_SIZE
 from shared.config import REPO_ROOT, data_dir, models_dir
+from shared.vocabulary import NO_HAND, OTHER, PHOTO_GESTURES, gesture_of_hagrid
 
 DISTANCES = (1, 2, 3, 5, 8, 10, 12, 15)
 DOC = REPO_ROOT / "docs" / "comparison.md"
@@ -86,7 +87,7 @@ def is_validation(h: str) -> bool:
 
 
 def labels_of(classes: list[str]) -> np.ndarray:
-    return np.array([TRAIN_LABELS.index(ds.hagrid_label(c)) for c in classes], dtype=np.int64)
+    return np.array([PHOTO_GESTURES.index(gesture_of_hagrid(c)) for c in classes], dtype=np.int64)
 
 
 # -- methods ----------------------------------------------------------------------------------------------------
@@ -346,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
             found = [_found_near(dd, int(t)) for t in np.nonzero(dd.distance == d)[0]]
             res[f"{name}_found"][f"{d:g}"] = round(float(np.mean(found)), 4) if found else None
     # Accuracy of a method that never answers (every frame "none"): the share of non-commands.
-    res["all_none"] = {f"{d:g}": round(float(np.mean(det.truth[det.distance == d] == "other")), 4)
+    res["all_none"] = {f"{d:g}": round(float(np.mean(det.truth[det.distance == d] == OTHER)), 4)
                        if (det.distance == d).any() else None for d in distances}
     t0 = time.perf_counter()
     for m, train_s in methods:
@@ -400,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
 def _found_near(det: md.RangeDetections, t: int) -> bool:
     a, n = int(det.first[t]), int(det.count[t])
     hands = [md._Pred(tuple(det.boxes[i]), "x", 0.0) for i in range(a, a + n)]
-    return ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))[0] != "none"
+    return ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))[0] != NO_HAND
 
 
 def _overall(rep: dict) -> dict:

@@ -39,12 +39,12 @@ import numpy as np
 
 from offline import dataset as ds
 from offline import evaluate as ev
-from offline.dataset import NON_ACTION
 from services.commander.main import CommanderSettings
 from services.commander.voting import DecisionWindow, Vote
 from services.vision_worker import ranging
 from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
 from shared.config import data_dir
+from shared.vocabulary import NON_COMMANDS, OTHER
 
 BANDS = (1, 2, 3, 4, 5, 6, 8, 10, 12)
 
@@ -94,7 +94,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                 if ev.is_false_action(truth, gesture):
                     t["false_action"] += 1
                     false_by_class[sb.hagrid_class][gesture] += 1
-                if truth not in NON_ACTION:
+                if truth not in NON_COMMANDS:
                     t["command_frames"] += 1
                     t["command_right"] += ev.is_correct(truth, gesture)
             if log_every and k % log_every == 0:
@@ -150,10 +150,10 @@ def slot_table(readings: list[dict], slot_frames: int) -> dict[int, dict]:
         truth = hand["label"]
         for distance, decided in slot_decisions(hand["frames"], slot_frames):
             t = tally[band_of(distance)]
-            reading = decided if decided is not None else "other"  # an unclear slot: the drone holds
+            reading = decided if decided is not None else OTHER  # an unclear slot: the drone holds
             t["slots"] += 1
             t["false_action"] += ev.is_false_action(truth, reading)
-            if truth not in NON_ACTION:
+            if truth not in NON_COMMANDS:
                 t["command_slots"] += 1
                 t["command_right"] += ev.is_correct(truth, reading)
     return {b: {"slots": t["slots"],

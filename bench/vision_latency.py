@@ -34,6 +34,7 @@ from services.vision_worker.classifier import GestureClassifier
 from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import data_dir, models_dir
+from shared.vocabulary import NO_HAND
 
 FRAME_W, FRAME_H = 1280, 720
 CLASSES = ("palm", "fist", "like", "peace", "one")
@@ -46,7 +47,7 @@ STAGES = ("decode", "landmarks", "classify", "total")
 @dataclass(frozen=True)
 class Shot:
     jpeg: bytes
-    label: str  # photo class, or "none"
+    label: str  # photo class, or NO_HAND
 
 
 def pad_and_scale(photo: np.ndarray, hand_px: int) -> np.ndarray:
@@ -130,7 +131,7 @@ def build_shots(frames: list[tuple[str, bytes]], n: int, clip: int, no_hand_ever
                 break
             # Interleaved hand-free frames also exercise the ROI's fall-back to the whole frame.
             if no_hand_every and len(shots) % no_hand_every == no_hand_every - 1:
-                shots.append(Shot(no_hand, "none"))
+                shots.append(Shot(no_hand, NO_HAND))
             else:
                 shots.append(Shot(jpeg, cls))
         k += 1
@@ -168,16 +169,16 @@ def run(pipe: HandPipeline, shots: list[Shot], warmup: int) -> dict[str, Any]:  
         r = pipe.process_jpeg(s.jpeg)
         total = (time.perf_counter() - t0) * 1000.0
         rows.append([r.timings_ms["decode"], r.timings_ms["landmarks"], r.timings_ms["classify"], total])
-        found += bool(r.hands) and s.label != "none"
+        found += bool(r.hands) and s.label != NO_HAND
         roi_used += r.roi_used
     arr = np.asarray(rows)
-    hand_frames = sum(s.label != "none" for s in shots)
+    hand_frames = sum(s.label != NO_HAND for s in shots)
     return {
         **{stage: arr[:, i] for i, stage in enumerate(STAGES)},
         "found_pct": 100.0 * found / max(1, hand_frames),
         "roi_pct": 100.0 * roi_used / len(shots),
         "followed_pct": 100.0 * (pipe.frames_followed - followed_before) / len(shots),
-        "no_hand": np.array([s.label == "none" for s in shots]),
+        "no_hand": np.array([s.label == NO_HAND for s in shots]),
     }
 
 

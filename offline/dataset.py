@@ -28,14 +28,11 @@ import cv2
 import numpy as np
 
 from shared.config import REPO_ROOT
-from shared.vocabulary import GESTURES, NO_HAND, NON_COMMANDS, POINTING, UNCLEAR, gesture_of_hagrid
+from shared.vocabulary import GESTURES, NO_HAND, POINTING, UNCLEAR, gesture_of_hagrid
 
 if TYPE_CHECKING:  # annotations only: MediaPipe is imported inside the functions that need it
     from mediapipe.tasks.python.vision import HandLandmarker
 
-# The project's output vocabulary (model output order), pointing, and what never acts: shared/vocabulary.py.
-LABELS = GESTURES
-NON_ACTION = NON_COMMANDS
 # A landmarks CSV target whose direction the source does not give: any of the three pointing classes is right.
 POINTING_ANY = "pointing_any"
 
@@ -70,9 +67,6 @@ KZ42_COLUMNS: tuple[str, ...] = tuple(f"{a}{i}" for i in range(21) for a in ("x"
 HELD_OUT_PERCENT = 20
 
 
-hagrid_label = gesture_of_hagrid
-
-
 # A user's own class name (skyhand train --extra): lower-case letters, digits and underscores.
 NEW_LABEL_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")
 RESERVED_LABELS = frozenset({NO_HAND, "unknown", UNCLEAR, POINTING_ANY})
@@ -85,7 +79,7 @@ def csv_target_label(target: str, *, allow_new: bool = False) -> str | None:
     name (NEW_LABEL_RE, not reserved)."""
     if target == "unknown":
         return None
-    if target in LABELS or target == POINTING_ANY:
+    if target in GESTURES or target == POINTING_ANY:
         return target
     if allow_new and NEW_LABEL_RE.fullmatch(target) and target not in RESERVED_LABELS:
         return target
@@ -232,7 +226,7 @@ class Photo:
 
     @property
     def label(self) -> str:
-        return hagrid_label(self.hagrid_class)
+        return gesture_of_hagrid(self.hagrid_class)
 
 
 def list_photos(folder: str | Path) -> list[Photo]:
@@ -334,7 +328,7 @@ class SceneBox:
 
     @property
     def label(self) -> str:
-        return hagrid_label(self.hagrid_class)
+        return gesture_of_hagrid(self.hagrid_class)
 
 
 def read_scenes(folder: str | Path) -> list[SceneBox]:

@@ -33,11 +33,11 @@ import cv2
 import numpy as np
 
 from offline import dataset as ds
-from offline.dataset import LABELS, NON_ACTION, POINTING, POINTING_ANY, DataError
+from offline.dataset import POINTING_ANY, DataError
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.pipeline_config import PIPELINES
 from services.vision_worker.ranging import FIST_LENGTH_M, HAND_LENGTH_M, focal_px
-from shared.vocabulary import NO_HAND
+from shared.vocabulary import GESTURES, NO_HAND, NON_COMMANDS, OTHER, POINTING
 
 if TYPE_CHECKING:  # annotations only: the pipeline and classifier are imported where they are used
     from services.vision_worker.classifier import GestureClassifier
@@ -63,25 +63,25 @@ DEFAULT_DISTANCES = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15)
 def is_correct(truth: str, pred: str) -> bool:
     if truth == POINTING_ANY:
         return pred in POINTING
-    if truth == "other":
-        return pred in NON_ACTION
+    if truth == OTHER:
+        return pred in NON_COMMANDS
     return truth == pred
 
 
 def is_false_action(truth: str, pred: str) -> bool:
     """The drone would do something other than intended: it acts (a command) and that command is not the right one."""
-    return pred not in NON_ACTION and not is_correct(truth, pred)
+    return pred not in NON_COMMANDS and not is_correct(truth, pred)
 
 
 def gate(preds: Sequence[str], scores: Sequence[float] | np.ndarray, floor: float) -> list[str]:
     """Predictions below the confidence floor become "no action" (what the commander does with them)."""
-    return [p if (p == NO_HAND or s >= floor) else "other" for p, s in zip(preds, scores, strict=True)]
+    return [p if (p == NO_HAND or s >= floor) else OTHER for p, s in zip(preds, scores, strict=True)]
 
 
 def _effective(truth: str, pred: str) -> tuple[str, str]:
     """Truth/prediction pair for per-class figures: no hand = other; a pointing_any row takes the pointing class
     predicted for it (it is right by definition)."""
-    p = "other" if pred == NO_HAND else pred
+    p = OTHER if pred == NO_HAND else pred
     t = p if (truth == POINTING_ANY and p in POINTING) else truth
     return t, p
 
@@ -98,8 +98,8 @@ def score(truths: Sequence[str], preds: Sequence[str], scores: Sequence[float] |
     per_class: dict[str, dict[str, float | int]] = {}
     f1s: list[float] = []
     # User classes (skyhand train --extra) are classes too, after the project's own.
-    user = sorted({c for c in (*truths, *preds) if c not in LABELS and c not in (POINTING_ANY, NO_HAND)})
-    labels = (*LABELS, *user)
+    user = sorted({c for c in (*truths, *preds) if c not in GESTURES and c not in (POINTING_ANY, NO_HAND)})
+    labels = (*GESTURES, *user)
     for c in labels:
         tp = sum(1 for t, p in eff if t == c and p == c)
         support = sum(1 for t, _ in eff if t == c)
@@ -125,7 +125,7 @@ def score(truths: Sequence[str], preds: Sequence[str], scores: Sequence[float] |
         "n": n,
         "no_hand": int(sum(p == NO_HAND for p in preds)),
     }
-    cmd = np.array([t not in ("other",) for t in truths])
+    cmd = np.array([t != OTHER for t in truths])
     other = ~cmd
     overall["commands_read_right"] = round(float(correct[cmd].mean()), 4) if cmd.any() else None
     overall["other_read_as_command"] = round(float(false_act[other].mean()), 4) if other.any() else None

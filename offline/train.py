@@ -56,12 +56,12 @@ from offline import dataset as ds
 from services.vision_worker import features as F
 from services.vision_worker.classifier import LABELS_FILE, MODEL_FILE
 from shared.config import REPO_ROOT
+from shared.vocabulary import GESTURES, OTHER, gesture_of_hagrid
 
 if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside the trainer
     import torch
 
 CARD_FILE = "gesture_model_card.json"
-CLASSES = ds.LABELS
 SHAPES = F.SHAPES
 
 # CSV target → shape. Every pointing target (any direction, pointing_any too) is the pointing shape: the direction
@@ -76,7 +76,7 @@ CSV_SHAPE = {
     "point_right_user": "point",
     "pointing_any": "point",
     "victory": "victory",
-    "other": "other",
+    OTHER: "other",
 }
 # g19 (arav1516) "Left"/"Right" are a thumbs-up turned sideways (its README): the thumb *shape*, which the thumb
 # rule turns into `other`. Taught as `other`, they would contradict every tilted thumbs-up of the other recorders.
@@ -150,7 +150,7 @@ class TrainSet:
 
 def new_labels(targets: np.ndarray) -> list[str]:
     """User classes among CSV targets (not project labels, not pointing_any), in order of first appearance."""
-    known = set(CLASSES) | {ds.POINTING_ANY}
+    known = set(GESTURES) | {ds.POINTING_ANY}
     return list(dict.fromkeys(t for t in targets.tolist() if t not in known))
 
 
@@ -205,7 +205,7 @@ def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, 
     return TrainSet(
         feat=feat,
         shape=np.array([sidx[HAGRID_SHAPE.get(c, "other")] for c in cls], dtype=np.int64),
-        label=np.array([ds.hagrid_label(c) for c in cls]),
+        label=np.array([gesture_of_hagrid(c) for c in cls]),
         source=np.full(n, source),
         group=np.full(n, "photo"),
         # By hash: a photo's small copies fall in its own fold.
@@ -304,7 +304,7 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     return TrainSet(
         feat=feat,
         shape=np.full(n, SHAPES.index("other"), dtype=np.int64),
-        label=np.full(n, "other"),
+        label=np.full(n, OTHER),
         source=np.full(n, "synthetic"),
         group=data.group[take],
         fold=data.fold[take],
@@ -417,7 +417,7 @@ def label_probs(logits: np.ndarray, feat: np.ndarray, temperature: float) -> np.
 # -- ONNX export -----------------------------------------------------------------------------------------------
 
 
-def export_onnx(model: object, temperature: float, path: Path, n_classes: int = len(CLASSES)) -> bytes:
+def export_onnx(model: object, temperature: float, path: Path, n_classes: int = len(GESTURES)) -> bytes:
     """Write preprocessing + MLP + temperature + direction rules as one plain ONNX graph (opset 17).
 
     Built node by node with onnx.helper: it mirrors features.shape_features / combine_shapes line by line (main()
@@ -534,8 +534,8 @@ def export_onnx(model: object, temperature: float, path: Path, n_classes: int = 
         ),
     ]
     # User classes (skyhand train --extra): their shape probability as it is.
-    if n_classes > len(CLASSES):
-        outs.append(cols(shape_p, len(SHAPES), len(SHAPES) + n_classes - len(CLASSES)))
+    if n_classes > len(GESTURES):
+        outs.append(cols(shape_p, len(SHAPES), len(SHAPES) + n_classes - len(GESTURES)))
     nodes.append(helper.make_node("Concat", outs, ["probs"], axis=1))
     graph = helper.make_graph(
         nodes,
@@ -558,7 +558,7 @@ def export_onnx(model: object, temperature: float, path: Path, n_classes: int = 
     return data
 
 
-def write_model(out_dir: Path, model: object, temperature: float, classes: Sequence[str] = CLASSES) -> Path:
+def write_model(out_dir: Path, model: object, temperature: float, classes: Sequence[str] = GESTURES) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
     export_onnx(model, temperature, onnx_path, len(classes))
@@ -699,7 +699,7 @@ def main(argv: list[str] | None = None) -> int:
         _log(f"error: --extra: {exc}")
         return 2
     added = new_labels(extra.target) if extra is not None else []
-    classes = (*CLASSES, *added)
+    classes = (*GESTURES, *added)
     shapes = (*SHAPES, *added)
     all_groups = rows.group if extra is None else np.concatenate([rows.group, extra.group])
     fold_of = deal_folds(all_groups, cfg.folds)

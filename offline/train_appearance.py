@@ -53,6 +53,7 @@ from services.vision_worker.appearance import (
     OUTPUT_NAME,
     resize_to_input,
 )
+from shared.vocabulary import OTHER
 
 if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside train()
     import torch
@@ -383,7 +384,7 @@ def ece(probs: np.ndarray, y: np.ndarray, bins: int = 10) -> float:
 
 def val_scores(probs: np.ndarray, y: np.ndarray, hand_px: np.ndarray, labels: Sequence[str]) -> dict:
     """Accuracy and false-action rate (a command other than the true one) on the validation crops."""
-    other = labels.index("other")
+    other = labels.index(OTHER)
     pred = probs.argmax(axis=1)
     conf = probs.max(axis=1)
     out: dict = {"n": len(y), "ece": round(ece(probs, y), 4)}

@@ -16,6 +16,7 @@ from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 from offline import dataset as ds
 from offline import evaluate as ev
 from shared.config import REPO_ROOT, data_dir
+from shared.vocabulary import GESTURES, gesture_of_hagrid
 
 DATA = data_dir()
 TASK = REPO_ROOT / "models" / "hand_landmarker.task"
@@ -66,10 +67,10 @@ def test_hagrid_class_mapping() -> None:
     want = {"palm": "open_palm", "stop": "open_palm", "fist": "fist", "like": "thumbs_up", "dislike": "thumbs_down",
             "one": "pointing_up", "peace": "victory"}
     for name, label in want.items():
-        assert ds.hagrid_label(name) == label
+        assert gesture_of_hagrid(name) == label
     for name in ("call", "mute", "ok", "rock", "stop_inverted", "none", "no_gesture", "four", "two_up",
                  "peace_inverted", "three2"):
-        assert ds.hagrid_label(name) == "other", name
+        assert gesture_of_hagrid(name) == "other", name
     assert ds.csv_target_label("unknown") is None
     assert ds.csv_target_label("pointing_any") == "pointing_any"
     with pytest.raises(ValueError):
@@ -125,7 +126,7 @@ def test_landmarks_command_prints_the_contract_and_writes_json_and_png(tmp_path:
     assert pairs["n"] == "3"  # the unknown row is skipped
     rep = json.loads(out.read_text())
     assert rep["skipped_rows"] == {"unknown": 1}
-    assert set(rep["per_class"]) == set(ds.LABELS) and "matrix" in rep["confusion"]
+    assert set(rep["per_class"]) == set(GESTURES) and "matrix" in rep["confusion"]
     assert out.with_suffix(".png").stat().st_size > 1000
 
 

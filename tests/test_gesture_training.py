@@ -16,6 +16,7 @@ from offline import evaluate as ev
 from services.vision_worker import features as F
 from services.vision_worker.classifier import GestureClassifier
 from shared.config import REPO_ROOT
+from shared.vocabulary import GESTURES
 
 HEADER = ["source", "group", "label_raw", "target", "mirrored_frame", *ds.KZ42_COLUMNS]
 MODELS = REPO_ROOT / "models"
@@ -151,13 +152,13 @@ def test_train_extra_adds_a_user_class(tmp_path: Path) -> None:
                      "--out", str(out), "--cv-out", str(tmp_path / "cv")])
     assert rc == 0
     labels = json.loads((out / "gesture_labels.json").read_text())
-    assert labels == [*ds.LABELS, "wave"]
+    assert labels == [*GESTURES, "wave"]
     card = json.loads((out / "gesture_model_card.json").read_text())
     assert card["labels"] == labels and card["data"]["extra"]["new_labels"] == ["wave"]
     assert card["data"]["extra"]["groups"] == ["extra:me"]
     clf = GestureClassifier(out / "gesture_classifier.onnx")
     p = clf.probabilities(row(POINT_LEFT_ROW))
-    assert p.shape == (1, len(ds.LABELS) + 1)
+    assert p.shape == (1, len(GESTURES) + 1)
     np.testing.assert_allclose(p.sum(), 1.0, atol=1e-5)
     # Fold models carry the grown labels too, and list the extra group as held out by one of them.
     held = [json.loads((d / "heldout_groups.json").read_text()) for d in sorted((tmp_path / "cv").glob("fold*"))]
@@ -248,7 +249,7 @@ def test_pipeline_gives_the_classifier_depth_only_when_it_has_it() -> None:
         model_hash = sha256 = "0" * 12
 
         def __init__(self) -> None:
-            self.labels = list(ds.LABELS)
+            self.labels = list(GESTURES)
             self.seen: list[np.ndarray] = []
 
         def predict(self, feats: np.ndarray) -> list[tuple[str, float]]:

@@ -15,6 +15,7 @@ from offline import dataset as ds
 from offline.methods import base, data, render
 from services.vision_worker.features import kz42_features
 from shared.config import REPO_ROOT, data_dir
+from shared.vocabulary import PHOTO_GESTURES
 
 # A g01 "Open" palm of the landmarks CSV (kz42, mirrored convention), as in test_evaluate.py.
 OPEN_PALM_ROW = (
@@ -252,7 +253,7 @@ def test_every_trained_method_classifies_a_hand_through_the_interface():
         x = m.features(sample)
         assert x.shape == shapes[key], key
         label, score = m.classify(frame, hand)
-        assert label in m.labels == base.TRAIN_LABELS and 0.0 < score <= 1.0
+        assert label in m.labels == PHOTO_GESTURES and 0.0 < score <= 1.0
         probs = m.probabilities(x[None])
         assert probs.shape == (1, 7) and probs.sum() == pytest.approx(1.0, abs=1e-5)
         assert (label, pytest.approx(score)) == (m.labels[int(np.argmax(probs))], float(probs.max()))

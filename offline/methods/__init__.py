@@ -6,6 +6,6 @@ helpers (skeleton drawing, hand crop, skin segmentation), `compared` the five me
 scores them; docs/comparison.md reports the result.
 """
 
-from offline.methods.base import TRAIN_LABELS, Hand, HandMethod, HandSample, make_sample
+from offline.methods.base import Hand, HandMethod, HandSample, make_sample
 
-__all__ = ["TRAIN_LABELS", "Hand", "HandMethod", "HandSample", "make_sample"]
+__all__ = ["Hand", "HandMethod", "HandSample", "make_sample"]

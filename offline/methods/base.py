@@ -25,9 +25,6 @@ from shared.vocabulary import PHOTO_GESTURES
 if TYPE_CHECKING:  # annotations only: importing the pipeline loads MediaPipe
     from services.vision_worker.pipeline import HandResult
 
-# The labels the photos can teach (HaGRID has no sideways pointing).
-TRAIN_LABELS = PHOTO_GESTURES
-
 
 @dataclass(frozen=True)
 class Hand:
@@ -70,7 +67,8 @@ class HandMethod(ABC):
 
     key: str = ""
     title: str = ""
-    labels: tuple[str, ...] = TRAIN_LABELS
+    # The labels the photos can teach (HaGRID has no sideways pointing).
+    labels: tuple[str, ...] = PHOTO_GESTURES
 
     @abstractmethod
     def features(self, sample: HandSample) -> np.ndarray:

@@ -24,6 +24,7 @@ from offline import dataset as ds
 from offline import evaluate as ev
 from offline.methods.base import Hand, HandSample, make_sample
 from offline.methods.render import CROP_PAD, CROP_SIZE
+from shared.vocabulary import gesture_of_hagrid
 
 
 def prep_geometry(hand_px: int, pad: float) -> tuple[float, float]:
@@ -61,7 +62,7 @@ class PhotoSet:
 
     @property
     def truths(self) -> list[str]:
-        return [ds.hagrid_label(c) for c in self.classes]
+        return [gesture_of_hagrid(c) for c in self.classes]
 
     def subset(self, idx: Sequence[int]) -> PhotoSet:
         return PhotoSet([self.hashes[i] for i in idx], [self.classes[i] for i in idx],
