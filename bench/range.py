@@ -43,9 +43,8 @@ def log(msg: str) -> None:
 
 
 def run_one(scenes: Path, pipeline: str, frames: int, distances: list[float], quiet: bool) -> dict:
-    args = argparse.Namespace(dir=scenes, distances=distances, model=None, task=None, num_hands=2,
-                              pipeline=pipeline, frames=frames, quiet=quiet)
-    return ev.eval_range(args)
+    return ev.eval_range(ev.RangeEval(scenes=scenes, distances=tuple(distances), pipeline=pipeline, frames=frames,
+                                      quiet=quiet))
 
 
 def run_all(scenes: Path, frames: int, distances: list[float], jobs: int) -> dict[str, dict]:

@@ -27,10 +27,11 @@ import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, TypeVar
+from typing import TYPE_CHECKING, ClassVar, Protocol, TypeVar
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from offline import dataset as ds
 from offline.dataset import POINTING_ANY, DataError
@@ -257,21 +258,116 @@ def model_info(clf: GestureClassifier) -> dict:
     return {"path": str(clf.model_path), "model_hash": clf.model_hash}
 
 
+# -- what each command scores, and how ------------------------------------------------------------------------
+#
+# The defaults are the command line's: `skyhand eval` builds these from its flags (eval_params), and a bench or a
+# test that calls eval_* directly builds them the same way.
+
+
+class _Eval(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    command: ClassVar[str]
+    model: Path | None = None  # the gesture ONNX; None: models/ of the project
+
+    @property
+    def source(self) -> Path:
+        raise NotImplementedError
+
+
+class LandmarksEval(_Eval):
+    """`skyhand eval landmarks`: a landmarks_kz42 CSV scored by one model, or by the fold models of `cv`."""
+
+    command: ClassVar[str] = "landmarks"
+    csv: Path
+    exclude_inconsistent: bool = False
+    cv: Path | None = None  # fold models from `skyhand train`: each row scored by the one that never saw its group
+
+    @property
+    def source(self) -> Path:
+        return self.csv
+
+
+class PhotosEval(_Eval):
+    """`skyhand eval photos`: DIR/<class>/*.jpg hand crops through the pipeline."""
+
+    command: ClassVar[str] = "photos"
+    photos: Path
+    task: Path | None = None  # hand_landmarker.task; None: models/
+    limit_per_class: int = Field(default=0, ge=0)  # 0: every photo
+    seed: int = 0  # of the draw of limit_per_class photos
+    frames: int = Field(default=3, ge=1)  # each photo shown as a still stream of this many frames, the last scored
+    include_training: bool = False  # also the photos the model trained on
+    quiet: bool = False
+
+    @property
+    def source(self) -> Path:
+        return self.photos
+
+
+class RangeEval(_Eval):
+    """`skyhand eval range`: the scenes layout on the range protocol."""
+
+    command: ClassVar[str] = "range"
+    scenes: Path
+    distances: tuple[float, ...] = DEFAULT_DISTANCES
+    task: Path | None = None
+    num_hands: int = 2
+    pipeline: str = "whole-frame"
+    frames: int = Field(default=1, ge=1)
+    appearance_model: Path | None = None  # for the pipelines that use one; None: models/
+    quiet: bool = False
+
+    @field_validator("pipeline")
+    @classmethod
+    def _known_pipeline(cls, name: str) -> str:
+        if name not in PIPELINES:
+            raise ValueError(f"unknown pipeline {name!r}; choose from {', '.join(PIPELINES)}")
+        return name
+
+    @property
+    def source(self) -> Path:
+        return self.scenes
+
+
+EvalParams = LandmarksEval | PhotosEval | RangeEval
+
+
+def eval_params(args: argparse.Namespace) -> EvalParams:
+    """The parameters of `skyhand eval`'s parsed command line."""
+    if args.what == "landmarks":
+        return LandmarksEval(csv=args.csv, model=args.model, exclude_inconsistent=args.exclude_inconsistent,
+                             cv=args.cv)
+    if args.what == "photos":
+        if args.limit_per_class < 0:
+            raise DataError("--limit-per-class must be 0 (all) or positive")
+        return PhotosEval(photos=args.dir, model=args.model, task=args.task, limit_per_class=args.limit_per_class,
+                          seed=args.seed, frames=args.frames, include_training=args.include_training,
+                          quiet=args.quiet)
+    return RangeEval(scenes=args.dir, model=args.model, distances=tuple(args.distances), task=args.task,
+                     num_hands=args.num_hands, pipeline=args.pipeline, frames=args.frames,
+                     appearance_model=args.appearance_model, quiet=args.quiet)
+
+
+def _default(params: type[BaseModel], name: str) -> object:
+    return params.model_fields[name].default
+
+
 # -- landmarks ---------------------------------------------------------------------------------------------------
 
 
-def eval_landmarks(args: argparse.Namespace) -> dict:
-    rows = ds.read_landmarks_csv(args.csv, allow_new_labels=True, exclude_inconsistent=args.exclude_inconsistent)
+def eval_landmarks(params: LandmarksEval) -> dict:
+    rows = ds.read_landmarks_csv(params.csv, allow_new_labels=True, exclude_inconsistent=params.exclude_inconsistent)
     if len(rows.target) == 0:
-        raise DataError(f"{args.csv} has no scorable rows (all unknown?)")
+        raise DataError(f"{params.csv} has no scorable rows (all unknown?)")
     preds = np.empty(len(rows.target), dtype=object)
     scores = np.zeros(len(rows.target))
     models: list[dict] = []
-    if args.cv is not None:
+    if params.cv is not None:
         # Each row is scored by the fold model that did not train on its group (person-disjoint).
-        folds = sorted(p for p in Path(args.cv).glob("fold*") if (p / "heldout_groups.json").is_file())
+        folds = sorted(p for p in params.cv.glob("fold*") if (p / "heldout_groups.json").is_file())
         if not folds:
-            raise DataError(f"{args.cv} has no fold*/heldout_groups.json (write them with `skyhand train`)")
+            raise DataError(f"{params.cv} has no fold*/heldout_groups.json (write them with `skyhand train`)")
         done = np.zeros(len(rows.target), dtype=bool)
         for fdir in folds:
             groups = json.loads((fdir / "heldout_groups.json").read_text())
@@ -285,14 +381,14 @@ def eval_landmarks(args: argparse.Namespace) -> dict:
             done |= sel
         if not done.all():
             missing = sorted(set(rows.group[~done].tolist()))
-            raise DataError(f"groups {missing} are held out by no fold model in {args.cv}")
+            raise DataError(f"groups {missing} are held out by no fold model in {params.cv}")
     else:
-        clf = load_classifier(args.model)
+        clf = load_classifier(params.model)
         models.append(model_info(clf))
         for row, (label, s) in enumerate(clf.predict(rows.x)):
             preds[row], scores[row] = label, s
     report = score(list(rows.target), list(preds), scores)
-    report.update({"command": "landmarks", "input": str(args.csv), "models": models, "skipped_rows": rows.skipped})
+    report.update({"command": "landmarks", "input": str(params.csv), "models": models, "skipped_rows": rows.skipped})
     groups = sorted(set(rows.group.tolist()))
     report["per_group_accuracy"] = {
         g: round(float(np.mean([is_correct(t, p) for t, p in zip(rows.target[rows.group == g],
@@ -326,12 +422,12 @@ def training_photo_hashes(model_path: Path) -> set[str]:
     return {line.strip() for line in f.read_text().splitlines() if line.strip()}
 
 
-def eval_photos(args: argparse.Namespace) -> dict:
+def eval_photos(params: PhotosEval) -> dict:
     from tqdm import tqdm
 
-    photos = ds.list_photos(args.dir)
-    pipeline = open_pipeline(args.model, args.task, num_hands=1)
-    trained = set() if args.include_training else training_photo_hashes(pipeline.classifier.model_path)
+    photos = ds.list_photos(params.photos)
+    pipeline = open_pipeline(params.model, params.task, num_hands=1)
+    trained = set() if params.include_training else training_photo_hashes(pipeline.classifier.model_path)
     kept: list[tuple[ds.Photo, bytes]] = []
     excluded = 0
     for ph in photos:
@@ -342,34 +438,34 @@ def eval_photos(args: argparse.Namespace) -> dict:
         kept.append((ph, data))
     if excluded:
         print(f"left out {excluded} photos the model was trained on (--include-training scores them)", file=sys.stderr)
-    if args.limit_per_class:
-        rng = np.random.default_rng(args.seed)
+    if params.limit_per_class:
+        rng = np.random.default_rng(params.seed)
         by: dict[str, list[tuple[ds.Photo, bytes]]] = {}
         for item in kept:
             by.setdefault(item[0].hagrid_class, []).append(item)
         kept = []
         for c in sorted(by):
             items = by[c]
-            take = sorted(rng.choice(len(items), min(args.limit_per_class, len(items)), replace=False))
+            take = sorted(rng.choice(len(items), min(params.limit_per_class, len(items)), replace=False))
             kept += [items[i] for i in take]
     if not kept:
-        raise DataError(f"no photos left to score in {args.dir}")
+        raise DataError(f"no photos left to score in {params.photos}")
     truths, preds, scores, attempts, classes = [], [], [], [], []
     with pipeline:
-        for ph, data in tqdm(kept, desc="photos", unit="photo", file=sys.stderr, disable=args.quiet):
+        for ph, data in tqdm(kept, desc="photos", unit="photo", file=sys.stderr, disable=params.quiet):
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
             if img is None:
                 raise DataError(f"{ph.path} is not a readable image")
-            g, s, a = classify_photo(pipeline, img, args.frames)
+            g, s, a = classify_photo(pipeline, img, params.frames)
             truths.append(ph.label)
             preds.append(g)
             scores.append(s)
             attempts.append(a)
             classes.append(ph.hagrid_class)
     report = score(truths, preds, scores)
-    report.update({"command": "photos", "input": str(args.dir), "models": [model_info(pipeline.classifier)],
+    report.update({"command": "photos", "input": str(params.photos), "models": [model_info(pipeline.classifier)],
                    "excluded_training_photos": excluded, "preparation": ds.PREP_KEY,
-                   "limit_per_class": args.limit_per_class, "seed": args.seed, "frames_per_photo": args.frames})
+                   "limit_per_class": params.limit_per_class, "seed": params.seed, "frames_per_photo": params.frames})
     cls = np.array(classes)
     report["per_hagrid_class"] = {
         c: {"n": int((cls == c).sum()),
@@ -492,23 +588,23 @@ def nearest_hand(hands: Sequence[ReadHand], centre: tuple[float, float], box_h: 
     return (NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
 
 
-def eval_range(args: argparse.Namespace) -> dict:
+def eval_range(params: RangeEval) -> dict:
     from tqdm import tqdm
 
-    boxes = ds.read_scenes(args.dir)
-    distances = args.distances
-    pipeline = open_pipeline(args.model, args.task, num_hands=args.num_hands, pipeline=args.pipeline,
-                             appearance_model=getattr(args, "appearance_model", None))
+    boxes = ds.read_scenes(params.scenes)
+    distances = params.distances
+    pipeline = open_pipeline(params.model, params.task, num_hands=params.num_hands, pipeline=params.pipeline,
+                             appearance_model=params.appearance_model)
     per_d: dict[float, dict[str, list]] = {d: {"t": [], "p": [], "s": []} for d in distances}
     false_actions: dict[str, dict[str, dict[str, int]]] = {}  # distance -> HaGRID class -> read as -> count
     skipped = {d: 0 for d in distances}
-    scenes = tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=args.quiet)
+    scenes = tqdm(boxes, desc="scenes", unit="box", file=sys.stderr, disable=params.quiet)
     with pipeline:
         for smp in range_samples(scenes, distances, skipped):
             # A still stream of `frames` copies (a hovering drone watching a held gesture): the tracking
             # pipelines search over several frames; the last frame is scored. frames=1 is one frame alone.
             pipeline.reset()
-            for _ in range(args.frames):
+            for _ in range(params.frames):
                 r = pipeline.process_jpeg(smp.jpeg)
             g, sc = nearest_hand(r.hands, smp.centre, smp.box_px[3])
             if is_false_action(smp.scene.label, g):
@@ -542,12 +638,12 @@ def eval_range(args: argparse.Namespace) -> dict:
     models = [model_info(pipeline.classifier)]
     if pipeline.appearance is not None:
         models.append({"path": str(pipeline.appearance.model_path), "model_hash": pipeline.appearance.model_hash})
-    report.update({"command": "range", "input": str(args.dir), "models": models,
+    report.update({"command": "range", "input": str(params.scenes), "models": models,
                    "protocol": {"frame": [FRAME_W, FRAME_H], "focal_px": round(FOCAL_PX, 3),
                                 "fist_height_m": FIST_HEIGHT_M, "hand_height_m": HAND_HEIGHT_M,
                                 "max_upscale": MAX_UPSCALE, "jpeg_quality": JPEG_QUALITY,
-                                "num_hands": args.num_hands, "pipeline": args.pipeline,
-                                "frames_per_scene": args.frames}})
+                                "num_hands": params.num_hands, "pipeline": params.pipeline,
+                                "frames_per_scene": params.frames}})
     return report
 
 
@@ -610,11 +706,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "never saw its group")
     ph = sub.add_parser("photos", parents=[common], help="DIR/<class>/*.jpg hand crops, HaGRID class names")
     ph.add_argument("dir", type=Path)
-    ph.add_argument("--limit-per-class", type=int, default=0, metavar="N",
+    ph.add_argument("--limit-per-class", type=int, default=_default(PhotosEval, "limit_per_class"), metavar="N",
                     help="score at most N photos of each class, drawn at random (default 0: all)")
-    ph.add_argument("--seed", type=int, default=0, metavar="S", help="seed of that draw (default 0)")
+    ph.add_argument("--seed", type=int, default=_default(PhotosEval, "seed"), metavar="S",
+                    help="seed of that draw (default 0)")
     ph.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
-    ph.add_argument("--frames", type=_positive_int, default=3, metavar="N",
+    ph.add_argument("--frames", type=_positive_int, default=_default(PhotosEval, "frames"), metavar="N",
                     help="show each photo as a still stream of N frames and score the last (default 3: the "
                     "pipeline reads a near hand as taken, mirrored, as taken, and pools the two views)")
     ph.add_argument("--include-training", action="store_true",
@@ -623,10 +720,11 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("dir", type=Path)
     rg.add_argument("--distances", type=_distances, default=list(DEFAULT_DISTANCES), metavar="D1,D2,...")
     rg.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
-    rg.add_argument("--num-hands", type=int, default=2, help="hands the landmarker looks for (default 2)")
-    rg.add_argument("--pipeline", choices=list(PIPELINES), default="whole-frame",
+    rg.add_argument("--num-hands", type=int, default=_default(RangeEval, "num_hands"),
+                    help="hands the landmarker looks for (default 2)")
+    rg.add_argument("--pipeline", choices=list(PIPELINES), default=_default(RangeEval, "pipeline"),
                     help="recognition pipeline (default whole-frame: one frame, one pass, as the protocol reads)")
-    rg.add_argument("--frames", type=_positive_int, default=1, metavar="N",
+    rg.add_argument("--frames", type=_positive_int, default=_default(RangeEval, "frames"), metavar="N",
                     help="show each scaled scene as a still stream of N frames and score the last (default 1); "
                     "30 = one decision slot at 30 fps, what a hovering drone sees")
     rg.add_argument("--appearance-model", type=Path, default=None, metavar="ONNX",
@@ -634,16 +732,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def record_in_card(card_path: Path, args: argparse.Namespace, report: dict) -> None:
+def record_in_card(card_path: Path, params: EvalParams, report: dict) -> None:
     """Write the overall figures (and, for range, per distance) into card["evaluation"]["results"][key]."""
     card = json.loads(Path(card_path).read_text(encoding="utf-8"))
-    cv = getattr(args, "cv", None) is not None
+    cv = isinstance(params, LandmarksEval) and params.cv is not None
     if not cv and report["models"][0]["model_hash"] != card.get("model_hash"):
         raise ValueError(f"{card_path} describes model {card.get('model_hash')}, not the scored "
                          f"{report['models'][0]['model_hash']}")
-    src = Path(getattr(args, "csv", None) or args.dir)
-    key = f"{args.what}:{src.name}" + (":cv" if cv else "")
-    if getattr(args, "exclude_inconsistent", False):
+    key = f"{params.command}:{params.source.name}" + (":cv" if cv else "")
+    if isinstance(params, LandmarksEval) and params.exclude_inconsistent:
         key += ":consistent"
     entry: dict = {"overall": report["overall"], "models": [m["model_hash"] for m in report["models"]],
                    "summary": report["summary"]}
@@ -662,16 +759,15 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     extra: dict[str, object] = {}
     try:
-        if args.what == "landmarks":
-            report = eval_landmarks(args)
+        params = eval_params(args)
+        if isinstance(params, LandmarksEval):
+            report = eval_landmarks(params)
             table = format_table(report)
-        elif args.what == "photos":
-            if args.limit_per_class < 0:
-                raise DataError("--limit-per-class must be 0 (all) or positive")
-            report = eval_photos(args)
+        elif isinstance(params, PhotosEval):
+            report = eval_photos(params)
             table = format_table(report)
         else:
-            report = eval_range(args)
+            report = eval_range(params)
             extra = range_extra(report)
             table = format_table(report) + "\n" + format_range(report)
     except (DataError, ModelError, FileNotFoundError) as exc:
@@ -679,10 +775,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     line = summary_line(report, extra)
     report["summary"] = line
-    write_outputs(report, args.json, f"{args.what}: {getattr(args, 'csv', None) or args.dir}")
+    write_outputs(report, args.json, f"{params.command}: {params.source}")
     if args.card is not None:
         try:
-            record_in_card(args.card, args, report)
+            record_in_card(args.card, params, report)
         except (OSError, ValueError, KeyError) as exc:
             print(f"error: --card: {exc}", file=sys.stderr)
             return 2

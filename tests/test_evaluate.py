@@ -168,6 +168,34 @@ def test_landmarks_command_refuses_bad_input(tmp_path: Path, capsys) -> None:
         ev.main(["range", str(tmp_path), "--distances", "1,-2"])
 
 
+def test_command_line_builds_the_parameters_with_their_own_defaults(tmp_path: Path) -> None:
+    """`skyhand eval` and a direct caller (a bench) mean the same by the defaults; the flags land in their fields."""
+    parse = ev.build_parser().parse_args
+    assert ev.eval_params(parse(["landmarks", "a.csv"])) == ev.LandmarksEval(csv=Path("a.csv"))
+    assert ev.eval_params(parse(["photos", "p"])) == ev.PhotosEval(photos=Path("p"))
+    assert ev.eval_params(parse(["range", "s"])) == ev.RangeEval(scenes=Path("s"))
+    assert ev.eval_params(parse(["range", "s", "--distances", "2,5", "--frames", "30", "--pipeline", "tracking",
+                                 "--num-hands", "1"])) == ev.RangeEval(scenes=Path("s"), distances=(2.0, 5.0),
+                                                                       frames=30, pipeline="tracking", num_hands=1)
+    assert ev.eval_params(parse(["landmarks", "a.csv", "--cv", "cv", "--exclude-inconsistent"])) == ev.LandmarksEval(
+        csv=Path("a.csv"), cv=Path("cv"), exclude_inconsistent=True)
+    with pytest.raises(ds.DataError, match="--limit-per-class"):
+        ev.eval_params(parse(["photos", "p", "--limit-per-class", "-1"]))
+    with pytest.raises(ValueError, match="unknown pipeline"):
+        ev.RangeEval(scenes=Path("s"), pipeline="no-such-pipeline")
+    params = ev.PhotosEval(photos=Path("p"))
+    with pytest.raises(ValueError):
+        params.frames = 5  # type: ignore[misc]  # frozen
+
+
+def test_landmarks_are_scored_the_same_called_directly(tmp_path: Path, capsys) -> None:
+    csv_path = tmp_path / "tiny.csv"
+    write_csv(csv_path, [("g1", "open_palm", OPEN_PALM_ROW), ("g1", "point_left_user", POINT_LEFT_ROW)])
+    assert ev.main(["landmarks", str(csv_path)]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert ev.summary_line(ev.eval_landmarks(ev.LandmarksEval(csv=csv_path))) == line
+
+
 needs_data = pytest.mark.skipif(
     DATA is None or not (DATA / "photos").is_dir() or not TASK.is_file(),
     reason="shared data (SKYHAND_DATA) or models/hand_landmarker.task missing",
