@@ -48,11 +48,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from offline import dataset as ds
+from offline import shape_model as S
+from offline.gesture_onnx import write_model
 from services.vision_worker import features as F
 from services.vision_worker.classifier import LABELS_FILE, MODEL_FILE
 from shared.config import REPO_ROOT
@@ -62,7 +64,6 @@ if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside 
     import torch
 
 CARD_FILE = "gesture_model_card.json"
-SHAPES = F.SHAPES
 
 # CSV target → shape. Every pointing target (any direction, pointing_any too) is the pointing shape: the direction
 # comes from the rules, so rows whose direction the source does not give are now usable.
@@ -137,7 +138,7 @@ def _log(msg: str) -> None:
 @dataclass
 class TrainSet:
     feat: np.ndarray  # (n, F.N_INPUT) kz42+z (CSV rows: no depth, flag 0)
-    shape: np.ndarray  # (n,) int index into the shapes (SHAPES, then the user classes)
+    shape: np.ndarray  # (n,) int index into the shapes (S.SHAPES, then the user classes)
     label: np.ndarray  # (n,) str: the label it is scored as (pointing_any kept)
     source: np.ndarray  # (n,) "csv" | "extra" | "photo" | "photo_small" | "synthetic"
     group: np.ndarray  # (n,) CSV group, or "photo"
@@ -166,7 +167,7 @@ def deal_folds(groups: np.ndarray, folds: int) -> dict[str, int]:
     return fold_of
 
 
-def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES, source: np.ndarray | None = None,
+def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = S.SHAPES, source: np.ndarray | None = None,
              fold_of: dict[str, int] | None = None) -> TrainSet:
     """CSV rows (base and --extra) → a TrainSet; a target that is not a project label is its own (user) shape."""
     sidx = {s: i for i, s in enumerate(shapes)}
@@ -191,7 +192,7 @@ def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES
     )
 
 
-def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, ...] = SHAPES,
+def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, ...] = S.SHAPES,
                source: str = "photo") -> TrainSet:
     keep = (extracted["split"] == "train") & extracted["found"]
     pts = extracted["points"][keep]
@@ -280,16 +281,16 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     palms at t < -0.3 (90 %). A synthetic four moves the thumb tip (4) to t ~ U(0.2, 0.85), u ~ U(-0.15, 0.45)
     and the thumb's IP joint (3) to between its MCP (2) and the new tip; depth, where known, puts the tip just in
     front of the palm. Each synthetic row keeps its source's group and fold (person-disjoint validation holds)."""
-    palm = np.nonzero(data.shape == SHAPES.index("palm"))[0]
+    palm = np.nonzero(data.shape == S.SHAPES.index("palm"))[0]
     take = palm[rng.random(len(palm)) < share]
     if len(take) == 0:
         return TrainSet(*(getattr(data, f)[:0] for f in TrainSet.__dataclass_fields__))
     f = data.feat[take].astype(np.float64).copy()
     p = f[:, : F.N_FEATURES].reshape(-1, 21, 2)
     a, v = p[:, 5], p[:, 17] - p[:, 5]
-    width = np.linalg.norm(v, axis=1, keepdims=True) + F.EPS
+    width = np.linalg.norm(v, axis=1, keepdims=True) + S.EPS
     nrm = np.stack([-v[:, 1], v[:, 0]], axis=1) / width
-    nrm *= np.sign((nrm * (p[:, 9] - p[:, 0])).sum(axis=1, keepdims=True) + F.EPS)
+    nrm *= np.sign((nrm * (p[:, 9] - p[:, 0])).sum(axis=1, keepdims=True) + S.EPS)
     n = len(take)
     tip = a + rng.uniform(0.2, 0.85, (n, 1)) * v + rng.uniform(-0.15, 0.45, (n, 1)) * nrm * width
     p[:, 4] = tip
@@ -303,7 +304,7 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     feat = np.concatenate([rel / peak, z / peak * flag, flag], axis=1).astype(np.float32)
     return TrainSet(
         feat=feat,
-        shape=np.full(n, SHAPES.index("other"), dtype=np.int64),
+        shape=np.full(n, S.SHAPES.index("other"), dtype=np.int64),
         label=np.full(n, OTHER),
         source=np.full(n, "synthetic"),
         group=data.group[take],
@@ -313,7 +314,7 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     )
 
 
-def class_weights(y: np.ndarray, power: float, n_shapes: int = len(SHAPES)) -> np.ndarray:
+def class_weights(y: np.ndarray, power: float, n_shapes: int = len(S.SHAPES)) -> np.ndarray:
     counts = np.bincount(y, minlength=n_shapes).astype(np.float64)
     w = np.zeros(n_shapes)
     present = counts > 0
@@ -325,7 +326,7 @@ def class_weights(y: np.ndarray, power: float, n_shapes: int = len(SHAPES)) -> n
 class _Trainer:
     """Holds the torch pieces; created only inside `main`, so importing this module does not import torch."""
 
-    def __init__(self, cfg: TrainConfig, n_shapes: int = len(SHAPES)) -> None:
+    def __init__(self, cfg: TrainConfig, n_shapes: int = len(S.SHAPES)) -> None:
         import torch
 
         self.torch = torch
@@ -339,7 +340,7 @@ class _Trainer:
     def build(self) -> torch.nn.Module:
         nn = self.torch.nn
         layers: list[torch.nn.Module] = []
-        width = F.N_SHAPE_FEATURES_Z
+        width = S.N_SHAPE_FEATURES_Z
         for h in self.cfg.hidden:
             layers += [nn.Linear(width, h), nn.ReLU(), nn.Dropout(self.cfg.dropout)]
             width = h
@@ -357,7 +358,7 @@ class _Trainer:
         torch = self.torch
         cfg = self.cfg
         rng = np.random.default_rng(seed)
-        xs = [F.shape_features(feat)] + [F.shape_features(augment(feat, cfg, rng, keep_depth))
+        xs = [S.shape_features(feat)] + [S.shape_features(augment(feat, cfg, rng, keep_depth))
                                          for _ in range(cfg.aug_copies)]
         x = np.concatenate(xs)
         yy = np.tile(y, cfg.aug_copies + 1)
@@ -390,7 +391,7 @@ class _Trainer:
         """Shape logits of one MLP, or averaged over an ensemble's members (a list, as fit returns)."""
         members = [model] if isinstance(model, self.torch.nn.Module) else list(model)
         with self.torch.no_grad():
-            x = self.torch.from_numpy(F.shape_features(F.pad_to_input(feat)))
+            x = self.torch.from_numpy(S.shape_features(F.pad_to_input(feat)))
             return np.mean([m(x).numpy().astype(np.float64) for m in members], axis=0)
 
 
@@ -411,159 +412,7 @@ def label_probs(logits: np.ndarray, feat: np.ndarray, temperature: float) -> np.
     z = logits / temperature
     z = z - z.max(axis=1, keepdims=True)
     p = np.exp(z)
-    return F.combine_shapes(p / p.sum(axis=1, keepdims=True), feat)
-
-
-# -- ONNX export -----------------------------------------------------------------------------------------------
-
-
-def export_onnx(model: object, temperature: float, path: Path, n_classes: int = len(GESTURES)) -> bytes:
-    """Write preprocessing + MLP + temperature + direction rules as one plain ONNX graph (opset 17).
-
-    Built node by node with onnx.helper: it mirrors features.shape_features / combine_shapes line by line (main()
-    checks the two agree), the bytes depend only on the weights, and torch's exporters need extra packages.
-    """
-    import onnx
-    import torch
-    from onnx import TensorProto, helper, numpy_helper
-
-    nodes: list = []
-    inits: list = []
-    counter = [0]
-
-    def const(value: np.ndarray | float | list, dtype: type = np.float32) -> str:
-        counter[0] += 1
-        name = f"c{counter[0]}"
-        inits.append(numpy_helper.from_array(np.asarray(value, dtype=dtype), name))
-        return name
-
-    def op(kind: str, *inputs: str, **attrs: Any) -> str:  # ONNX node attributes, of any type
-        counter[0] += 1
-        out = f"t{counter[0]}"
-        nodes.append(helper.make_node(kind, list(inputs), [out], **attrs))
-        return out
-
-    def col(t: str, idx: int | list[int]) -> str:
-        return op("Gather", t, const(idx if isinstance(idx, list) else [idx], np.int64), axis=1)
-
-    def unit(dx: str, dy: str) -> tuple[str, str]:
-        n = op("Add", op("Sqrt", op("Add", op("Mul", dx, dx), op("Mul", dy, dy))), const(F.EPS))
-        return op("Div", dx, n), op("Div", dy, n)
-
-    def sigmoid_of(t: str, k: float) -> str:
-        return op("Sigmoid", op("Mul", t, const(k)))
-
-    def cols(t: str, lo: int, hi: int) -> str:
-        return op("Slice", t, const([lo], np.int64), const([hi], np.int64), const([1], np.int64))
-
-    kz = cols("features", 0, F.N_FEATURES)
-    zin = cols("features", F.N_FEATURES, F.N_FEATURES + F.N_Z)
-    zflag = cols("features", F.N_INPUT - 1, F.N_INPUT)
-    pts = op("Reshape", kz, const([-1, 21, 2], np.int64))
-    x = op("Squeeze", op("Gather", pts, const([0], np.int64), axis=2), const([2], np.int64))
-    y = op("Squeeze", op("Gather", pts, const([1], np.int64), axis=2), const([2], np.int64))
-    # Shape features (features.shape_features).
-    ax, ay = col(x, 9), col(y, 9)
-    cx, cy = op("Sub", col(x, 5), col(x, 17)), op("Sub", col(y, 5), col(y, 17))
-    cross = op("Sub", op("Mul", ax, cy), op("Mul", ay, cx))
-    s = op("Where", op("Less", cross, const(0.0)), const(-1.0), const(1.0))
-    xf = op("Mul", x, s)
-    ux, uy = unit(op("Mul", ax, s), ay)
-    xc = op("Add", op("Mul", xf, op("Neg", uy)), op("Mul", y, ux))
-    yc = op("Neg", op("Add", op("Mul", xf, ux), op("Mul", y, uy)))
-    r = op("Sqrt", op("Add", op("Mul", xc, xc), op("Mul", yc, yc)))
-    m = op("Add", op("ReduceMax", r, axes=[1], keepdims=1), const(F.EPS))
-    xc, yc = op("Div", xc, m), op("Div", yc, m)
-    i = [a for a, _ in F.TIP_PAIRS]
-    j = [b for _, b in F.TIP_PAIRS]
-    ddx = op("Sub", col(xc, i), col(xc, j))
-    ddy = op("Sub", col(yc, i), col(yc, j))
-    d = op("Sqrt", op("Add", op("Mul", ddx, ddx), op("Mul", ddy, ddy)))
-    zc = op("Mul", op("Div", zin, m), zflag)
-    h = op("Concat", xc, yc, d, zc, zflag, axis=1)
-    # MLP, then temperature and softmax over shapes.
-    # One MLP, or an ensemble's members (a list of them, as _Trainer.fit returns).
-    members: list[Any] = [model] if isinstance(model, torch.nn.Module) else list(model)  # type: ignore[call-overload]
-    feats, member_logits = h, []
-    for member in members:
-        h = feats
-        linears = [mod for mod in member if isinstance(mod, torch.nn.Linear)]
-        for k, lin in enumerate(linears):
-            w = const(lin.weight.detach().numpy())
-            b = const(lin.bias.detach().numpy())
-            h = op("Gemm", h, w, b, transB=1)
-            if k < len(linears) - 1:
-                h = op("Relu", h)
-        member_logits.append(h)
-    if len(member_logits) > 1:  # the members' mean logit (as _Trainer.logits)
-        h = op("Div", op("Sum", *member_logits), const(float(len(member_logits))))
-    shape_p = op("Softmax", op("Div", h, const(temperature)), axis=1)
-    # Direction rules (features.direction_gates / combine_shapes).
-    _, pay = unit(col(x, 9), col(y, 9))
-    palm_up = sigmoid_of(op("Sub", op("Neg", pay), const(math.cos(math.radians(F.PALM_MAX_DEG)))), F.GATE_K)
-    pcx = op("ReduceMean", col(x, list(F.PALM_CENTRE)), axes=[1], keepdims=1)
-    pcy = op("ReduceMean", col(y, list(F.PALM_CENTRE)), axes=[1], keepdims=1)
-    tx, ty = unit(op("Sub", col(x, 4), pcx), op("Sub", col(y, 4), pcy))
-    thumb = op(
-        "Softmax",
-        op("Mul", op("Concat", op("Neg", ty), op("Add", op("Abs", tx), const(F.THUMB_SIDE_BIAS)), ty, axis=1),
-           const(F.GATE_K)),
-        axis=1,
-    )
-    dx, dy = unit(op("Sub", col(x, 8), col(x, 5)), op("Sub", col(y, 8), col(y, 5)))
-    point = op("Softmax", op("Mul", op("Concat", op("Neg", dy), op("Abs", dx), dy, axis=1), const(F.GATE_K)), axis=1)
-    left = sigmoid_of(dx, -F.LEFT_RIGHT_K)
-    one = const(1.0)
-    sp = [col(shape_p, k) for k in range(len(SHAPES))]
-    palm, fist, th, pt, vic, oth = sp
-    not_up = op("Sub", one, palm_up)
-    side = op("Mul", pt, col(point, 1))
-    outs = [
-        op("Mul", palm, palm_up),
-        fist,
-        op("Mul", th, col(thumb, 0)),
-        op("Mul", th, col(thumb, 2)),
-        op("Mul", pt, col(point, 0)),
-        op("Mul", vic, palm_up),
-        op("Mul", side, left),
-        op("Mul", side, op("Sub", one, left)),
-        op(
-            "Add",
-            op("Add", oth, op("Mul", op("Add", palm, vic), not_up)),
-            op("Add", op("Mul", th, col(thumb, 1)), op("Mul", pt, col(point, 2))),
-        ),
-    ]
-    # User classes (skyhand train --extra): their shape probability as it is.
-    if n_classes > len(GESTURES):
-        outs.append(cols(shape_p, len(SHAPES), len(SHAPES) + n_classes - len(GESTURES)))
-    nodes.append(helper.make_node("Concat", outs, ["probs"], axis=1))
-    graph = helper.make_graph(
-        nodes,
-        "skyhand_gesture_shape_mlp",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", F.N_INPUT])],
-        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, ["N", n_classes])],
-        initializer=inits,
-    )
-    onnx_model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="skyhand-train", ir_version=8
-    )
-    onnx_model.doc_string = (
-        "kz42+z hand landmarks -> invariant shape features -> MLP (temperature-scaled) -> direction rules -> "
-        "label probabilities; labels in gesture_labels.json, details in gesture_model_card.json"
-    )
-    onnx.checker.check_model(onnx_model, full_check=True)
-    data = onnx_model.SerializeToString(deterministic=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(data)
-    return data
-
-
-def write_model(out_dir: Path, model: object, temperature: float, classes: Sequence[str] = GESTURES) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    onnx_path = out_dir / MODEL_FILE
-    export_onnx(model, temperature, onnx_path, len(classes))
-    (out_dir / LABELS_FILE).write_text(json.dumps(list(classes), indent=2) + "\n", encoding="utf-8")
-    return onnx_path
+    return S.combine_shapes(p / p.sum(axis=1, keepdims=True), feat)
 
 
 OPERATING_POINT = {
@@ -700,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     added = new_labels(extra.target) if extra is not None else []
     classes = (*GESTURES, *added)
-    shapes = (*SHAPES, *added)
+    shapes = (*S.SHAPES, *added)
     all_groups = rows.group if extra is None else np.concatenate([rows.group, extra.group])
     fold_of = deal_folds(all_groups, cfg.folds)
     data = csv_part(rows, cfg.folds, shapes, fold_of=fold_of)
@@ -877,15 +726,15 @@ def main(argv: list[str] | None = None) -> int:
             "direction_rules": {
                 "pointing": "index 5->8: within 45° of up -> pointing_up; 45-135° -> point_left_user (x<0, the "
                 "user's own left in the mirrored convention) / point_right_user; pointing down -> other",
-                "thumb": f"palm centre (mean of knuckles 5, 9, 13, 17) -> thumb tip 4: within {F.THUMB_MAX_DEG}° of "
+                "thumb": f"palm centre (mean of knuckles 5, 9, 13, 17) -> thumb tip 4: within {S.THUMB_MAX_DEG}° of "
                 "up -> thumbs_up, of down -> thumbs_down, else (sideways) -> other",
-                "palm_and_victory": f"wrist->middle knuckle within {F.PALM_MAX_DEG}° of up, else other "
+                "palm_and_victory": f"wrist->middle knuckle within {S.PALM_MAX_DEG}° of up, else other "
                 "(fingers down)",
-                "softness": f"logistic in the cosines, sharpness {F.GATE_K}",
+                "softness": f"logistic in the cosines, sharpness {S.GATE_K}",
                 "user_classes": "no rule: the shape probability is the label probability",
             },
             "temperature": temperature,
-            "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {F.N_SHAPE_FEATURES_Z}-"
+            "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {S.N_SHAPE_FEATURES_Z}-"
             + "-".join(str(h) for h in cfg.hidden) + f"-{len(shapes)}"
             + (" (mean of the members' shape logits)" if cfg.ensemble > 1 else ""),
             "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "

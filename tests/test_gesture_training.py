@@ -13,6 +13,7 @@ from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 
 from offline import dataset as ds
 from offline import evaluate as ev
+from offline import shape_model as S
 from services.vision_worker import features as F
 from services.vision_worker.classifier import GestureClassifier
 from shared.config import REPO_ROOT
@@ -60,13 +61,13 @@ def test_hand_features_layout() -> None:
 
 def test_shape_features_with_depth() -> None:
     f = F.hand_features(palm_px(-0.2), mirrored=False)[None]
-    s = F.shape_features(f)
-    assert s.shape == (1, F.N_SHAPE_FEATURES_Z)
-    np.testing.assert_allclose(s[0, : F.N_SHAPE_FEATURES], F.shape_features(f[:, : F.N_FEATURES])[0], atol=1e-6)
-    assert s[0, -1] == 1.0 and s[0, F.N_SHAPE_FEATURES + 8] < 0  # index tip nearer the camera than the wrist
+    s = S.shape_features(f)
+    assert s.shape == (1, S.N_SHAPE_FEATURES_Z)
+    np.testing.assert_allclose(s[0, : S.N_SHAPE_FEATURES], S.shape_features(f[:, : F.N_FEATURES])[0], atol=1e-6)
+    assert s[0, -1] == 1.0 and s[0, S.N_SHAPE_FEATURES + 8] < 0  # index tip nearer the camera than the wrist
     flat = f.copy()
     flat[0, -1] = 0.0
-    assert not F.shape_features(flat)[0, F.N_SHAPE_FEATURES :].any()  # flag 0: depth ignored
+    assert not S.shape_features(flat)[0, S.N_SHAPE_FEATURES :].any()  # flag 0: depth ignored
 
 
 # -- the consistency rule --------------------------------------------------------------------------------------
@@ -223,12 +224,12 @@ def test_synthetic_four_puts_the_thumb_inside_the_palm() -> None:
 
     n = 20
     feat = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * n)
-    data = train.TrainSet(feat=feat, shape=np.full(n, F.SHAPES.index("palm")), label=np.full(n, "open_palm"),
+    data = train.TrainSet(feat=feat, shape=np.full(n, S.SHAPES.index("palm")), label=np.full(n, "open_palm"),
                           source=np.full(n, "photo"), group=np.full(n, "photo"), fold=np.arange(n) % 5,
                           photo_hash=np.full(n, ""), needs_depth=np.zeros(n, dtype=bool))
     four = train.synthetic_four(data, np.random.default_rng(0), share=1.0)
     assert len(four.label) == n and set(four.label.tolist()) == {"other"}
-    assert (four.shape == F.SHAPES.index("other")).all() and (four.fold == data.fold).all()
+    assert (four.shape == S.SHAPES.index("other")).all() and (four.fold == data.fold).all()
     p = four.feat[:, : F.N_FEATURES].reshape(-1, 21, 2)
     v = p[:, 17] - p[:, 5]
     t = ((p[:, 4] - p[:, 5]) * v).sum(axis=1) / (v * v).sum(axis=1)
@@ -273,25 +274,25 @@ def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
     import onnxruntime as ort
 
     from offline import train
+    from offline.gesture_onnx import export_onnx
 
     trainer = train._Trainer(train.TrainConfig(ensemble=3))
     torch.manual_seed(0)
     members = [trainer.build().eval() for _ in range(3)]
     path = tmp_path / "m.onnx"
-    train.export_onnx(members, 1.3, path)
+    export_onnx(members, 1.3, path)
     feat = np.stack([F.hand_features(palm_px(z), mirrored=False) for z in (-0.3, -0.1, 0.0, 0.2)])
     feat[1, F.N_FEATURES :] = 0.0  # a row without depth
     got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(["probs"], {"features": feat})[0]
     logits = trainer.logits(members, feat)
     with torch.no_grad():
-        x = torch.from_numpy(F.shape_features(feat))
+        x = torch.from_numpy(S.shape_features(feat))
         mean = np.mean([m(x).numpy() for m in members], axis=0)
     np.testing.assert_allclose(logits, mean, atol=1e-5)
     np.testing.assert_allclose(trainer.logits(members[0], feat), trainer.logits(members[:1], feat))
     np.testing.assert_allclose(got, train.label_probs(logits, feat, 1.3), atol=1e-5)
     # One member is the plain MLP: exported from a list of one or from the module itself, the same bytes.
-    assert train.export_onnx(members[:1], 1.3, tmp_path / "a.onnx") == train.export_onnx(members[0], 1.3,
-                                                                                          tmp_path / "b.onnx")
+    assert export_onnx(members[:1], 1.3, tmp_path / "a.onnx") == export_onnx(members[0], 1.3, tmp_path / "b.onnx")
 
 
 def test_small_photo_copies_fall_in_their_photos_fold() -> None:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from offline import shape_model as S
 from services.vision_worker import features as F
 from services.vision_worker.classifier import GestureClassifier
 from shared.config import REPO_ROOT
@@ -45,24 +46,24 @@ def mirror(kz: np.ndarray) -> np.ndarray:
 
 
 def test_shape_features_ignore_mirror_rotation_and_size() -> None:
-    base = F.shape_features(row(OPEN_PALM_ROW)[None])[0]
-    assert base.shape == (F.N_SHAPE_FEATURES,)
+    base = S.shape_features(row(OPEN_PALM_ROW)[None])[0]
+    assert base.shape == (S.N_SHAPE_FEATURES,)
     palm = row(OPEN_PALM_ROW)
     for variant in (mirror(palm), rotate(palm, 37.0), rotate(mirror(palm), -80), palm * 0.3):
-        np.testing.assert_allclose(F.shape_features(variant[None])[0], base, atol=2e-4)
+        np.testing.assert_allclose(S.shape_features(variant[None])[0], base, atol=2e-4)
     # A different hand shape gives different features.
-    assert np.abs(F.shape_features(row(POINT_LEFT_ROW)[None])[0] - base).max() > 0.1
+    assert np.abs(S.shape_features(row(POINT_LEFT_ROW)[None])[0] - base).max() > 0.1
 
 
 def test_direction_rules_keep_left_right_and_up() -> None:
     left = row(POINT_LEFT_ROW)
     point_only = np.zeros((1, 6))
-    point_only[0, F.SHAPES.index("point")] = 1.0
+    point_only[0, S.SHAPES.index("point")] = 1.0
     labels = ["open_palm", "fist", "thumbs_up", "thumbs_down", "pointing_up", "victory", "point_left_user",
               "point_right_user", "other"]
 
     def label_of(kz: np.ndarray) -> str:
-        p = F.combine_shapes(point_only, kz[None])[0]
+        p = S.combine_shapes(point_only, kz[None])[0]
         assert p.sum() == pytest.approx(1.0, abs=1e-5)
         return labels[int(np.argmax(p))]
 
@@ -74,14 +75,14 @@ def test_direction_rules_keep_left_right_and_up() -> None:
 
 def test_thumb_rule_separates_up_down_and_sideways() -> None:
     thumb_only = np.zeros((1, 6))
-    thumb_only[0, F.SHAPES.index("thumb")] = 1.0
+    thumb_only[0, S.SHAPES.index("thumb")] = 1.0
     kz = np.zeros((21, 2))
     kz[[5, 9, 13, 17]] = [[0.3, -0.3], [0.3, -0.1], [0.3, 0.1], [0.3, 0.3]]  # knuckles of a fist held sideways
     for angle, want in ((0, 2), (30, 2), (180, 3), (150, 3), (90, 8), (-90, 8)):
         t = math.radians(angle)
         k = kz.copy()
         k[4] = k[[5, 9, 13, 17]].mean(axis=0) + np.array([math.sin(t), -math.cos(t)])  # tip `angle` from up
-        p = F.combine_shapes(thumb_only, F.normalize_kz42(k.reshape(1, 42)))[0]
+        p = S.combine_shapes(thumb_only, F.normalize_kz42(k.reshape(1, 42)))[0]
         assert int(np.argmax(p)) == want, (angle, p)
 
 
