@@ -34,7 +34,8 @@ Outputs (in --out, default models/): gesture_classifier.onnx, gesture_labels.jso
 gesture_train_photos.txt (12-hex sha256 prefixes of the photos it trained on, so `eval photos` can refuse to score
 them).
 
-torch is imported here only: services run the exported ONNX with onnxruntime.
+torch is imported inside the functions that train or export (here and in gesture_onnx.py), never at import: services
+run the exported ONNX with onnxruntime.
 """
 
 from __future__ import annotations
@@ -46,11 +47,12 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict
 
 from offline import dataset as ds
 from offline import shape_model as S
@@ -516,115 +518,223 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+class TrainOptions(BaseModel):
+    """`skyhand train`: where the data and the outputs are and what to train on; the defaults are the command
+    line's (train_options builds these from its flags)."""
 
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    data: str | None = None  # the shared data folder; None: $SKYHAND_DATA, else ../shared/data
+    out: Path | None = None  # the models folder; None: models/ of the project
+    cv_out: Path | None = None  # the fold models; None: build/cv_models/
+    cache: Path | None = None  # the photo landmark cache; None: build/landmark_cache/
+    epochs: int = TrainConfig.epochs
+    seed: int = TrainConfig.seed
+    ensemble: int = TrainConfig.ensemble
+    extra: tuple[Path, ...] = ()  # user-recorded CSVs in the landmarks_kz42 layout
+    keep_inconsistent: bool = False  # also train on CSV rows whose geometry contradicts their label
+    photos: bool = True  # the train part of photos/ too, not the landmark CSV alone
+    small_photos: bool = False  # and those photos shrunk to far-hand sizes (SMALL_PHOTO_HEIGHTS)
+    view_tilt_deg: float = TrainConfig.view_tilt_deg
+    cross_validate: bool = True  # the validation folds (without them the temperature stays 1)
+    quiet: bool = False
+
+    def config(self) -> TrainConfig:
+        return TrainConfig(seed=self.seed, epochs=self.epochs, view_tilt_deg=self.view_tilt_deg,
+                           ensemble=self.ensemble,
+                           small_photo_heights=SMALL_PHOTO_HEIGHTS if self.small_photos and self.photos else ())
+
+
+def train_options(args: argparse.Namespace) -> TrainOptions:
+    """The options of `skyhand train`'s parsed command line."""
+    return TrainOptions(data=args.data, out=args.out, cv_out=args.cv_out, cache=args.cache, epochs=args.epochs,
+                        seed=args.seed, ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble,
+                        extra=tuple(args.extra), keep_inconsistent=args.keep_inconsistent, photos=not args.no_photos,
+                        small_photos=args.small_photos, view_tilt_deg=args.view_tilt, cross_validate=not args.no_cv,
+                        quiet=args.quiet)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return train(train_options(build_parser().parse_args(argv)))
+
+
+@dataclass
+class Corpus:
+    """What the model trains and is validated on, with what its model card says of where it came from."""
+
+    rows: ds.LandmarkRows  # the base landmark CSV
+    consistent: np.ndarray  # (len(rows.target),) bool: the row's geometry agrees with its label
+    data: TrainSet  # every row: base CSV, --extra, photos, small photos, then the synthetic ones
+    use: np.ndarray  # (len(data.label),) bool: trained on
+    classes: tuple[str, ...]  # the model's labels: GESTURES, then the user classes
+    shapes: tuple[str, ...]  # the MLP's outputs: SHAPES, then the user classes
+    n_real: int = 0  # rows before the synthetic ones
+    extra_info: dict | None = None
+    photo_info: dict = field(default_factory=lambda: {"used": False})
+    train_photo_ids: list[str] | None = None  # 12-hex content-hash prefixes of every photo of the train part
+
+    def add(self, part: TrainSet) -> None:
+        self.data = concat(self.data, part)
+        self.use = np.concatenate([self.use, np.ones(len(part.label), dtype=bool)])
+
+
+def train(options: TrainOptions) -> int:
     try:
         import onnxruntime as ort
         import torch
-        from tqdm import tqdm
+        import tqdm  # noqa: F401  # the progress bars of fit_models
     except ImportError as exc:
         _log(f"error: training needs torch and onnx: .venv/bin/pip install torch==2.13.0 onnx==1.23.2 ({exc})")
         return 2
 
-    data_dir = ds.resolve_data_dir(args.data)
+    data_dir = ds.resolve_data_dir(options.data)
     csv_path = data_dir / ds.CSV_REL
     if not csv_path.is_file():
         _log(f"error: {csv_path} not found; set SKYHAND_DATA to the shared data folder")
         return 2
-    root = REPO_ROOT
-    out_dir = args.out if args.out is not None else root / "models"
-    cv_dir = args.cv_out if args.cv_out is not None else root / "build" / "cv_models"
-    cache_dir = args.cache if args.cache is not None else root / "build" / "landmark_cache"
-    cfg = TrainConfig(seed=args.seed, epochs=args.epochs, view_tilt_deg=args.view_tilt,
-                      ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble,
-                      small_photo_heights=SMALL_PHOTO_HEIGHTS if args.small_photos and not args.no_photos else ())
+    out_dir = options.out if options.out is not None else REPO_ROOT / "models"
+    cv_dir = options.cv_out if options.cv_out is not None else REPO_ROOT / "build" / "cv_models"
+    cache_dir = options.cache if options.cache is not None else REPO_ROOT / "build" / "landmark_cache"
+    cfg = options.config()
     t_start = time.perf_counter()
 
     rows = ds.read_landmarks_csv(csv_path)
     try:
-        extra = read_extra(args.extra)
+        extra = read_extra(options.extra)
     except ds.DataError as exc:
         _log(f"error: --extra: {exc}")
         return 2
+    corpus = assemble(rows, extra, options, cfg, data_dir, cache_dir)
+    trainer = _Trainer(cfg, len(corpus.shapes))
+    folds = list(range(cfg.folds)) if options.cross_validate else []
+    final, fold_models, oof_logits = fit_models(trainer, corpus, folds, options.quiet)
+    data = corpus.data
+    real = corpus.use & (data.source != "synthetic")
+    temperature = fit_temperature(oof_logits[real], data.shape[real]) if folds else 1.0
+    _log(f"temperature (fitted on out-of-fold shape logits): {temperature:.3f}")
+    validation: dict | None = None
+    if folds:
+        validation = validate(corpus, oof_logits, temperature, cfg.folds)
+        write_fold_models(corpus, fold_models, oof_logits, temperature, cv_dir)
+        validation["cv_models"] = "written to build/cv_models/fold*/ (not committed)"
+
+    onnx_path = write_model(out_dir, final, temperature, corpus.classes)
+    # The exported graph must agree with the numpy reference, or the figures above would describe another model.
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    probe = data.feat[:: max(1, len(data.feat) // 2000)]
+    got = sess.run(["probs"], {"features": probe})[0]
+    want = label_probs(trainer.logits(final, probe), probe, temperature)
+    if not np.allclose(got, want, atol=1e-4):
+        _log(f"error: ONNX output differs from the numpy reference by {np.abs(got - want).max():.2e}")
+        return 1
+    if corpus.train_photo_ids is not None:
+        # Every photo of the train part, hand found or not: the held-out figure must be the held-out part only.
+        (out_dir / ds.TRAIN_PHOTOS_FILE).write_text("\n".join(corpus.train_photo_ids) + "\n", encoding="utf-8")
+
+    card = model_card(onnx_path, corpus, cfg, temperature, validation, csv_path,
+                      keep_inconsistent=options.keep_inconsistent, framework=f"torch {torch.__version__}",
+                      seconds=round(time.perf_counter() - t_start, 1))
+    (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    _log(f"wrote {onnx_path.name} ({card['size_bytes']} bytes, sha256 {card['model_hash']}), {LABELS_FILE}, "
+         f"{CARD_FILE}")
+    _log(f"done in {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+# -- the training data --------------------------------------------------------------------------------------------
+
+
+def assemble(rows: ds.LandmarkRows, extra: ds.LandmarkRows | None, options: TrainOptions, cfg: TrainConfig,
+             data_dir: Path, cache_dir: Path) -> Corpus:
+    """The base CSV, the user's rows, the photos and the synthetic fours, dealt into the validation folds."""
     added = new_labels(extra.target) if extra is not None else []
-    classes = (*GESTURES, *added)
     shapes = (*S.SHAPES, *added)
     all_groups = rows.group if extra is None else np.concatenate([rows.group, extra.group])
     fold_of = deal_folds(all_groups, cfg.folds)
-    data = csv_part(rows, cfg.folds, shapes, fold_of=fold_of)
     consistent = ds.geometry_consistent(rows.x, rows.target)
-    use = consistent.copy() if not args.keep_inconsistent else np.ones(len(rows.target), dtype=bool)
+    use = consistent.copy() if not options.keep_inconsistent else np.ones(len(rows.target), dtype=bool)
+    corpus = Corpus(rows, consistent, csv_part(rows, cfg.folds, shapes, fold_of=fold_of), use,
+                    classes=(*GESTURES, *added), shapes=shapes)
     _log(f"landmark CSV: {len(rows.target)} rows from {len(set(rows.group.tolist()))} groups (skipped {rows.skipped}); "
          f"{int((~consistent).sum())} rows contradict their label's geometry"
-         + (" (kept)" if args.keep_inconsistent else " (not trained on)"))
-    extra_info: dict | None = None
+         + (" (kept)" if options.keep_inconsistent else " (not trained on)"))
     if extra is not None:
-        part = csv_part(extra, cfg.folds, shapes, source=np.full(len(extra.target), "extra"), fold_of=fold_of)
-        data = concat(data, part)
-        use = np.concatenate([use, np.ones(len(extra.target), dtype=bool)])
-        extra_info = {
-            "files": [p.name for p in args.extra],
+        corpus.add(csv_part(extra, cfg.folds, shapes, source=np.full(len(extra.target), "extra"), fold_of=fold_of))
+        corpus.extra_info = {
+            "files": [p.name for p in options.extra],
             "rows": len(extra.target),
             "skipped": extra.skipped,
             "groups": sorted(set(extra.group.tolist())),
             "new_labels": added,
             "by_target": {t: int((extra.target == t).sum()) for t in sorted(set(extra.target.tolist()))},
         }
-        _log(f"extra: {len(extra.target)} rows from {len(args.extra)} file(s), new labels {added or 'none'}")
-    photo_info: dict = {"used": False}
-    if not args.no_photos:
-        photos_dir = data_dir / ds.PHOTOS_REL
-        photos = ds.list_photos(photos_dir)
-        ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=not args.quiet)
-        part = photo_part(ext, cfg.folds, shapes)
-        data = concat(data, part)
-        use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
-        is_train = ext["split"] == "train"
-        photo_info = {
-            "used": True,
-            "folder": f"$SKYHAND_DATA/{ds.PHOTOS_REL.as_posix()}",
-            "split": f"sha256 of the photo bytes: first 8 hex digits as an integer mod 100 < {ds.HELD_OUT_PERCENT} "
-            "= held out (never trained on), else train",
-            "photos_in_folder": len(photos),
-            "train_part": int(is_train.sum()),
-            "held_out_part": int((~is_train).sum()),
-            "train_with_a_hand_found": len(part.label),
-            "preparation": ds.PREP_KEY,
-            "depth": "MediaPipe z of every landmark (kz42+z input, flag 1)",
-            "train_by_class": {c: int(((ext["cls"] == c) & is_train & ext["found"]).sum())
-                               for c in sorted(set(ext["cls"].tolist()))},
-        }
-        _log(f"photos: {len(part.label)} train photos with a hand found")
-        small_found: dict[str, int] = {}
-        for height in cfg.small_photo_heights:
-            small = ds.extract_photo_landmarks(photos, cache_dir / f"photos_small{height}.npz", small_height=height,
-                                               only_split="train", progress=not args.quiet)
-            part = photo_part(small, cfg.folds, shapes, source="photo_small")
-            data = concat(data, part)
-            use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
-            small_found[str(height)] = len(part.label)
-            _log(f"photos shrunk to {height} px: a hand found in {len(part.label)} of {len(small['hash'])}")
-        if cfg.small_photo_heights:
-            photo_info["small_copies"] = {
-                "box_heights_px": list(cfg.small_photo_heights),
-                "preparation": [ds.small_view_key(h) for h in cfg.small_photo_heights],
-                "how": "dataset.small_hand_view: the train photo shrunk to that hand height, JPEG q70, one MediaPipe "
-                "attempt in a replicate-padded window; same fold as its photo",
-                "with_a_hand_found": small_found,
-            }
+        _log(f"extra: {len(extra.target)} rows from {len(options.extra)} file(s), new labels {added or 'none'}")
+    if options.photos:
+        add_photos(corpus, data_dir / ds.PHOTOS_REL, cache_dir, cfg, progress=not options.quiet)
 
-    n_real = len(data.label)
+    corpus.n_real = len(corpus.data.label)
+    data, use = corpus.data, corpus.use
     synth = synthetic_four(TrainSet(*(getattr(data, f)[use] for f in TrainSet.__dataclass_fields__)),
                            np.random.default_rng(cfg.seed), cfg.synth_four)
-    data = concat(data, synth)
-    use = np.concatenate([use, np.ones(len(synth.label), dtype=bool)])
+    corpus.add(synth)
     _log(f"synthetic four (thumb folded into the palm, other): {len(synth.label)} rows")
+    return corpus
 
-    trainer = _Trainer(cfg, len(shapes))
-    folds = [] if args.no_cv else list(range(cfg.folds))
-    bar = tqdm(total=cfg.epochs * (len(folds) + 1), desc="training", unit="epoch", disable=args.quiet)
-    oof_logits = np.zeros((len(data.label), len(shapes)))
+
+def add_photos(corpus: Corpus, photos_dir: Path, cache_dir: Path, cfg: TrainConfig, progress: bool) -> None:
+    """The landmarks of the train part of photos/ (and of its small copies, cfg.small_photo_heights)."""
+    photos = ds.list_photos(photos_dir)
+    ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=progress)
+    part = photo_part(ext, cfg.folds, corpus.shapes)
+    corpus.add(part)
+    is_train = ext["split"] == "train"
+    corpus.train_photo_ids = sorted({h[:12] for h in ext["hash"][is_train]})
+    corpus.photo_info = {
+        "used": True,
+        "folder": f"$SKYHAND_DATA/{ds.PHOTOS_REL.as_posix()}",
+        "split": f"sha256 of the photo bytes: first 8 hex digits as an integer mod 100 < {ds.HELD_OUT_PERCENT} "
+        "= held out (never trained on), else train",
+        "photos_in_folder": len(photos),
+        "train_part": int(is_train.sum()),
+        "held_out_part": int((~is_train).sum()),
+        "train_with_a_hand_found": len(part.label),
+        "preparation": ds.PREP_KEY,
+        "depth": "MediaPipe z of every landmark (kz42+z input, flag 1)",
+        "train_by_class": {c: int(((ext["cls"] == c) & is_train & ext["found"]).sum())
+                           for c in sorted(set(ext["cls"].tolist()))},
+    }
+    _log(f"photos: {len(part.label)} train photos with a hand found")
+    small_found: dict[str, int] = {}
+    for height in cfg.small_photo_heights:
+        small = ds.extract_photo_landmarks(photos, cache_dir / f"photos_small{height}.npz", small_height=height,
+                                           only_split="train", progress=progress)
+        part = photo_part(small, cfg.folds, corpus.shapes, source="photo_small")
+        corpus.add(part)
+        small_found[str(height)] = len(part.label)
+        _log(f"photos shrunk to {height} px: a hand found in {len(part.label)} of {len(small['hash'])}")
+    if cfg.small_photo_heights:
+        corpus.photo_info["small_copies"] = {
+            "box_heights_px": list(cfg.small_photo_heights),
+            "preparation": [ds.small_view_key(h) for h in cfg.small_photo_heights],
+            "how": "dataset.small_hand_view: the train photo shrunk to that hand height, JPEG q70, one MediaPipe "
+            "attempt in a replicate-padded window; same fold as its photo",
+            "with_a_hand_found": small_found,
+        }
+
+
+# -- fitting and validation ---------------------------------------------------------------------------------------
+
+
+def fit_models(trainer: _Trainer, corpus: Corpus, folds: Sequence[int],
+               quiet: bool) -> tuple[list[torch.nn.Module], list[list[torch.nn.Module]], np.ndarray]:
+    """The final model (every row trained on) and one model per fold (without that fold's rows), with the fold
+    models' out-of-fold shape logits (zeros where there are no folds)."""
+    from tqdm import tqdm
+
+    cfg = trainer.cfg
+    data, use = corpus.data, corpus.use
+    bar = tqdm(total=cfg.epochs * (len(folds) + 1), desc="training", unit="epoch", disable=quiet)
+    oof_logits = np.zeros((len(data.label), len(corpus.shapes)))
     fold_models = []
     for k in folds:
         bar.set_postfix_str(f"fold {k + 1}/{cfg.folds}")
@@ -638,135 +748,87 @@ def main(argv: list[str] | None = None) -> int:
     final = trainer.fit(data.feat[use], data.shape[use], seed=cfg.seed, progress=bar,
                         keep_depth=data.needs_depth[use])
     bar.close()
+    return final, fold_models, oof_logits
 
-    real = use & (data.source != "synthetic")
-    temperature = fit_temperature(oof_logits[real], data.shape[real]) if folds else 1.0
-    _log(f"temperature (fitted on out-of-fold shape logits): {temperature:.3f}")
 
+def validate(corpus: Corpus, oof_logits: np.ndarray, temperature: float, n_folds: int) -> dict:
+    """The out-of-fold figures of every part of the data, as `skyhand eval` scores them."""
     from offline import evaluate as ev
 
-    validation: dict | None = None
-    if folds:
-        probs = label_probs(oof_logits, data.feat, temperature)
-        pred = [classes[i] for i in probs.argmax(axis=1)]
-        score = probs.max(axis=1)
-        validation = {"protocol": (
-            f"group {cfg.folds}-fold: CSV groups (and --extra groups) dealt into folds (person-disjoint), train "
-            "photos into folds by hash; each row scored by the fold model trained without its fold; held-out rows "
-            "not augmented. Photo rows here are only those where MediaPipe found a hand (landmark-level), unlike "
-            "`eval photos`. landmarks_csv scores every scorable CSV row (the evaluation contract), "
-            "landmarks_csv_consistent only the rows whose geometry agrees with their label (the rows trained on)."
-        ), "temperature": temperature}
-        n_csv = len(rows.target)
-        is_csv = data.source == "csv"
-        sets = (
-            ("landmarks_csv", is_csv),
-            ("landmarks_csv_consistent", is_csv & np.concatenate([consistent, np.ones(len(data.label) - n_csv,
-                                                                                        dtype=bool)])),
-            ("extra_csv", data.source == "extra"),
-            ("train_photos_landmarks", data.source == "photo"),
-            ("train_photos_small_landmarks", data.source == "photo_small"),
-        )
-        for name, sel in sets:
-            if not sel.any():
-                continue
-            idx = np.nonzero(sel)[0]
-            rep = ev.score(list(data.label[sel]), [pred[i] for i in idx], score[sel])
-            rep["floors"] = floor_table(probs[sel], list(data.label[sel]), classes)
-            validation[name] = rep
-            _log(f"out-of-fold, {name}:\n" + ev.format_table(rep) + "\n" + ev.summary_line(rep))
-        for k, model in enumerate(fold_models):
-            fdir = cv_dir / f"fold{k}"
-            write_model(fdir, model, temperature, classes)
-            groups = sorted(set(data.group[(data.fold == k) & np.isin(data.source, ("csv", "extra"))].tolist()))
-            (fdir / "heldout_groups.json").write_text(json.dumps(groups) + "\n", encoding="utf-8")
-        validation["cv_models"] = "written to build/cv_models/fold*/ (not committed)"
-        np.savez_compressed(cv_dir / "oof.npz", logits=oof_logits[:n_real], feat=data.feat[:n_real],
-                            label=data.label[:n_real], source=data.source[:n_real], group=data.group[:n_real],
-                            fold=data.fold[:n_real], use=use[:n_real], temperature=temperature,
-                            classes=np.array(classes))
+    data, classes = corpus.data, corpus.classes
+    probs = label_probs(oof_logits, data.feat, temperature)
+    pred = [classes[i] for i in probs.argmax(axis=1)]
+    score = probs.max(axis=1)
+    validation: dict = {"protocol": (
+        f"group {n_folds}-fold: CSV groups (and --extra groups) dealt into folds (person-disjoint), train "
+        "photos into folds by hash; each row scored by the fold model trained without its fold; held-out rows "
+        "not augmented. Photo rows here are only those where MediaPipe found a hand (landmark-level), unlike "
+        "`eval photos`. landmarks_csv scores every scorable CSV row (the evaluation contract), "
+        "landmarks_csv_consistent only the rows whose geometry agrees with their label (the rows trained on)."
+    ), "temperature": temperature}
+    n_csv = len(corpus.rows.target)
+    is_csv = data.source == "csv"
+    sets = (
+        ("landmarks_csv", is_csv),
+        ("landmarks_csv_consistent", is_csv & np.concatenate([corpus.consistent, np.ones(len(data.label) - n_csv,
+                                                                                           dtype=bool)])),
+        ("extra_csv", data.source == "extra"),
+        ("train_photos_landmarks", data.source == "photo"),
+        ("train_photos_small_landmarks", data.source == "photo_small"),
+    )
+    for name, sel in sets:
+        if not sel.any():
+            continue
+        idx = np.nonzero(sel)[0]
+        rep = ev.score(list(data.label[sel]), [pred[i] for i in idx], score[sel])
+        rep["floors"] = floor_table(probs[sel], list(data.label[sel]), classes)
+        validation[name] = rep
+        _log(f"out-of-fold, {name}:\n" + ev.format_table(rep) + "\n" + ev.summary_line(rep))
+    return validation
 
-    onnx_path = write_model(out_dir, final, temperature, classes)
-    # The exported graph must agree with the numpy reference, or the figures above would describe another model.
-    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    probe = data.feat[:: max(1, len(data.feat) // 2000)]
-    got = sess.run(["probs"], {"features": probe})[0]
-    want = label_probs(trainer.logits(final, probe), probe, temperature)
-    if not np.allclose(got, want, atol=1e-4):
-        _log(f"error: ONNX output differs from the numpy reference by {np.abs(got - want).max():.2e}")
-        return 1
-    if not args.no_photos:
-        # Every photo of the train part, hand found or not: the held-out figure must be the held-out part only.
-        train_hashes = sorted({h[:12] for h in ext["hash"][ext["split"] == "train"]})
-        (out_dir / ds.TRAIN_PHOTOS_FILE).write_text("\n".join(train_hashes) + "\n", encoding="utf-8")
 
+def write_fold_models(corpus: Corpus, fold_models: Sequence[object], oof_logits: np.ndarray, temperature: float,
+                      cv_dir: Path) -> None:
+    """Each fold's model with the groups it never saw (for `skyhand eval landmarks --cv`), and the out-of-fold
+    logits of the real rows."""
+    data, n_real = corpus.data, corpus.n_real
+    for k, model in enumerate(fold_models):
+        fdir = cv_dir / f"fold{k}"
+        write_model(fdir, model, temperature, corpus.classes)
+        groups = sorted(set(data.group[(data.fold == k) & np.isin(data.source, ("csv", "extra"))].tolist()))
+        (fdir / "heldout_groups.json").write_text(json.dumps(groups) + "\n", encoding="utf-8")
+    np.savez_compressed(cv_dir / "oof.npz", logits=oof_logits[:n_real], feat=data.feat[:n_real],
+                        label=data.label[:n_real], source=data.source[:n_real], group=data.group[:n_real],
+                        fold=data.fold[:n_real], use=corpus.use[:n_real], temperature=temperature,
+                        classes=np.array(corpus.classes))
+
+
+# -- the model card -----------------------------------------------------------------------------------------------
+
+
+def model_card(onnx_path: Path, corpus: Corpus, cfg: TrainConfig, temperature: float, validation: dict | None,
+               csv_path: Path, *, keep_inconsistent: bool, framework: str, seconds: float) -> dict:
     onnx_sha = ds.file_sha256(onnx_path)
-    card = {
+    return {
         "model": MODEL_FILE,
         "sha256": onnx_sha,
         "model_hash": onnx_sha[:12],
         "size_bytes": onnx_path.stat().st_size,
         "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
-        "labels": list(classes),
+        "labels": list(corpus.classes),
         "input": {"name": "features", "shape": ["N", F.N_INPUT], "layout": (
             "kz42+z (features.hand_features): 42 kz42 values, 21 landmark depths (MediaPipe z minus the wrist's, "
             "divided by the kz42 divisor), 1 has-depth flag; GestureClassifier pads a 42-wide kz42 row with "
             "'no depth' (flag 0)")},
-        "output": {"name": "probs", "shape": ["N", len(classes)], "kind": "softmax (rows sum to 1)"},
+        "output": {"name": "probs", "shape": ["N", len(corpus.classes)], "kind": "softmax (rows sum to 1)"},
         "feature_convention": "mirrored (selfie) frame: negative x = the user's own left; "
         "unmirrored cameras negate x (kz42_features(mirrored=False)); depth is not changed by mirroring",
-        "method": {
-            "shapes": list(shapes),
-            "shape_features": "hand mirrored to one handedness (sign of the 2-D cross product of wrist->middle "
-            "knuckle and pinky->index knuckle), rotated so wrist->middle knuckle points up, scaled so the farthest "
-            "landmark is at 1; 21 x, 21 y and the 10 finger-tip distances; then the 21 depths on the same scale "
-            "(zero without depth) and the has-depth flag. Depth is what tells the palm from the back of the hand "
-            "(HaGRID stop_inverted, peace_inverted are `other`): fingers curl towards the palm side. Only the photo "
-            "rows have depth; half of their augmented copies drop it, so the model also works without (CSV rows).",
-            "direction_rules": {
-                "pointing": "index 5->8: within 45° of up -> pointing_up; 45-135° -> point_left_user (x<0, the "
-                "user's own left in the mirrored convention) / point_right_user; pointing down -> other",
-                "thumb": f"palm centre (mean of knuckles 5, 9, 13, 17) -> thumb tip 4: within {S.THUMB_MAX_DEG}° of "
-                "up -> thumbs_up, of down -> thumbs_down, else (sideways) -> other",
-                "palm_and_victory": f"wrist->middle knuckle within {S.PALM_MAX_DEG}° of up, else other "
-                "(fingers down)",
-                "softness": f"logistic in the cosines, sharpness {S.GATE_K}",
-                "user_classes": "no rule: the shape probability is the label probability",
-            },
-            "temperature": temperature,
-            "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {S.N_SHAPE_FEATURES_Z}-"
-            + "-".join(str(h) for h in cfg.hidden) + f"-{len(shapes)}"
-            + (" (mean of the members' shape logits)" if cfg.ensemble > 1 else ""),
-            "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "
-            "palm from back on the photos",
-        },
-        "data": {
-            "landmarks_csv": {
-                "file": f"$SKYHAND_DATA/{ds.CSV_REL.as_posix()}",
-                "sha256": ds.file_sha256(csv_path),
-                "rows_scorable": len(rows.target),
-                "rows_trained_on": int(use[: len(rows.target)].sum()),
-                "skipped": rows.skipped,
-                "geometry_inconsistent_not_trained_on": 0 if args.keep_inconsistent else int((~consistent).sum()),
-                "geometry_rule": "dataset.geometry_consistent: finger f extended when |tip-wrist| > |pip-wrist| and "
-                "> 1.25 |mcp-wrist| (landmarks/README.md's rule, per row); open_palm needs >= 3 of index..pinky out, "
-                "fist and thumbs_up/down <= 1, pointing the index and <= 1 other, victory index+middle and <= 1 of "
-                "ring/pinky; other is never excluded. These rows are still scored in validation.landmarks_csv.",
-                "inconsistent_by_group_label": _inconsistent_counts(rows, consistent),
-                "groups": sorted(set(rows.group.tolist())),
-                "shape_mapping": CSV_SHAPE,
-                "sideways_thumb_rows_as_thumb_shape": sorted(f"{g}:{r}" for g, r in SIDEWAYS_THUMB_ROWS),
-            },
-            "extra": extra_info,
-            "photos": photo_info,
-            "hagrid_shape_mapping": HAGRID_SHAPE,
-            "never_trained_on": ["photos/ held-out part", "photos_wide/", "scenes/", "the sealed holdout"],
-            "licence": "CSV rows: Apache-2.0 keypoint-logger repositories (SOURCES.md); photos: HaGRID CC BY-SA 4.0",
-        },
+        "method": _card_method(corpus.shapes, cfg, temperature),
+        "data": _card_data(corpus, csv_path, keep_inconsistent),
         "training": {
-            "framework": f"torch {torch.__version__}",
+            "framework": framework,
             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-            "seconds": round(time.perf_counter() - t_start, 1),
+            "seconds": seconds,
         },
         "validation": validation,
         "operating_point": OPERATING_POINT,
@@ -778,10 +840,61 @@ def main(argv: list[str] | None = None) -> int:
             "results": {},
         },
     }
-    (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    _log(f"wrote {onnx_path.name} ({card['size_bytes']} bytes, sha256 {onnx_sha[:12]}), {LABELS_FILE}, {CARD_FILE}")
-    _log(f"done in {time.perf_counter() - t_start:.1f} s")
-    return 0
+
+
+def _card_method(shapes: Sequence[str], cfg: TrainConfig, temperature: float) -> dict:
+    return {
+        "shapes": list(shapes),
+        "shape_features": "hand mirrored to one handedness (sign of the 2-D cross product of wrist->middle "
+        "knuckle and pinky->index knuckle), rotated so wrist->middle knuckle points up, scaled so the farthest "
+        "landmark is at 1; 21 x, 21 y and the 10 finger-tip distances; then the 21 depths on the same scale "
+        "(zero without depth) and the has-depth flag. Depth is what tells the palm from the back of the hand "
+        "(HaGRID stop_inverted, peace_inverted are `other`): fingers curl towards the palm side. Only the photo "
+        "rows have depth; half of their augmented copies drop it, so the model also works without (CSV rows).",
+        "direction_rules": {
+            "pointing": "index 5->8: within 45° of up -> pointing_up; 45-135° -> point_left_user (x<0, the "
+            "user's own left in the mirrored convention) / point_right_user; pointing down -> other",
+            "thumb": f"palm centre (mean of knuckles 5, 9, 13, 17) -> thumb tip 4: within {S.THUMB_MAX_DEG}° of "
+            "up -> thumbs_up, of down -> thumbs_down, else (sideways) -> other",
+            "palm_and_victory": f"wrist->middle knuckle within {S.PALM_MAX_DEG}° of up, else other "
+            "(fingers down)",
+            "softness": f"logistic in the cosines, sharpness {S.GATE_K}",
+            "user_classes": "no rule: the shape probability is the label probability",
+        },
+        "temperature": temperature,
+        "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {S.N_SHAPE_FEATURES_Z}-"
+        + "-".join(str(h) for h in cfg.hidden) + f"-{len(shapes)}"
+        + (" (mean of the members' shape logits)" if cfg.ensemble > 1 else ""),
+        "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "
+        "palm from back on the photos",
+    }
+
+
+def _card_data(corpus: Corpus, csv_path: Path, keep_inconsistent: bool) -> dict:
+    rows, consistent = corpus.rows, corpus.consistent
+    return {
+        "landmarks_csv": {
+            "file": f"$SKYHAND_DATA/{ds.CSV_REL.as_posix()}",
+            "sha256": ds.file_sha256(csv_path),
+            "rows_scorable": len(rows.target),
+            "rows_trained_on": int(corpus.use[: len(rows.target)].sum()),
+            "skipped": rows.skipped,
+            "geometry_inconsistent_not_trained_on": 0 if keep_inconsistent else int((~consistent).sum()),
+            "geometry_rule": "dataset.geometry_consistent: finger f extended when |tip-wrist| > |pip-wrist| and "
+            "> 1.25 |mcp-wrist| (landmarks/README.md's rule, per row); open_palm needs >= 3 of index..pinky out, "
+            "fist and thumbs_up/down <= 1, pointing the index and <= 1 other, victory index+middle and <= 1 of "
+            "ring/pinky; other is never excluded. These rows are still scored in validation.landmarks_csv.",
+            "inconsistent_by_group_label": _inconsistent_counts(rows, consistent),
+            "groups": sorted(set(rows.group.tolist())),
+            "shape_mapping": CSV_SHAPE,
+            "sideways_thumb_rows_as_thumb_shape": sorted(f"{g}:{r}" for g, r in SIDEWAYS_THUMB_ROWS),
+        },
+        "extra": corpus.extra_info,
+        "photos": corpus.photo_info,
+        "hagrid_shape_mapping": HAGRID_SHAPE,
+        "never_trained_on": ["photos/ held-out part", "photos_wide/", "scenes/", "the sealed holdout"],
+        "licence": "CSV rows: Apache-2.0 keypoint-logger repositories (SOURCES.md); photos: HaGRID CC BY-SA 4.0",
+    }
 
 
 def _inconsistent_counts(rows: ds.LandmarkRows, consistent: np.ndarray) -> dict[str, int]:

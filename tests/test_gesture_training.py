@@ -167,6 +167,21 @@ def test_train_extra_adds_a_user_class(tmp_path: Path) -> None:
     assert json.loads(next((tmp_path / "cv").glob("fold*/gesture_labels.json")).read_text()) == labels
 
 
+def test_train_command_line_builds_the_options_with_their_own_defaults() -> None:
+    from offline import train
+
+    parse = train.build_parser().parse_args
+    assert train.train_options(parse([])) == train.TrainOptions()
+    assert train.TrainOptions().config() == train.TrainConfig()
+    got = train.train_options(parse(["--no-photos", "--no-cv", "--epochs", "3", "--ensemble", "2", "--extra", "a.csv",
+                                     "--extra", "b.csv", "--view-tilt", "20", "--small-photos"]))
+    assert got == train.TrainOptions(photos=False, cross_validate=False, epochs=3, ensemble=2, view_tilt_deg=20.0,
+                                     extra=(Path("a.csv"), Path("b.csv")), small_photos=True)
+    # Small copies are of the photos: without photos there are none.
+    assert got.config() == train.TrainConfig(epochs=3, ensemble=2, view_tilt_deg=20.0)
+    assert train.TrainOptions(small_photos=True).config().small_photo_heights == train.SMALL_PHOTO_HEIGHTS
+
+
 def test_eval_card_refuses_another_model(tmp_path: Path, capsys) -> None:
     csv_path = tmp_path / "l.csv"
     write_rows(csv_path, [("g1", "open_palm", "1", OPEN_PALM_ROW)])
