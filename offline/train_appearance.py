@@ -33,13 +33,14 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from offline import dataset as ds
 from offline.dataset import PHOTOS_REL, TRAIN_PHOTOS_FILE, file_sha256, resolve_data_dir
@@ -260,7 +261,6 @@ def export_onnx(model: torch.nn.Module, temperature: float, cfg: AppearanceConfi
     """The trained network as an ONNX graph built node by node (BN folded into each conv), opset 17."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
-    from torch import nn
 
     net: Any = model.eval()  # build_model's network: its `features` and `head` are read below
     inits: list = []
@@ -283,30 +283,7 @@ def export_onnx(model: torch.nn.Module, temperature: float, cfg: AppearanceConfi
         nodes.append(helper.make_node("Slice", ["x0", "flip_start", "flip_end", "flip_axis", "flip_step"], ["x_flip"]))
         nodes.append(helper.make_node("Concat", ["x0", "x_flip"], ["x_both"], axis=0))
         cur = "x_both"
-    mods = list(net.features)
-    i = 0
-    k = 0
-    while i < len(mods):
-        m = mods[i]
-        if isinstance(m, nn.Conv2d):
-            bn = mods[i + 1]
-            assert isinstance(bn, nn.BatchNorm2d) and bn.running_var is not None and bn.running_mean is not None
-            w = m.weight.detach().numpy().astype(np.float64)
-            g = (bn.weight / (bn.running_var + bn.eps).sqrt()).detach().numpy().astype(np.float64)
-            b = bn.bias.detach().numpy() - bn.running_mean.detach().numpy() * g
-            wn, bname = const(f"conv{k}_w", w * g[:, None, None, None]), const(f"conv{k}_b", b)
-            nodes.append(helper.make_node("Conv", [cur, wn, bname], [f"conv{k}"], kernel_shape=[3, 3],
-                                          pads=[1, 1, 1, 1]))
-            nodes.append(helper.make_node("Relu", [f"conv{k}"], [f"relu{k}"]))
-            cur = f"relu{k}"
-            k += 1
-            i += 3
-        elif isinstance(m, nn.MaxPool2d):
-            nodes.append(helper.make_node("MaxPool", [cur], [f"pool{k}"], kernel_shape=[2, 2], strides=[2, 2]))
-            cur = f"pool{k}"
-            i += 1
-        else:
-            raise TypeError(f"unexpected layer {m}")
+    cur = _conv_stages(list(net.features), cur, const, nodes)
     nodes.append(helper.make_node("GlobalAveragePool", [cur], ["gap"]))
     nodes.append(helper.make_node("Flatten", ["gap"], ["feat"], axis=1))
     if cfg.flip_tta:
@@ -339,6 +316,37 @@ def export_onnx(model: torch.nn.Module, temperature: float, cfg: AppearanceConfi
     data = onnx_model.SerializeToString(deterministic=True)
     path.write_bytes(data)
     return data
+
+
+def _conv_stages(mods: list[Any], cur: str, const: Callable[[str, np.ndarray], str], nodes: list) -> str:
+    """The network's conv-BN-ReLU and max-pool layers after `cur`, BN folded into each conv; returns the last output."""
+    from onnx import helper
+    from torch import nn
+
+    i = 0
+    k = 0
+    while i < len(mods):
+        m = mods[i]
+        if isinstance(m, nn.Conv2d):
+            bn = mods[i + 1]
+            assert isinstance(bn, nn.BatchNorm2d) and bn.running_var is not None and bn.running_mean is not None
+            w = m.weight.detach().numpy().astype(np.float64)
+            g = (bn.weight / (bn.running_var + bn.eps).sqrt()).detach().numpy().astype(np.float64)
+            b = bn.bias.detach().numpy() - bn.running_mean.detach().numpy() * g
+            wn, bname = const(f"conv{k}_w", w * g[:, None, None, None]), const(f"conv{k}_b", b)
+            nodes.append(helper.make_node("Conv", [cur, wn, bname], [f"conv{k}"], kernel_shape=[3, 3],
+                                          pads=[1, 1, 1, 1]))
+            nodes.append(helper.make_node("Relu", [f"conv{k}"], [f"relu{k}"]))
+            cur = f"relu{k}"
+            k += 1
+            i += 3
+        elif isinstance(m, nn.MaxPool2d):
+            nodes.append(helper.make_node("MaxPool", [cur], [f"pool{k}"], kernel_shape=[2, 2], strides=[2, 2]))
+            cur = f"pool{k}"
+            i += 1
+        else:
+            raise TypeError(f"unexpected layer {m}")
+    return cur
 
 
 # -- training ----------------------------------------------------------------------------------------------------
@@ -403,6 +411,23 @@ def val_scores(probs: np.ndarray, y: np.ndarray, hand_px: np.ndarray, labels: Se
     return out
 
 
+def validation_crops(photos: PhotoSet, va_idx: np.ndarray, cfg: AppearanceConfig) -> tuple[np.ndarray, np.ndarray,
+                                                                                             np.ndarray]:
+    """Fixed validation crops, drawn once: cfg.val_copies random range crops of each validation photo, as
+    (n, 3, S, S) float32 images in [0, 1], their labels and their hand heights in pixels."""
+    vrng = np.random.default_rng(cfg.seed + 1)
+    v_images = [photos.images[i] for i in va_idx for _ in range(cfg.val_copies)]
+    v_y = np.repeat(photos.label[va_idx], cfg.val_copies)
+    v_px = np.exp(vrng.uniform(math.log(cfg.hand_px_min), math.log(cfg.hand_px_max), len(v_images)))
+    v_x = np.stack([
+        synth_crop(im, px, context=cfg.context, size=cfg.input_size, rotation_deg=float(vrng.uniform(-10, 10)),
+                   flip=bool(vrng.random() < 0.5),
+                   shift=(float(vrng.uniform(-cfg.shift, cfg.shift)), float(vrng.uniform(-cfg.shift, cfg.shift))))
+        for im, px in zip(v_images, v_px, strict=True)
+    ]).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
+    return v_x, v_y, v_px
+
+
 def train(photos: PhotoSet, cfg: AppearanceConfig, progress: bool = True) -> tuple[torch.nn.Module, float, dict]:
     """Train on the photos not held for validation; returns (model, temperature, validation report)."""
     import torch
@@ -418,17 +443,7 @@ def train(photos: PhotoSet, cfg: AppearanceConfig, progress: bool = True) -> tup
     counts = np.bincount(photos.label[tr_idx], minlength=n_cls).astype(np.float64)
     weights = (counts.sum() / np.maximum(counts, 1)) ** cfg.class_weight_power
     weights = weights / (weights * counts).sum() * counts.sum()
-    # Fixed validation crops: val_copies random range crops of each validation photo, drawn once.
-    vrng = np.random.default_rng(cfg.seed + 1)
-    v_images = [photos.images[i] for i in va_idx for _ in range(cfg.val_copies)]
-    v_y = np.repeat(photos.label[va_idx], cfg.val_copies)
-    v_px = np.exp(vrng.uniform(math.log(cfg.hand_px_min), math.log(cfg.hand_px_max), len(v_images)))
-    v_x = np.stack([
-        synth_crop(im, px, context=cfg.context, size=cfg.input_size, rotation_deg=float(vrng.uniform(-10, 10)),
-                   flip=bool(vrng.random() < 0.5),
-                   shift=(float(vrng.uniform(-cfg.shift, cfg.shift)), float(vrng.uniform(-cfg.shift, cfg.shift))))
-        for im, px in zip(v_images, v_px, strict=True)
-    ]).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
+    v_x, v_y, v_px = validation_crops(photos, va_idx, cfg)
     v_xt = torch.from_numpy(v_x)
 
     model = build_model(cfg)
@@ -516,61 +531,102 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class AppearanceOptions(BaseModel):
+    """`python -m offline.train_appearance`: the data, the outputs and the settings the command line may change;
+    the defaults are the command line's (appearance_options builds these from its flags)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    data: str | None = None  # the shared data folder; None: $SKYHAND_DATA, else ../shared/data
+    out: Path | None = None  # where the model files go; None: models/
+    train_list: Path | None = None  # the ids the model may train on; None: models/gesture_train_photos.txt
+    epochs: int = Field(default=AppearanceConfig.epochs, ge=1)
+    seed: int = AppearanceConfig.seed
+    input_size: int = AppearanceConfig.input_size
+    context: float = AppearanceConfig.context
+    channels: tuple[int, ...] = AppearanceConfig.channels  # one per stage of AppearanceConfig.convs_per_stage
+    shift: float = Field(default=AppearanceConfig.shift, ge=0.0, lt=1.0)
+    box_scale: float = Field(default=AppearanceConfig.box_scale, ge=0.0, lt=1.0)
+    hand_px_min: float = AppearanceConfig.hand_px_min
+    hand_px_max: float = AppearanceConfig.hand_px_max
+    quiet: bool = False
+
+    def config(self) -> AppearanceConfig:
+        return AppearanceConfig(seed=self.seed, epochs=self.epochs, input_size=self.input_size, context=self.context,
+                                channels=self.channels, shift=self.shift, box_scale=self.box_scale,
+                                hand_px_min=self.hand_px_min, hand_px_max=self.hand_px_max)
+
+
+class OptionError(ValueError):
+    """A command-line value the trainer cannot use; the message names the flag."""
+
+
+def appearance_options(args: argparse.Namespace) -> AppearanceOptions:
+    """The options of the parsed command line."""
+    if args.epochs < 1:
+        raise OptionError("--epochs must be at least 1")
+    channels = tuple(int(c) for c in args.channels.split(","))
+    convs = AppearanceConfig.convs_per_stage
+    if len(channels) != len(convs):
+        raise OptionError(f"--channels needs {len(convs)} stages, got {channels}")
+    if not 0.0 <= args.shift < 1.0 or not 0.0 <= args.box_scale < 1.0:
+        raise OptionError("--shift and --box-scale must be in [0, 1)")
+    try:
+        hand_px_min, hand_px_max = (float(v) for v in args.hand_px.split(","))
+    except ValueError:
+        raise OptionError(f"--hand-px must be MIN,MAX in pixels, got {args.hand_px!r}") from None
+    if not 1.0 <= hand_px_min < hand_px_max:
+        raise OptionError(f"--hand-px needs 1 <= MIN < MAX, got {args.hand_px!r}")
+    return AppearanceOptions(data=args.data, out=args.out, train_list=args.train_list, epochs=args.epochs,
+                             seed=args.seed, input_size=args.input_size, context=args.context, channels=channels,
+                             shift=args.shift, box_scale=args.box_scale, hand_px_min=hand_px_min,
+                             hand_px_max=hand_px_max, quiet=args.quiet)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         import onnx  # noqa: F401
-        import onnxruntime as ort
-        import torch
+        import onnxruntime  # noqa: F401
+        import torch  # noqa: F401
     except ImportError as exc:
         _log(f"error: training needs torch and onnx: .venv/bin/pip install torch==2.13.0 onnx==1.23.2 ({exc})")
         return 2
+    try:
+        options = appearance_options(args)
+    except OptionError as exc:
+        _log(f"error: {exc}")
+        return 2
+    return run(options)
+
+
+def run(options: AppearanceOptions) -> int:
+    """Train on the listed photos, export the ONNX model, check it against torch and write its card."""
+    import onnxruntime as ort
+    import torch
+
     from shared.config import models_dir
 
-    if args.epochs < 1:
-        _log("error: --epochs must be at least 1")
-        return 2
-    channels = tuple(int(c) for c in args.channels.split(","))
-    convs = AppearanceConfig.convs_per_stage
-    if len(channels) != len(convs):
-        _log(f"error: --channels needs {len(convs)} stages, got {channels}")
-        return 2
-    if not 0.0 <= args.shift < 1.0 or not 0.0 <= args.box_scale < 1.0:
-        _log("error: --shift and --box-scale must be in [0, 1)")
-        return 2
-    try:
-        hand_px_min, hand_px_max = (float(v) for v in args.hand_px.split(","))
-    except ValueError:
-        _log(f"error: --hand-px must be MIN,MAX in pixels, got {args.hand_px!r}")
-        return 2
-    if not 1.0 <= hand_px_min < hand_px_max:
-        _log(f"error: --hand-px needs 1 <= MIN < MAX, got {args.hand_px!r}")
-        return 2
-    cfg = AppearanceConfig(seed=args.seed, epochs=args.epochs, input_size=args.input_size, context=args.context,
-                           channels=channels, shift=args.shift, box_scale=args.box_scale,
-                           hand_px_min=hand_px_min, hand_px_max=hand_px_max)
-    data = resolve_data_dir(args.data)
-    photos_dir = data / PHOTOS_REL
-    out_dir = args.out if args.out is not None else Path(models_dir())
-    train_list = args.train_list if args.train_list is not None else Path(models_dir()) / TRAIN_PHOTOS_FILE
+    cfg = options.config()
+    photos_dir = resolve_data_dir(options.data) / PHOTOS_REL
+    out_dir = options.out if options.out is not None else Path(models_dir())
+    train_list = options.train_list if options.train_list is not None else Path(models_dir()) / TRAIN_PHOTOS_FILE
     t0 = time.time()
     try:
         if not photos_dir.is_dir():
             raise ds.DataError(f"photo folder not found: {photos_dir} (set --data or SKYHAND_DATA to the shared data)")
-        photos = load_photos(photos_dir, read_train_ids(train_list), "train", cfg.labels, progress=not args.quiet)
+        photos = load_photos(photos_dir, read_train_ids(train_list), "train", cfg.labels, progress=not options.quiet)
     except ds.DataError as exc:
         _log(f"error: {exc}")
         return 2
     _log(f"{len(photos.images)} train photos from {photos_dir}")
-    model, temperature, report = train(photos, cfg, progress=not args.quiet)
+    model, temperature, report = train(photos, cfg, progress=not options.quiet)
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
     export_onnx(model, temperature, cfg, onnx_path)
     (out_dir / LABELS_FILE).write_text(json.dumps(list(cfg.labels), indent=2) + "\n", encoding="utf-8")
 
     # The exported graph must give the torch model's calibrated probabilities.
-    import torch
-
     probe = torch.rand(4, 3, cfg.input_size, cfg.input_size, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         want = torch.softmax(logits(model, probe, cfg) / temperature, dim=1).numpy()
@@ -581,7 +637,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     sha = file_sha256(onnx_path)
     n_params = sum(p.numel() for p in model.parameters())
-    card = {
+    card = model_card(cfg, report, temperature, onnx_path, sha, n_params, seconds=round(time.time() - t0))
+    (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    cal = report["calibrated"]
+    _log(f"wrote {onnx_path} ({onnx_path.stat().st_size} bytes, {n_params} parameters, T={temperature:.3f})")
+    print(f"val_accuracy={cal['floor0.0']['accuracy']} val_false_action_rate={cal['floor0.0']['false_action_rate']} "
+          f"val_ece={cal['ece']} temperature={temperature:.4f} model_hash={sha[:12]} "
+          f"onnx_bytes={onnx_path.stat().st_size} seconds={round(time.time() - t0)}")
+    return 0
+
+
+def model_card(cfg: AppearanceConfig, report: dict, temperature: float, onnx_path: Path, sha: str, n_params: int,
+               seconds: int) -> dict:
+    return {
         "model": MODEL_FILE,
         "sha256": sha,
         "model_hash": sha[:12],
@@ -609,18 +677,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 "hand box height log-uniform "
                                 f"{cfg.hand_px_min:g}-{cfg.hand_px_max:g} px (INTER_AREA); JPEG q{JPEG_QUALITY}",
         },
-        "training": {**{k: v for k, v in asdict(cfg).items() if k != "labels"}, "seconds": round(time.time() - t0)},
+        "training": {**{k: v for k, v in asdict(cfg).items() if k != "labels"}, "seconds": seconds},
         "validation": {k: report[k] for k in ("best_epoch", "temperature", "uncalibrated", "calibrated", "val_crops",
                                               "history")},
         "evaluation": "bench/appearance_range.py (held-out photos by hand height; scenes/ range protocol, oracle box)",
     }
-    (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    cal = report["calibrated"]
-    _log(f"wrote {onnx_path} ({onnx_path.stat().st_size} bytes, {n_params} parameters, T={temperature:.3f})")
-    print(f"val_accuracy={cal['floor0.0']['accuracy']} val_false_action_rate={cal['floor0.0']['false_action_rate']} "
-          f"val_ece={cal['ece']} temperature={temperature:.4f} model_hash={sha[:12]} "
-          f"onnx_bytes={onnx_path.stat().st_size} seconds={round(time.time() - t0)}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -242,3 +242,18 @@ def test_training_refuses_a_bad_hand_size_range(hand_px: str, capsys: pytest.Cap
 
     assert main(["--hand-px", hand_px, "--quiet"]) == 2
     assert "--hand-px" in capsys.readouterr().err
+
+
+def test_training_command_line_builds_the_options_with_their_own_defaults() -> None:
+    from offline import train_appearance as ta
+
+    parse = ta.build_parser().parse_args
+    assert ta.appearance_options(parse([])) == ta.AppearanceOptions()
+    assert ta.AppearanceOptions().config() == ta.AppearanceConfig()
+    got = ta.appearance_options(parse(["--channels", "8,16,32,48", "--hand-px", "10,40", "--epochs", "2"]))
+    assert got == ta.AppearanceOptions(channels=(8, 16, 32, 48), hand_px_min=10.0, hand_px_max=40.0, epochs=2)
+    assert got.config() == ta.AppearanceConfig(channels=(8, 16, 32, 48), hand_px_min=10.0, hand_px_max=40.0, epochs=2)
+    with pytest.raises(ta.OptionError, match="--channels needs 4 stages"):
+        ta.appearance_options(parse(["--channels", "8,16"]))
+    with pytest.raises(ValueError):
+        ta.AppearanceOptions(shift=1.5)
