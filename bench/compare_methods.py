@@ -249,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "other work, two threads ran a step 1.5-200× slower)")
     p.add_argument("--max-train", type=int, default=4000, help="training photos, spread over the classes "
                    "(0 = all; default 4000)")
-    p.add_argument("--distances", type=ev._distances, default=list(DISTANCES), metavar="D1,D2,...")
+    p.add_argument("--distances", type=ev.distances_arg, default=list(DISTANCES), metavar="D1,D2,...")
     p.add_argument("--no-docs", action="store_true", help="do not touch docs/ (a full run updates them)")
     p.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
     p.add_argument("--seed", type=int, default=0)
@@ -400,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _found_near(det: md.RangeDetections, t: int) -> bool:
     a, n = int(det.first[t]), int(det.count[t])
-    hands = [md._Pred(tuple(det.boxes[i]), "x", 0.0) for i in range(a, a + n)]
+    hands = [md.Prediction(tuple(det.boxes[i]), "x", 0.0) for i in range(a, a + n)]
     return ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))[0] != NO_HAND
 
 

@@ -114,7 +114,7 @@ def plot(results: dict[str, dict], path: Path, frames: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=15, help="frames per scaled scene for the tracking pipelines")
-    parser.add_argument("--distances", type=ev._distances, default=list(ev.DEFAULT_DISTANCES))
+    parser.add_argument("--distances", type=ev.distances_arg, default=list(ev.DEFAULT_DISTANCES))
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "build" / "range")
     parser.add_argument("--scenes", type=Path, default=None, help="scenes folder (default: shared data scenes/)")
     parser.add_argument("--quick", action="store_true", help="distances 2,5,10 and 5 frames (a smoke run)")
@@ -157,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         for lab in labels:
             v = results[lab]["per_distance"][d]
             det = detection_rate(v)
-            cells.append(f"{ev._fmt(v['accuracy'])} / {ev._fmt(v['false_action_rate'])} / {ev._fmt(det)}")
+            cells.append(f"{ev.format_value(v['accuracy'])} / {ev.format_value(v['false_action_rate'])} / "
+                         f"{ev.format_value(det)}")
             kv[f"{short[lab]}_acc@{d}m"] = v["accuracy"]
             kv[f"{short[lab]}_det@{d}m"] = det
             kv[f"{short[lab]}_far@{d}m"] = v["false_action_rate"]

@@ -163,7 +163,7 @@ def calibration(correct: np.ndarray, scores: np.ndarray, bins: int = 5) -> list[
     return out
 
 
-def _fmt(v: object) -> str:
+def format_value(v: object) -> str:
     if v is None:
         return "nan"
     if isinstance(v, float):
@@ -175,8 +175,8 @@ def summary_line(report: dict, extra: dict[str, object] | None = None) -> str:
     o = report["overall"]
     keys = ["accuracy", "macro_f1", "false_action_rate", "n", f"accuracy_conf{CONF_FLOOR}",
             f"false_action_rate_conf{CONF_FLOOR}", "no_hand"]
-    parts = [f"{k}={_fmt(o.get(k))}" for k in keys]
-    parts += [f"{k}={_fmt(v)}" for k, v in (extra or {}).items()]
+    parts = [f"{k}={format_value(o.get(k))}" for k in keys]
+    parts += [f"{k}={format_value(v)}" for k, v in (extra or {}).items()]
     return " ".join(parts)
 
 
@@ -193,8 +193,8 @@ def format_table(report: dict) -> str:
         lines.append(f"{t:<18}" + "".join(f"{v:>8d}" for v in row))
     lines.append("min score  accuracy  false_action_rate  commands_read_right")
     for r in report["thresholds"]:
-        lines.append(f"{r['min_score']:>9.1f}  {_fmt(r['accuracy']):>8}  {_fmt(r['false_action_rate']):>17}  "
-                     f"{_fmt(r['commands_read_right']):>19}")
+        lines.append(f"{r['min_score']:>9.1f}  {format_value(r['accuracy']):>8}  "
+                     f"{format_value(r['false_action_rate']):>17}  {format_value(r['commands_read_right']):>19}")
     return "\n".join(lines)
 
 
@@ -658,9 +658,9 @@ def range_extra(report: dict) -> dict[str, object]:
 def format_range(report: dict) -> str:
     lines = ["distance  hand_px  n     accuracy  false_action  no_hand  commands_right  skipped(>3x)"]
     for k, v in report["per_distance"].items():
-        lines.append(f"{k + ' m':>8}  {v['hand_px']:>7}  {v['n']:<5} {_fmt(v['accuracy']):>8}  "
-                     f"{_fmt(v['false_action_rate']):>12}  {v['no_hand']:>7}  {_fmt(v['commands_read_right']):>14}  "
-                     f"{v['skipped_upscale']:>12}")
+        lines.append(f"{k + ' m':>8}  {v['hand_px']:>7}  {v['n']:<5} {format_value(v['accuracy']):>8}  "
+                     f"{format_value(v['false_action_rate']):>12}  {v['no_hand']:>7}  "
+                     f"{format_value(v['commands_read_right']):>14}  {v['skipped_upscale']:>12}")
     return "\n".join(lines)
 
 
@@ -677,7 +677,7 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _distances(text: str) -> list[float]:
+def distances_arg(text: str) -> list[float]:
     try:
         vals = [float(v) for v in text.split(",") if v.strip()]
     except ValueError as exc:
@@ -718,7 +718,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also score photos the model was trained on (listed in models/gesture_train_photos.txt)")
     rg = sub.add_parser("range", parents=[common], help="DIR/boxes.csv + DIR/images/ (scenes layout)")
     rg.add_argument("dir", type=Path)
-    rg.add_argument("--distances", type=_distances, default=list(DEFAULT_DISTANCES), metavar="D1,D2,...")
+    rg.add_argument("--distances", type=distances_arg, default=list(DEFAULT_DISTANCES), metavar="D1,D2,...")
     rg.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
     rg.add_argument("--num-hands", type=int, default=_default(RangeEval, "num_hands"),
                     help="hands the landmarker looks for (default 2)")

@@ -13,7 +13,6 @@ import pytest
 
 from offline import dataset as ds
 from offline.methods import base, data, render
-from services.vision_worker.features import kz42_features
 from shared.config import REPO_ROOT, data_dir
 from shared.vocabulary import PHOTO_GESTURES
 
@@ -293,15 +292,14 @@ def test_skyhand_row_is_the_production_classifier_on_the_same_landmarks():
     pytest.importorskip("torch")
     from offline.methods import compared as cm
     from services.vision_worker.classifier import GestureClassifier
+    from services.vision_worker.features import hand_features
 
     if not (REPO_ROOT / "models" / "gesture_classifier.onnx").is_file():
         pytest.skip("no production model")
     frame, hand = _frame_and_hand()
     m = cm.SkyhandMethod()
-    from services.vision_worker import features
-
-    feed = getattr(features, "hand_features", kz42_features)  # what the pipeline feeds the model
-    want = GestureClassifier().predict(feed(hand.points_px, mirrored=False)[None])[0]
+    # What the pipeline feeds the model: kz42 and MediaPipe's depth.
+    want = GestureClassifier().predict(hand_features(hand.points_px, mirrored=False)[None])[0]
     label, score = m.classify(frame, hand)
     assert label == want[0] and score == pytest.approx(want[1])
     assert label == "open_palm"

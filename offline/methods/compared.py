@@ -25,7 +25,7 @@ import numpy as np
 
 from offline.methods.base import HandMethod, HandSample
 from offline.methods.render import CROP_SIZE, SKELETON_SIZE, draw_skeleton, low_resolution, skin_segment
-from services.vision_worker.features import kz42_features
+from services.vision_worker.features import hand_features, kz42_features
 
 if TYPE_CHECKING:  # annotations only: torch is imported inside the methods that train
     import torch
@@ -260,11 +260,6 @@ class SkyhandMethod(HandMethod):
         self.labels = tuple(self.classifier.labels)
 
     def features(self, sample: HandSample) -> np.ndarray:
-        from services.vision_worker import features
-
-        hand_features = getattr(features, "hand_features", None)
-        if hand_features is None:
-            return kz42_features(sample.points_px, mirrored=False)
         return hand_features(sample.points_px, mirrored=False)
 
     def probabilities(self, inputs: np.ndarray) -> np.ndarray:

@@ -64,10 +64,6 @@ class PhotoSet:
     def truths(self) -> list[str]:
         return [gesture_of_hagrid(c) for c in self.classes]
 
-    def subset(self, idx: Sequence[int]) -> PhotoSet:
-        return PhotoSet([self.hashes[i] for i in idx], [self.classes[i] for i in idx],
-                        [self.splits[i] for i in idx], [self.samples[i] for i in idx])
-
 
 def extract(photos: Sequence[ds.Photo], cache_file: Path, task: Path | None, progress: bool) -> dict[str, np.ndarray]:
     return ds.extract_photo_landmarks(photos, cache_file, task, progress=progress)
@@ -218,7 +214,7 @@ def detect_range(boxes: Sequence[ds.SceneBox], distances: Sequence[float], task:
 
 
 @dataclass(frozen=True)
-class _Pred:
+class Prediction:
     """What evaluate.nearest_hand reads of a hand: its box and one method's prediction for it."""
 
     box_px: tuple[float, float, float, float]
@@ -231,7 +227,7 @@ def range_predictions(det: RangeDetections, hand_preds: Sequence[tuple[str, floa
     preds, scores = [], []
     for t in range(len(det.truth)):
         a, n = int(det.first[t]), int(det.count[t])
-        hands = [_Pred(tuple(det.boxes[i]), hand_preds[i][0], hand_preds[i][1]) for i in range(a, a + n)]
+        hands = [Prediction(tuple(det.boxes[i]), hand_preds[i][0], hand_preds[i][1]) for i in range(a, a + n)]
         g, s = ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))
         preds.append(g)
         scores.append(s)
