@@ -23,6 +23,7 @@ import json
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -257,25 +258,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    import torch
+@dataclass
+class PhotoSets:
+    """The photo samples every method shares: trained on (fit), early stopping (val), and scored (held, wide)."""
 
-    torch.set_num_threads(max(1, args.threads))
-    t_all = time.perf_counter()
-    timings: dict[str, float] = {}
-    root = data_dir()
-    if root is None:
-        print("error: no shared data (set SKYHAND_DATA)", file=sys.stderr)
-        return 2
-    out = args.out or (REPO_ROOT / "build" / ("compare_quick" if args.quick else "compare"))
-    task = args.task or (models_dir() / "hand_landmarker.task")
-    progress = not args.quiet
-    distances = tuple(float(d) for d in args.distances)
-    lm_cache = REPO_ROOT / "build" / "landmark_cache"
+    fit: md.PhotoSet
+    val: md.PhotoSet
+    held: md.PhotoSet  # the held-out part of photos/, less the photos the production model trained on
+    wide: md.PhotoSet  # photos_wide/: other people
+    held_trained_by_production: int  # held-out photos left out because the production model trained on them
 
-    # Photos: one MediaPipe pass (cached), shared by every method.
-    t0 = time.perf_counter()
+
+def photo_sets(root: Path, task: Path, args: argparse.Namespace, lm_cache: Path, progress: bool) -> PhotoSets:
+    """One MediaPipe pass over the photos (cached), shared by every method."""
     photos = select_photos(ds.list_photos(root / "photos"), 20 if args.quick else None)
     ext = md.extract(photos, lm_cache / "photos.npz", task, progress)
     train_idx = training_indices(ext, 8 * 13 if args.quick else args.max_train, args.seed)
@@ -291,16 +286,18 @@ def main(argv: list[str] | None = None) -> int:
     wide = select_photos(ds.list_photos(root / "photos_wide"), 3 if args.quick else None)
     ext_w = md.extract(wide, lm_cache / "photos_wide.npz", task, progress)
     wide_set = md.photo_set(wide, ext_w, list(range(len(wide))), progress)
-    timings["photos_s"] = time.perf_counter() - t0
     n_split = int(((ext["split"] == "train") & ext["found"]).sum())
     log(f"photos: {len(fit_idx)} train + {len(val_idx)} validation (of {n_split} training-split photos with a hand), "
         f"{len(held_keep)} held out ({len(held) - len(held_keep)} left out: the "
         f"production model trained on them), {len(wide)} photos_wide")
+    return PhotoSets(fit_set, val_set, held_set, wide_set, len(held) - len(held_keep))
 
-    # Range: one pipeline pass per scene box × distance (whole frame; and hand located), cached.
-    t0 = time.perf_counter()
+
+def range_detections(root: Path, task: Path, distances: tuple[float, ...], out: Path, quick: bool,
+                     progress: bool) -> dict[str, md.RangeDetections]:
+    """One pipeline pass per scene box × distance, whole frame ("range") and hand located ("located"), cached."""
     boxes = ds.read_scenes(root / "scenes")
-    if args.quick:
+    if quick:
         boxes = boxes[::25]
     dets: dict[str, md.RangeDetections] = {}
     for name, located in (("range", False), ("located", True)):
@@ -313,17 +310,19 @@ def main(argv: list[str] | None = None) -> int:
         else:
             log(f"{name} detections from the cache {cache_file.name}")
         dets[name] = det
-    det = dets["range"]
-    timings["range_detect_s"] = time.perf_counter() - t0
+    return dets
 
-    # Methods 1-4: train (or load) on the same photos; 5: the production model.
+
+def trained_methods(sets: PhotoSets, out: Path, args: argparse.Namespace,
+                    timings: dict[str, float]) -> list[tuple[HandMethod, float | None]]:
+    """Methods 1-4 trained (or loaded) on the same photos, with their training seconds; then the production model."""
     methods: list[tuple[HandMethod, float | None]] = []
     for cls in cm.TRAINED:
         t0 = time.perf_counter()
         cfg = cm.FitConfig(**{**cls.fit_defaults.__dict__, "seed": args.seed})
         if args.quick:
             cfg.max_epochs, cfg.patience = 1, 1
-        trained, fresh = get_method(cls, out / "models", fit_set, val_set, cfg, args.train)
+        trained, fresh = get_method(cls, out / "models", sets.fit, sets.val, cfg, args.train)
         t = time.perf_counter() - t0
         timings[f"train_{cls.key}_s"] = t if fresh else 0.0
         rep = trained.fit_report
@@ -332,15 +331,48 @@ def main(argv: list[str] | None = None) -> int:
             f"val_acc {rep.best_val_acc if rep else float('nan'):.3f}, {rep.seconds if rep else 0:.0f} s of training")
         methods.append((trained, rep.seconds if rep else None))
     methods.append((cm.SkyhandMethod(), None))
+    return methods
 
-    # Score every method on the same samples.
+
+def method_entry(m: HandMethod, train_s: float | None, sets: PhotoSets, dets: dict[str, md.RangeDetections],
+                 distances: tuple[float, ...]) -> dict:
+    """One method's figures on every set of samples."""
+    det = dets["range"]
+    hrep, ms = photo_scores(m, sets.held)
+    wrep, _ = photo_scores(m, sets.wide)
+    rrep = range_scores(m, det, distances)
+    lrep = range_scores(m, dets["located"], distances)
+    entry = {"title": m.title, "labels": list(m.labels), "train_s": train_s, "classify_ms": round(ms, 3),
+             "photos": _overall(hrep), "photos_wide": _overall(wrep), "range": _overall(rrep),
+             "range_per_distance": rrep["per_distance"], "located": _overall(lrep),
+             "located_per_distance": lrep["per_distance"]}
+    if isinstance(m, cm.TorchMethod):
+        entry["params"] = m.n_params()
+        entry["fit"] = m.fit_report.__dict__ if m.fit_report else None
+    elif isinstance(m, cm.SkyhandMethod):
+        same = sum(g == p for (g, _), p in zip(rrep["hand_predictions"], det.pipe_gesture.tolist(), strict=True))
+        entry["model_hash"] = m.classifier.model_hash
+        if det.pipe_model == m.classifier.model_hash:
+            entry["matches_pipeline_gestures"] = f"{same}/{len(det.pipe_gesture)}"
+            log(f"skyhand row ({m.classifier.model_hash}): on the cached landmarks it gives the pipeline's own "
+                f"gesture for {same}/{len(det.pipe_gesture)} range hands")
+        else:
+            log(f"skyhand row: model {m.classifier.model_hash}; the range cache was made with "
+                f"{det.pipe_model or '?'}, so its gestures are not compared")
+    return entry
+
+
+def results_header(sets: PhotoSets, dets: dict[str, md.RangeDetections], distances: tuple[float, ...],
+                   args: argparse.Namespace) -> dict:
+    """What the results say before any method is scored: sizes, and what MediaPipe alone finds."""
+    det = dets["range"]
     res: dict = {"methods": {}, "range_distances": [f"{d:g}" for d in distances], "quick": args.quick,
-                 "n": {"photos": len(held_set.samples), "photos_wide": len(wide_set.samples),
+                 "n": {"photos": len(sets.held.samples), "photos_wide": len(sets.wide.samples),
                        "range": len(det.truth)},
-                 "train": {"n_fit": len(fit_idx), "n_val": len(val_idx), "max_train": args.max_train,
+                 "train": {"n_fit": len(sets.fit.hashes), "n_val": len(sets.val.hashes), "max_train": args.max_train,
                            "source": "photos/ training split (dataset.photo_split), landmarks of "
                                      "dataset.extract_photo_landmarks"},
-                 "excluded_heldout_trained_by_production": len(held) - len(held_keep),
+                 "excluded_heldout_trained_by_production": sets.held_trained_by_production,
                  "range_found": {}, "located_found": {}}
     for name, dd in dets.items():
         for d in distances:
@@ -349,44 +381,17 @@ def main(argv: list[str] | None = None) -> int:
     # Accuracy of a method that never answers (every frame "none"): the share of non-commands.
     res["all_none"] = {f"{d:g}": round(float(np.mean(det.truth[det.distance == d] == OTHER)), 4)
                        if (det.distance == d).any() else None for d in distances}
-    t0 = time.perf_counter()
-    for m, train_s in methods:
-        hrep, ms = photo_scores(m, held_set)
-        wrep, _ = photo_scores(m, wide_set)
-        rrep = range_scores(m, det, distances)
-        lrep = range_scores(m, dets["located"], distances)
-        entry = {"title": m.title, "labels": list(m.labels), "train_s": train_s, "classify_ms": round(ms, 3),
-                 "photos": _overall(hrep), "photos_wide": _overall(wrep), "range": _overall(rrep),
-                 "range_per_distance": rrep["per_distance"], "located": _overall(lrep),
-                 "located_per_distance": lrep["per_distance"]}
-        if isinstance(m, cm.TorchMethod):
-            entry["params"] = m.n_params()
-            entry["fit"] = m.fit_report.__dict__ if m.fit_report else None
-        elif isinstance(m, cm.SkyhandMethod):
-            same = sum(g == p for (g, _), p in zip(rrep["hand_predictions"], det.pipe_gesture.tolist(), strict=True))
-            entry["model_hash"] = m.classifier.model_hash
-            if det.pipe_model == m.classifier.model_hash:
-                entry["matches_pipeline_gestures"] = f"{same}/{len(det.pipe_gesture)}"
-                log(f"skyhand row ({m.classifier.model_hash}): on the cached landmarks it gives the pipeline's own "
-                    f"gesture for {same}/{len(det.pipe_gesture)} range hands")
-            else:
-                log(f"skyhand row: model {m.classifier.model_hash}; the range cache was made with "
-                    f"{det.pipe_model or '?'}, so its gestures are not compared")
-        res["methods"][m.key] = entry
-    timings["score_s"] = time.perf_counter() - t0
-    timings["total_s"] = time.perf_counter() - t_all
-    res["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
-    res["title"] = (f"{'QUICK ' if args.quick else ''}Accuracy vs distance. Methods 1-4 trained on {len(fit_idx)} "
-                    f"photos/ (training split); {res['n']['range']} scene frames; no hand found = 'none' "
-                    f"(right for a non-command)")
+    return res
 
+
+def write_results(res: dict, out: Path, update_docs: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_tables(res)
     (out / "comparison_table.md").write_text(table, encoding="utf-8")
     (out / "results.json").write_text(json.dumps(res, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     png = out / "accuracy_vs_distance.png"
     plot(res, png)
-    if not args.quick and not args.no_docs:
+    if update_docs:
         DOC_PNG.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(png, DOC_PNG)
         if update_doc(table):
@@ -395,6 +400,44 @@ def main(argv: list[str] | None = None) -> int:
     print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in res["timings_s"].items()))
     print(f"wrote {out}/results.json, comparison_table.md, accuracy_vs_distance.png")
     print(summary_line(res))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    t_all = time.perf_counter()
+    timings: dict[str, float] = {}
+    root = data_dir()
+    if root is None:
+        print("error: no shared data (set SKYHAND_DATA)", file=sys.stderr)
+        return 2
+    out = args.out or (REPO_ROOT / "build" / ("compare_quick" if args.quick else "compare"))
+    task = args.task or (models_dir() / "hand_landmarker.task")
+    progress = not args.quiet
+    distances = tuple(float(d) for d in args.distances)
+
+    t0 = time.perf_counter()
+    sets = photo_sets(root, task, args, REPO_ROOT / "build" / "landmark_cache", progress)
+    timings["photos_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    dets = range_detections(root, task, distances, out, args.quick, progress)
+    timings["range_detect_s"] = time.perf_counter() - t0
+    methods = trained_methods(sets, out, args, timings)
+
+    # Score every method on the same samples.
+    res = results_header(sets, dets, distances, args)
+    t0 = time.perf_counter()
+    for m, train_s in methods:
+        res["methods"][m.key] = method_entry(m, train_s, sets, dets, distances)
+    timings["score_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - t_all
+    res["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
+    res["title"] = (f"{'QUICK ' if args.quick else ''}Accuracy vs distance. Methods 1-4 trained on "
+                    f"{len(sets.fit.hashes)} photos/ (training split); {res['n']['range']} scene frames; no hand "
+                    f"found = 'none' (right for a non-command)")
+    write_results(res, out, update_docs=not args.quick and not args.no_docs)
     return 0
 
 
