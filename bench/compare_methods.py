@@ -125,7 +125,7 @@ def hand_predictions(method: HandMethod, samples: list[HandSample]) -> tuple[lis
 def photo_scores(method: HandMethod, ps: md.PhotoSet) -> tuple[dict, float]:
     found = [i for i, s in enumerate(ps.samples) if s is not None]
     hp, ms = hand_predictions(method, [s for s in ps.samples if s is not None])
-    preds: list[str] = [ev.NO_HAND] * len(ps.samples)
+    preds: list[str] = [NO_HAND] * len(ps.samples)
     scores = [0.0] * len(ps.samples)
     for i, (g, s) in zip(found, hp, strict=True):
         preds[i], scores[i] = g, s

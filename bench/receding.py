@@ -44,7 +44,7 @@ from services.commander.voting import DecisionWindow, Vote
 from services.vision_worker import ranging
 from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
 from shared.config import data_dir
-from shared.vocabulary import NON_COMMANDS, OTHER
+from shared.vocabulary import NO_HAND, NON_COMMANDS, OTHER
 
 BANDS = (1, 2, 3, 4, 5, 6, 8, 10, 12)
 
@@ -81,7 +81,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                 result = pipe.process_jpeg(smp.jpeg)
                 frame_ms.append(sum(result.timings_ms.values()))
                 hand = ev.nearest(result.hands, smp.centre, smp.box_px[3])
-                gesture, score = (ev.NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
+                gesture, score = (NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
                 # What the worker tells the commander's slot vote: the farthest the operator can be.
                 estimate = (None if hand is None else
                             ranging.hand_distance_m(hand, ev.FRAME_W, ev.HFOV_DEG, as_open_hand=True))
@@ -90,7 +90,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                 t = tally[band_of(smp.distance_m)]
                 truth = sb.label
                 t["frames"] += 1
-                t["found"] += gesture != ev.NO_HAND
+                t["found"] += gesture != NO_HAND
                 if ev.is_false_action(truth, gesture):
                     t["false_action"] += 1
                     false_by_class[sb.hagrid_class][gesture] += 1
