@@ -122,19 +122,18 @@ def test_the_running_vision_worker_loads_no_training_code():
 # -- no import cycles ---------------------------------------------------------------------------------------------
 
 
-def import_graph(roots: tuple[str, ...] = GRAPH_ROOTS) -> dict[str, set[str]]:
-    """Module → the project modules it imports, from the source: every import, at module level or inside a
-    function, except those under `if TYPE_CHECKING:`."""
-    files = {_module_name(p): p for p in sources(roots)}
+def graph_of(modules: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
+    """Module → the modules of `modules` it imports, from their source ({name: (source, is_package)}): every
+    import, at module level or inside a function, except those under `if TYPE_CHECKING:`."""
     graph: dict[str, set[str]] = {}
-    for name, path in files.items():
-        edges: set[str] = set()
-        for node, _ in _imports(ast.parse(path.read_text(), str(path))):
-            for target in _targets(node, name, path.name == "__init__.py"):
-                if target in files and target != name:
-                    edges.add(target)
-        graph[name] = edges
+    for name, (source, is_package) in modules.items():
+        graph[name] = {target for node, _ in _imports(ast.parse(source, name))
+                       for target in _targets(node, name, is_package) if target in modules and target != name}
     return graph
+
+
+def import_graph(roots: tuple[str, ...] = GRAPH_ROOTS) -> dict[str, set[str]]:
+    return graph_of({_module_name(p): (p.read_text(), p.name == "__init__.py") for p in sources(roots)})
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -166,10 +165,17 @@ def test_find_cycle_names_the_cycle():
 
 
 def test_import_graph_reads_lazy_imports_and_skips_type_checking_ones():
-    graph = import_graph()
-    assert "offline.evaluate" in graph["services.cli"]  # inside a function
-    assert "services.vision_worker.pipeline" in graph["offline.record"]  # inside a function
-    assert "services.vision_worker.pipeline" not in graph["services.vision_worker.ranging"]  # TYPE_CHECKING only
+    modules = {
+        "pkg": ("", True),
+        "pkg.a": ("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import b\n"
+                  "def f():\n    from . import c\n", False),
+        "pkg.b": ("import pkg.a\n", False),
+        "pkg.c": ("class C:\n    def m(self):\n        from pkg.b import x\n", False),
+    }
+    # `from . import c` loads the package (its __init__) and then c; the TYPE_CHECKING import loads nothing.
+    assert graph_of(modules) == {"pkg": set(), "pkg.a": {"pkg", "pkg.c"}, "pkg.b": {"pkg.a"}, "pkg.c": {"pkg.b"}}
+    assert find_cycle(graph_of(modules)) == ["pkg.a", "pkg.c", "pkg.b", "pkg.a"]
+    assert "offline.evaluate" in import_graph()["services.cli"]  # the CLI's dispatch, inside a function
 
 
 def test_no_import_cycles():
