@@ -21,7 +21,8 @@ The ONNX graph is built with onnx.helper (BN folded into the convolutions): inpu
 output "probs" = softmax(logits / T), T fitted on the validation part (temperature scaling).
 
 Outputs (--out, default models/): appearance_classifier.onnx, appearance_labels.json, appearance_model_card.json.
-torch is imported inside train() only; synth_crop and load_photos need numpy and OpenCV alone (the bench uses them).
+torch is imported inside the functions that train, export and check the model, never at import; synth_crop and
+load_photos need numpy and OpenCV alone (the bench uses them).
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ from services.vision_worker.appearance import (
 )
 from shared.vocabulary import OTHER
 
-if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside train()
+if TYPE_CHECKING:  # for annotations only: torch is imported at run time, inside the functions that use it
     import torch
 
 CARD_FILE = "appearance_model_card.json"

@@ -1,4 +1,4 @@
-"""The compared methods (services/vision_worker/methods): skeleton drawing, hand crop, skin mask, networks, the
+"""The compared methods (offline/methods): skeleton drawing, hand crop, skin mask, networks, the
 method interface, the shared range detections, and bench/compare_methods.py --quick."""
 
 from __future__ import annotations
