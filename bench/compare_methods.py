@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The paper's comparative study, reproduced: four hand classifiers (and the production one) on the same detections.
 
-Methods (services/vision_worker/methods/compared.py): 1. landmarks (kz42) → keypoint MLP; 2. the paper's method,
+Methods (offline/methods/compared.py): 1. landmarks (kz42) → keypoint MLP; 2. the paper's method,
 landmark skeleton on a blank 224×224 image → CNN; 3. raw hand crop → CNN; 4. skin-segmented crop → CNN;
 5. Skyhand's current model (models/gesture_classifier.onnx). All share one MediaPipe detection per image; 1-4 are
 trained here on the same photos (the training split of photos/, `dataset.photo_split`), cached under OUT/models/.
@@ -23,17 +23,19 @@ import json
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
-from services.vision_worker.methods import compared as cm
-from services.vision_worker.methods import data as md
-from services.vision_worker.methods.base import TRAIN_LABELS, HandMethod, HandSample
-from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE, SKELETON_SIZE
+from offline import dataset as ds
+from offline import evaluate as ev
+from offline.methods import compared as cm
+from offline.methods import data as md
+from offline.methods.base import HandMethod, HandSample
+from offline.methods.render import CROP_PAD, CROP_SIZE, SKELETON_SIZE
 from shared.config import REPO_ROOT, data_dir, models_dir
+from shared.vocabulary import NO_HAND, OTHER, PHOTO_GESTURES, gesture_of_hagrid
 
 DISTANCES = (1, 2, 3, 5, 8, 10, 12, 15)
 DOC = REPO_ROOT / "docs" / "comparison.md"
@@ -86,7 +88,7 @@ def is_validation(h: str) -> bool:
 
 
 def labels_of(classes: list[str]) -> np.ndarray:
-    return np.array([TRAIN_LABELS.index(ds.hagrid_label(c)) for c in classes], dtype=np.int64)
+    return np.array([PHOTO_GESTURES.index(gesture_of_hagrid(c)) for c in classes], dtype=np.int64)
 
 
 # -- methods ----------------------------------------------------------------------------------------------------
@@ -123,7 +125,7 @@ def hand_predictions(method: HandMethod, samples: list[HandSample]) -> tuple[lis
 def photo_scores(method: HandMethod, ps: md.PhotoSet) -> tuple[dict, float]:
     found = [i for i, s in enumerate(ps.samples) if s is not None]
     hp, ms = hand_predictions(method, [s for s in ps.samples if s is not None])
-    preds: list[str] = [ev.NO_HAND] * len(ps.samples)
+    preds: list[str] = [NO_HAND] * len(ps.samples)
     scores = [0.0] * len(ps.samples)
     for i, (g, s) in zip(found, hp, strict=True):
         preds[i], scores[i] = g, s
@@ -248,12 +250,156 @@ def build_parser() -> argparse.ArgumentParser:
                    "other work, two threads ran a step 1.5-200× slower)")
     p.add_argument("--max-train", type=int, default=4000, help="training photos, spread over the classes "
                    "(0 = all; default 4000)")
-    p.add_argument("--distances", type=ev._distances, default=list(DISTANCES), metavar="D1,D2,...")
+    p.add_argument("--distances", type=ev.distances_arg, default=list(DISTANCES), metavar="D1,D2,...")
     p.add_argument("--no-docs", action="store_true", help="do not touch docs/ (a full run updates them)")
     p.add_argument("--task", type=Path, default=None, help="hand_landmarker.task (default: models/)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
+
+
+@dataclass
+class PhotoSets:
+    """The photo samples every method shares: trained on (fit), early stopping (val), and scored (held, wide)."""
+
+    fit: md.PhotoSet
+    val: md.PhotoSet
+    held: md.PhotoSet  # the held-out part of photos/, less the photos the production model trained on
+    wide: md.PhotoSet  # photos_wide/: other people
+    held_trained_by_production: int  # held-out photos left out because the production model trained on them
+
+
+def photo_sets(root: Path, task: Path, args: argparse.Namespace, lm_cache: Path, progress: bool) -> PhotoSets:
+    """One MediaPipe pass over the photos (cached), shared by every method."""
+    photos = select_photos(ds.list_photos(root / "photos"), 20 if args.quick else None)
+    ext = md.extract(photos, lm_cache / "photos.npz", task, progress)
+    train_idx = training_indices(ext, 8 * 13 if args.quick else args.max_train, args.seed)
+    trained_on = ev.training_photo_hashes(models_dir() / "gesture_classifier.onnx")
+    held = [i for i in range(len(photos)) if ext["split"][i] == "heldout"]
+    held_keep = [i for i in held if str(ext["hash"][i])[:12] not in trained_on]
+    val_idx = [i for i in train_idx if is_validation(str(ext["hash"][i]))] or train_idx[::10]
+    val_of = set(val_idx)
+    fit_idx = [i for i in train_idx if i not in val_of]
+    fit_set = md.photo_set(photos, ext, fit_idx, progress)
+    val_set = md.photo_set(photos, ext, val_idx, progress)
+    held_set = md.photo_set(photos, ext, held_keep, progress)
+    wide = select_photos(ds.list_photos(root / "photos_wide"), 3 if args.quick else None)
+    ext_w = md.extract(wide, lm_cache / "photos_wide.npz", task, progress)
+    wide_set = md.photo_set(wide, ext_w, list(range(len(wide))), progress)
+    n_split = int(((ext["split"] == "train") & ext["found"]).sum())
+    log(f"photos: {len(fit_idx)} train + {len(val_idx)} validation (of {n_split} training-split photos with a hand), "
+        f"{len(held_keep)} held out ({len(held) - len(held_keep)} left out: the "
+        f"production model trained on them), {len(wide)} photos_wide")
+    return PhotoSets(fit_set, val_set, held_set, wide_set, len(held) - len(held_keep))
+
+
+def range_detections(root: Path, task: Path, distances: tuple[float, ...], out: Path, quick: bool,
+                     progress: bool) -> dict[str, md.RangeDetections]:
+    """One pipeline pass per scene box × distance, whole frame ("range") and hand located ("located"), cached."""
+    boxes = ds.read_scenes(root / "scenes")
+    if quick:
+        boxes = boxes[::25]
+    dets: dict[str, md.RangeDetections] = {}
+    for name, located in (("range", False), ("located", True)):
+        key = md.range_key(boxes, distances, task, CROP_SIZE, CROP_PAD, located)
+        cache_file = out / "cache" / f"{name}_{key}.npz"
+        det = md.RangeDetections.load(cache_file, key)
+        if det is None:
+            det = md.detect_range(boxes, distances, task, progress=progress, located=located)
+            det.save(cache_file, key)
+        else:
+            log(f"{name} detections from the cache {cache_file.name}")
+        dets[name] = det
+    return dets
+
+
+def trained_methods(sets: PhotoSets, out: Path, args: argparse.Namespace,
+                    timings: dict[str, float]) -> list[tuple[HandMethod, float | None]]:
+    """Methods 1-4 trained (or loaded) on the same photos, with their training seconds; then the production model."""
+    methods: list[tuple[HandMethod, float | None]] = []
+    for cls in cm.TRAINED:
+        t0 = time.perf_counter()
+        cfg = cm.FitConfig(**{**cls.fit_defaults.__dict__, "seed": args.seed})
+        if args.quick:
+            cfg.max_epochs, cfg.patience = 1, 1
+        trained, fresh = get_method(cls, out / "models", sets.fit, sets.val, cfg, args.train)
+        t = time.perf_counter() - t0
+        timings[f"train_{cls.key}_s"] = t if fresh else 0.0
+        rep = trained.fit_report
+        log(f"{cls.key}: {'trained' if fresh else 'cached'}, {trained.n_params()} parameters, "
+            f"{rep.epochs if rep else '?'} epochs (best {rep.best_epoch if rep else '?'}), "
+            f"val_acc {rep.best_val_acc if rep else float('nan'):.3f}, {rep.seconds if rep else 0:.0f} s of training")
+        methods.append((trained, rep.seconds if rep else None))
+    methods.append((cm.SkyhandMethod(), None))
+    return methods
+
+
+def method_entry(m: HandMethod, train_s: float | None, sets: PhotoSets, dets: dict[str, md.RangeDetections],
+                 distances: tuple[float, ...]) -> dict:
+    """One method's figures on every set of samples."""
+    det = dets["range"]
+    hrep, ms = photo_scores(m, sets.held)
+    wrep, _ = photo_scores(m, sets.wide)
+    rrep = range_scores(m, det, distances)
+    lrep = range_scores(m, dets["located"], distances)
+    entry = {"title": m.title, "labels": list(m.labels), "train_s": train_s, "classify_ms": round(ms, 3),
+             "photos": _overall(hrep), "photos_wide": _overall(wrep), "range": _overall(rrep),
+             "range_per_distance": rrep["per_distance"], "located": _overall(lrep),
+             "located_per_distance": lrep["per_distance"]}
+    if isinstance(m, cm.TorchMethod):
+        entry["params"] = m.n_params()
+        entry["fit"] = m.fit_report.__dict__ if m.fit_report else None
+    elif isinstance(m, cm.SkyhandMethod):
+        same = sum(g == p for (g, _), p in zip(rrep["hand_predictions"], det.pipe_gesture.tolist(), strict=True))
+        entry["model_hash"] = m.classifier.model_hash
+        if det.pipe_model == m.classifier.model_hash:
+            entry["matches_pipeline_gestures"] = f"{same}/{len(det.pipe_gesture)}"
+            log(f"skyhand row ({m.classifier.model_hash}): on the cached landmarks it gives the pipeline's own "
+                f"gesture for {same}/{len(det.pipe_gesture)} range hands")
+        else:
+            log(f"skyhand row: model {m.classifier.model_hash}; the range cache was made with "
+                f"{det.pipe_model or '?'}, so its gestures are not compared")
+    return entry
+
+
+def results_header(sets: PhotoSets, dets: dict[str, md.RangeDetections], distances: tuple[float, ...],
+                   args: argparse.Namespace) -> dict:
+    """What the results say before any method is scored: sizes, and what MediaPipe alone finds."""
+    det = dets["range"]
+    res: dict = {"methods": {}, "range_distances": [f"{d:g}" for d in distances], "quick": args.quick,
+                 "n": {"photos": len(sets.held.samples), "photos_wide": len(sets.wide.samples),
+                       "range": len(det.truth)},
+                 "train": {"n_fit": len(sets.fit.hashes), "n_val": len(sets.val.hashes), "max_train": args.max_train,
+                           "source": "photos/ training split (dataset.photo_split), landmarks of "
+                                     "dataset.extract_photo_landmarks"},
+                 "excluded_heldout_trained_by_production": sets.held_trained_by_production,
+                 "range_found": {}, "located_found": {}}
+    for name, dd in dets.items():
+        for d in distances:
+            found = [_found_near(dd, int(t)) for t in np.nonzero(dd.distance == d)[0]]
+            res[f"{name}_found"][f"{d:g}"] = round(float(np.mean(found)), 4) if found else None
+    # Accuracy of a method that never answers (every frame "none"): the share of non-commands.
+    res["all_none"] = {f"{d:g}": round(float(np.mean(det.truth[det.distance == d] == OTHER)), 4)
+                       if (det.distance == d).any() else None for d in distances}
+    return res
+
+
+def write_results(res: dict, out: Path, update_docs: bool) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown_tables(res)
+    (out / "comparison_table.md").write_text(table, encoding="utf-8")
+    (out / "results.json").write_text(json.dumps(res, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    png = out / "accuracy_vs_distance.png"
+    plot(res, png)
+    if update_docs:
+        DOC_PNG.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(png, DOC_PNG)
+        if update_doc(table):
+            log(f"updated {DOC.relative_to(REPO_ROOT)} and {DOC_PNG.relative_to(REPO_ROOT)}")
+    print(table)
+    print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in res["timings_s"].items()))
+    print(f"wrote {out}/results.json, comparison_table.md, accuracy_vs_distance.png")
+    print(summary_line(res))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -271,136 +417,34 @@ def main(argv: list[str] | None = None) -> int:
     task = args.task or (models_dir() / "hand_landmarker.task")
     progress = not args.quiet
     distances = tuple(float(d) for d in args.distances)
-    lm_cache = REPO_ROOT / "build" / "landmark_cache"
 
-    # Photos: one MediaPipe pass (cached), shared by every method.
     t0 = time.perf_counter()
-    photos = select_photos(ds.list_photos(root / "photos"), 20 if args.quick else None)
-    ext = md.extract(photos, lm_cache / "photos.npz", task, progress)
-    train_idx = training_indices(ext, 8 * 13 if args.quick else args.max_train, args.seed)
-    trained_on = ev.training_photo_hashes(models_dir() / "gesture_classifier.onnx")
-    held = [i for i in range(len(photos)) if ext["split"][i] == "heldout"]
-    held_keep = [i for i in held if str(ext["hash"][i])[:12] not in trained_on]
-    val_idx = [i for i in train_idx if is_validation(str(ext["hash"][i]))] or train_idx[::10]
-    val_of = set(val_idx)
-    fit_idx = [i for i in train_idx if i not in val_of]
-    fit_set = md.photo_set(photos, ext, fit_idx, progress)
-    val_set = md.photo_set(photos, ext, val_idx, progress)
-    held_set = md.photo_set(photos, ext, held_keep, progress)
-    wide = select_photos(ds.list_photos(root / "photos_wide"), 3 if args.quick else None)
-    ext_w = md.extract(wide, lm_cache / "photos_wide.npz", task, progress)
-    wide_set = md.photo_set(wide, ext_w, list(range(len(wide))), progress)
+    sets = photo_sets(root, task, args, REPO_ROOT / "build" / "landmark_cache", progress)
     timings["photos_s"] = time.perf_counter() - t0
-    n_split = int(((ext["split"] == "train") & ext["found"]).sum())
-    log(f"photos: {len(fit_idx)} train + {len(val_idx)} validation (of {n_split} training-split photos with a hand), "
-        f"{len(held_keep)} held out ({len(held) - len(held_keep)} left out: the "
-        f"production model trained on them), {len(wide)} photos_wide")
-
-    # Range: one pipeline pass per scene box × distance (whole frame; and hand located), cached.
     t0 = time.perf_counter()
-    boxes = ds.read_scenes(root / "scenes")
-    if args.quick:
-        boxes = boxes[::25]
-    dets: dict[str, md.RangeDetections] = {}
-    for name, located in (("range", False), ("located", True)):
-        key = md.range_key(boxes, distances, task, CROP_SIZE, CROP_PAD, located)
-        cache_file = out / "cache" / f"{name}_{key}.npz"
-        det = md.RangeDetections.load(cache_file, key)
-        if det is None:
-            det = md.detect_range(boxes, distances, task, progress=progress, located=located)
-            det.save(cache_file, key)
-        else:
-            log(f"{name} detections from the cache {cache_file.name}")
-        dets[name] = det
-    det = dets["range"]
+    dets = range_detections(root, task, distances, out, args.quick, progress)
     timings["range_detect_s"] = time.perf_counter() - t0
-
-    # Methods 1-4: train (or load) on the same photos; 5: the production model.
-    methods: list[tuple[HandMethod, float | None]] = []
-    for cls in cm.TRAINED:
-        t0 = time.perf_counter()
-        cfg = cm.FitConfig(**{**cls.fit_defaults.__dict__, "seed": args.seed})
-        if args.quick:
-            cfg.max_epochs, cfg.patience = 1, 1
-        trained, fresh = get_method(cls, out / "models", fit_set, val_set, cfg, args.train)
-        t = time.perf_counter() - t0
-        timings[f"train_{cls.key}_s"] = t if fresh else 0.0
-        rep = trained.fit_report
-        log(f"{cls.key}: {'trained' if fresh else 'cached'}, {trained.n_params()} parameters, "
-            f"{rep.epochs if rep else '?'} epochs (best {rep.best_epoch if rep else '?'}), "
-            f"val_acc {rep.best_val_acc if rep else float('nan'):.3f}, {rep.seconds if rep else 0:.0f} s of training")
-        methods.append((trained, rep.seconds if rep else None))
-    methods.append((cm.SkyhandMethod(), None))
+    methods = trained_methods(sets, out, args, timings)
 
     # Score every method on the same samples.
-    res: dict = {"methods": {}, "range_distances": [f"{d:g}" for d in distances], "quick": args.quick,
-                 "n": {"photos": len(held_set.samples), "photos_wide": len(wide_set.samples),
-                       "range": len(det.truth)},
-                 "train": {"n_fit": len(fit_idx), "n_val": len(val_idx), "max_train": args.max_train,
-                           "source": "photos/ training split (dataset.photo_split), landmarks of "
-                                     "dataset.extract_photo_landmarks"},
-                 "excluded_heldout_trained_by_production": len(held) - len(held_keep),
-                 "range_found": {}, "located_found": {}}
-    for name, dd in dets.items():
-        for d in distances:
-            found = [_found_near(dd, int(t)) for t in np.nonzero(dd.distance == d)[0]]
-            res[f"{name}_found"][f"{d:g}"] = round(float(np.mean(found)), 4) if found else None
-    # Accuracy of a method that never answers (every frame "none"): the share of non-commands.
-    res["all_none"] = {f"{d:g}": round(float(np.mean(det.truth[det.distance == d] == "other")), 4)
-                       if (det.distance == d).any() else None for d in distances}
+    res = results_header(sets, dets, distances, args)
     t0 = time.perf_counter()
     for m, train_s in methods:
-        hrep, ms = photo_scores(m, held_set)
-        wrep, _ = photo_scores(m, wide_set)
-        rrep = range_scores(m, det, distances)
-        lrep = range_scores(m, dets["located"], distances)
-        entry = {"title": m.title, "labels": list(m.labels), "train_s": train_s, "classify_ms": round(ms, 3),
-                 "photos": _overall(hrep), "photos_wide": _overall(wrep), "range": _overall(rrep),
-                 "range_per_distance": rrep["per_distance"], "located": _overall(lrep),
-                 "located_per_distance": lrep["per_distance"]}
-        if isinstance(m, cm.TorchMethod):
-            entry["params"] = m.n_params()
-            entry["fit"] = m.fit_report.__dict__ if m.fit_report else None
-        elif isinstance(m, cm.SkyhandMethod):
-            same = sum(g == p for (g, _), p in zip(rrep["hand_predictions"], det.pipe_gesture.tolist(), strict=True))
-            entry["model_hash"] = m.classifier.model_hash
-            if det.pipe_model == m.classifier.model_hash:
-                entry["matches_pipeline_gestures"] = f"{same}/{len(det.pipe_gesture)}"
-                log(f"skyhand row ({m.classifier.model_hash}): on the cached landmarks it gives the pipeline's own "
-                    f"gesture for {same}/{len(det.pipe_gesture)} range hands")
-            else:
-                log(f"skyhand row: model {m.classifier.model_hash}; the range cache was made with "
-                    f"{det.pipe_model or '?'}, so its gestures are not compared")
-        res["methods"][m.key] = entry
+        res["methods"][m.key] = method_entry(m, train_s, sets, dets, distances)
     timings["score_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
     res["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
-    res["title"] = (f"{'QUICK ' if args.quick else ''}Accuracy vs distance. Methods 1-4 trained on {len(fit_idx)} "
-                    f"photos/ (training split); {res['n']['range']} scene frames; no hand found = 'none' "
-                    f"(right for a non-command)")
-
-    out.mkdir(parents=True, exist_ok=True)
-    table = markdown_tables(res)
-    (out / "comparison_table.md").write_text(table, encoding="utf-8")
-    (out / "results.json").write_text(json.dumps(res, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    png = out / "accuracy_vs_distance.png"
-    plot(res, png)
-    if not args.quick and not args.no_docs:
-        DOC_PNG.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(png, DOC_PNG)
-        if update_doc(table):
-            log(f"updated {DOC.relative_to(REPO_ROOT)} and {DOC_PNG.relative_to(REPO_ROOT)}")
-    print(table)
-    print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in res["timings_s"].items()))
-    print(f"wrote {out}/results.json, comparison_table.md, accuracy_vs_distance.png")
-    print(summary_line(res))
+    res["title"] = (f"{'QUICK ' if args.quick else ''}Accuracy vs distance. Methods 1-4 trained on "
+                    f"{len(sets.fit.hashes)} photos/ (training split); {res['n']['range']} scene frames; no hand "
+                    f"found = 'none' (right for a non-command)")
+    write_results(res, out, update_docs=not args.quick and not args.no_docs)
     return 0
 
 
 def _found_near(det: md.RangeDetections, t: int) -> bool:
     a, n = int(det.first[t]), int(det.count[t])
-    hands = [md._Pred(tuple(det.boxes[i]), "x", 0.0) for i in range(a, a + n)]
-    return ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))[0] != "none"
+    hands = [md.Prediction(tuple(det.boxes[i]), "x", 0.0) for i in range(a, a + n)]
+    return ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))[0] != NO_HAND
 
 
 def _overall(rep: dict) -> dict:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Accuracy and hand-detection rate against distance, old pipeline against new, on the range protocol.
 
-Runs `skyhand eval range` (services/vision_worker/evaluate.py: the shared scenes rescaled for a 1280×720, 82.6°
+Runs `skyhand eval range` (offline/evaluate.py: the shared scenes rescaled for a 1280×720, 82.6°
 Tello camera, JPEG q70, scored on the hand nearest the labelled box) for:
 - whole-frame, 1 frame: the palm detector on the whole frame, each frame on its own (the common set-up and the
   protocol read literally);
@@ -27,7 +27,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from services.vision_worker import evaluate as ev
+from offline import evaluate as ev
 from shared.config import REPO_ROOT, data_dir
 
 DOC_PNG = REPO_ROOT / "docs" / "img" / "range.png"
@@ -43,9 +43,8 @@ def log(msg: str) -> None:
 
 
 def run_one(scenes: Path, pipeline: str, frames: int, distances: list[float], quiet: bool) -> dict:
-    args = argparse.Namespace(dir=scenes, distances=distances, model=None, task=None, num_hands=2,
-                              pipeline=pipeline, frames=frames, quiet=quiet)
-    return ev.eval_range(args)
+    return ev.eval_range(ev.RangeEval(scenes=scenes, distances=tuple(distances), pipeline=pipeline, frames=frames,
+                                      quiet=quiet))
 
 
 def run_all(scenes: Path, frames: int, distances: list[float], jobs: int) -> dict[str, dict]:
@@ -115,7 +114,7 @@ def plot(results: dict[str, dict], path: Path, frames: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=15, help="frames per scaled scene for the tracking pipelines")
-    parser.add_argument("--distances", type=ev._distances, default=list(ev.DEFAULT_DISTANCES))
+    parser.add_argument("--distances", type=ev.distances_arg, default=list(ev.DEFAULT_DISTANCES))
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "build" / "range")
     parser.add_argument("--scenes", type=Path, default=None, help="scenes folder (default: shared data scenes/)")
     parser.add_argument("--quick", action="store_true", help="distances 2,5,10 and 5 frames (a smoke run)")
@@ -158,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         for lab in labels:
             v = results[lab]["per_distance"][d]
             det = detection_rate(v)
-            cells.append(f"{ev._fmt(v['accuracy'])} / {ev._fmt(v['false_action_rate'])} / {ev._fmt(det)}")
+            cells.append(f"{ev.format_value(v['accuracy'])} / {ev.format_value(v['false_action_rate'])} / "
+                         f"{ev.format_value(det)}")
             kv[f"{short[lab]}_acc@{d}m"] = v["accuracy"]
             kv[f"{short[lab]}_det@{d}m"] = det
             kv[f"{short[lab]}_far@{d}m"] = v["false_action_rate"]

@@ -37,14 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
+from offline import dataset as ds
+from offline import evaluate as ev
 from services.commander.main import CommanderSettings
 from services.commander.voting import DecisionWindow, Vote
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
 from services.vision_worker import ranging
-from services.vision_worker.dataset import NON_ACTION
 from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
 from shared.config import data_dir
+from shared.vocabulary import NO_HAND, NON_COMMANDS, OTHER
 
 BANDS = (1, 2, 3, 4, 5, 6, 8, 10, 12)
 
@@ -81,7 +81,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                 result = pipe.process_jpeg(smp.jpeg)
                 frame_ms.append(sum(result.timings_ms.values()))
                 hand = ev.nearest(result.hands, smp.centre, smp.box_px[3])
-                gesture, score = (ev.NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
+                gesture, score = (NO_HAND, 0.0) if hand is None else (hand.gesture, hand.score)
                 # What the worker tells the commander's slot vote: the farthest the operator can be.
                 estimate = (None if hand is None else
                             ranging.hand_distance_m(hand, ev.FRAME_W, ev.HFOV_DEG, as_open_hand=True))
@@ -90,11 +90,11 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
                 t = tally[band_of(smp.distance_m)]
                 truth = sb.label
                 t["frames"] += 1
-                t["found"] += gesture != ev.NO_HAND
+                t["found"] += gesture != NO_HAND
                 if ev.is_false_action(truth, gesture):
                     t["false_action"] += 1
                     false_by_class[sb.hagrid_class][gesture] += 1
-                if truth not in NON_ACTION:
+                if truth not in NON_COMMANDS:
                     t["command_frames"] += 1
                     t["command_right"] += ev.is_correct(truth, gesture)
             if log_every and k % log_every == 0:
@@ -150,10 +150,10 @@ def slot_table(readings: list[dict], slot_frames: int) -> dict[int, dict]:
         truth = hand["label"]
         for distance, decided in slot_decisions(hand["frames"], slot_frames):
             t = tally[band_of(distance)]
-            reading = decided if decided is not None else "other"  # an unclear slot: the drone holds
+            reading = decided if decided is not None else OTHER  # an unclear slot: the drone holds
             t["slots"] += 1
             t["false_action"] += ev.is_false_action(truth, reading)
-            if truth not in NON_ACTION:
+            if truth not in NON_COMMANDS:
                 t["command_slots"] += 1
                 t["command_right"] += ev.is_correct(truth, reading)
     return {b: {"slots": t["slots"],

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
+from offline import dataset as ds
+from offline import evaluate as ev
 from shared.config import REPO_ROOT, data_dir
+from shared.vocabulary import GESTURES, gesture_of_hagrid
 
 DATA = data_dir()
 TASK = REPO_ROOT / "models" / "hand_landmarker.task"
@@ -66,10 +67,10 @@ def test_hagrid_class_mapping() -> None:
     want = {"palm": "open_palm", "stop": "open_palm", "fist": "fist", "like": "thumbs_up", "dislike": "thumbs_down",
             "one": "pointing_up", "peace": "victory"}
     for name, label in want.items():
-        assert ds.hagrid_label(name) == label
+        assert gesture_of_hagrid(name) == label
     for name in ("call", "mute", "ok", "rock", "stop_inverted", "none", "no_gesture", "four", "two_up",
                  "peace_inverted", "three2"):
-        assert ds.hagrid_label(name) == "other", name
+        assert gesture_of_hagrid(name) == "other", name
     assert ds.csv_target_label("unknown") is None
     assert ds.csv_target_label("pointing_any") == "pointing_any"
     with pytest.raises(ValueError):
@@ -125,7 +126,7 @@ def test_landmarks_command_prints_the_contract_and_writes_json_and_png(tmp_path:
     assert pairs["n"] == "3"  # the unknown row is skipped
     rep = json.loads(out.read_text())
     assert rep["skipped_rows"] == {"unknown": 1}
-    assert set(rep["per_class"]) == set(ds.LABELS) and "matrix" in rep["confusion"]
+    assert set(rep["per_class"]) == set(GESTURES) and "matrix" in rep["confusion"]
     assert out.with_suffix(".png").stat().st_size > 1000
 
 
@@ -165,6 +166,34 @@ def test_landmarks_command_refuses_bad_input(tmp_path: Path, capsys) -> None:
     assert "is not a text CSV (is it the scenes layout?)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         ev.main(["range", str(tmp_path), "--distances", "1,-2"])
+
+
+def test_command_line_builds_the_parameters_with_their_own_defaults(tmp_path: Path) -> None:
+    """`skyhand eval` and a direct caller (a bench) mean the same by the defaults; the flags land in their fields."""
+    parse = ev.build_parser().parse_args
+    assert ev.eval_params(parse(["landmarks", "a.csv"])) == ev.LandmarksEval(csv=Path("a.csv"))
+    assert ev.eval_params(parse(["photos", "p"])) == ev.PhotosEval(photos=Path("p"))
+    assert ev.eval_params(parse(["range", "s"])) == ev.RangeEval(scenes=Path("s"))
+    assert ev.eval_params(parse(["range", "s", "--distances", "2,5", "--frames", "30", "--pipeline", "tracking",
+                                 "--num-hands", "1"])) == ev.RangeEval(scenes=Path("s"), distances=(2.0, 5.0),
+                                                                       frames=30, pipeline="tracking", num_hands=1)
+    assert ev.eval_params(parse(["landmarks", "a.csv", "--cv", "cv", "--exclude-inconsistent"])) == ev.LandmarksEval(
+        csv=Path("a.csv"), cv=Path("cv"), exclude_inconsistent=True)
+    with pytest.raises(ds.DataError, match="--limit-per-class"):
+        ev.eval_params(parse(["photos", "p", "--limit-per-class", "-1"]))
+    with pytest.raises(ValueError, match="unknown pipeline"):
+        ev.RangeEval(scenes=Path("s"), pipeline="no-such-pipeline")
+    params = ev.PhotosEval(photos=Path("p"))
+    with pytest.raises(ValueError):
+        params.frames = 5  # type: ignore[misc]  # frozen
+
+
+def test_landmarks_are_scored_the_same_called_directly(tmp_path: Path, capsys) -> None:
+    csv_path = tmp_path / "tiny.csv"
+    write_csv(csv_path, [("g1", "open_palm", OPEN_PALM_ROW), ("g1", "point_left_user", POINT_LEFT_ROW)])
+    assert ev.main(["landmarks", str(csv_path)]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert ev.summary_line(ev.eval_landmarks(ev.LandmarksEval(csv=csv_path))) == line
 
 
 needs_data = pytest.mark.skipif(

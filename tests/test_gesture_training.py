@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 from landmark_rows import OPEN_PALM_ROW, POINT_LEFT_ROW
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
+from offline import dataset as ds
+from offline import evaluate as ev
+from offline import shape_model as S
 from services.vision_worker import features as F
 from services.vision_worker.classifier import GestureClassifier
 from shared.config import REPO_ROOT
+from shared.vocabulary import GESTURES
 
 HEADER = ["source", "group", "label_raw", "target", "mirrored_frame", *ds.KZ42_COLUMNS]
 MODELS = REPO_ROOT / "models"
@@ -59,13 +61,13 @@ def test_hand_features_layout() -> None:
 
 def test_shape_features_with_depth() -> None:
     f = F.hand_features(palm_px(-0.2), mirrored=False)[None]
-    s = F.shape_features(f)
-    assert s.shape == (1, F.N_SHAPE_FEATURES_Z)
-    np.testing.assert_allclose(s[0, : F.N_SHAPE_FEATURES], F.shape_features(f[:, : F.N_FEATURES])[0], atol=1e-6)
-    assert s[0, -1] == 1.0 and s[0, F.N_SHAPE_FEATURES + 8] < 0  # index tip nearer the camera than the wrist
+    s = S.shape_features(f)
+    assert s.shape == (1, S.N_SHAPE_FEATURES_Z)
+    np.testing.assert_allclose(s[0, : S.N_SHAPE_FEATURES], S.shape_features(f[:, : F.N_FEATURES])[0], atol=1e-6)
+    assert s[0, -1] == 1.0 and s[0, S.N_SHAPE_FEATURES + 8] < 0  # index tip nearer the camera than the wrist
     flat = f.copy()
     flat[0, -1] = 0.0
-    assert not F.shape_features(flat)[0, F.N_SHAPE_FEATURES :].any()  # flag 0: depth ignored
+    assert not S.shape_features(flat)[0, S.N_SHAPE_FEATURES :].any()  # flag 0: depth ignored
 
 
 # -- the consistency rule --------------------------------------------------------------------------------------
@@ -127,7 +129,7 @@ def test_committed_model_takes_depth_and_kz42() -> None:
 def test_train_extra_adds_a_user_class(tmp_path: Path) -> None:
     pytest.importorskip("torch")
     pytest.importorskip("onnx")
-    from services.vision_worker import train
+    from offline import train
 
     rng = np.random.default_rng(0)
 
@@ -151,18 +153,33 @@ def test_train_extra_adds_a_user_class(tmp_path: Path) -> None:
                      "--out", str(out), "--cv-out", str(tmp_path / "cv")])
     assert rc == 0
     labels = json.loads((out / "gesture_labels.json").read_text())
-    assert labels == [*ds.LABELS, "wave"]
+    assert labels == [*GESTURES, "wave"]
     card = json.loads((out / "gesture_model_card.json").read_text())
     assert card["labels"] == labels and card["data"]["extra"]["new_labels"] == ["wave"]
     assert card["data"]["extra"]["groups"] == ["extra:me"]
     clf = GestureClassifier(out / "gesture_classifier.onnx")
     p = clf.probabilities(row(POINT_LEFT_ROW))
-    assert p.shape == (1, len(ds.LABELS) + 1)
+    assert p.shape == (1, len(GESTURES) + 1)
     np.testing.assert_allclose(p.sum(), 1.0, atol=1e-5)
     # Fold models carry the grown labels too, and list the extra group as held out by one of them.
     held = [json.loads((d / "heldout_groups.json").read_text()) for d in sorted((tmp_path / "cv").glob("fold*"))]
     assert sum("extra:me" in h for h in held) == 1
     assert json.loads(next((tmp_path / "cv").glob("fold*/gesture_labels.json")).read_text()) == labels
+
+
+def test_train_command_line_builds_the_options_with_their_own_defaults() -> None:
+    from offline import train
+
+    parse = train.build_parser().parse_args
+    assert train.train_options(parse([])) == train.TrainOptions()
+    assert train.TrainOptions().config() == train.TrainConfig()
+    got = train.train_options(parse(["--no-photos", "--no-cv", "--epochs", "3", "--ensemble", "2", "--extra", "a.csv",
+                                     "--extra", "b.csv", "--view-tilt", "20", "--small-photos"]))
+    assert got == train.TrainOptions(photos=False, cross_validate=False, epochs=3, ensemble=2, view_tilt_deg=20.0,
+                                     extra=(Path("a.csv"), Path("b.csv")), small_photos=True)
+    # Small copies are of the photos: without photos there are none.
+    assert got.config() == train.TrainConfig(epochs=3, ensemble=2, view_tilt_deg=20.0)
+    assert train.TrainOptions(small_photos=True).config().small_photo_heights == train.SMALL_PHOTO_HEIGHTS
 
 
 def test_eval_card_refuses_another_model(tmp_path: Path, capsys) -> None:
@@ -181,7 +198,7 @@ def test_eval_card_refuses_another_model(tmp_path: Path, capsys) -> None:
 
 def test_augment_keeps_depth_where_the_label_needs_it() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     f = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * 4)
     cfg = train.TrainConfig(z_drop=1.0)
@@ -194,7 +211,7 @@ def test_augment_keeps_depth_where_the_label_needs_it() -> None:
 
 def test_out_of_plane_turn_is_a_rotation_of_hands_with_depth() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     with_depth = np.stack([F.hand_features(palm_px(z), mirrored=False) for z in (-0.4, -0.2, 0.0, 0.3)])
     flat = F.pad_to_input(row(OPEN_PALM_ROW)[None, :])
@@ -218,16 +235,16 @@ def test_out_of_plane_turn_is_a_rotation_of_hands_with_depth() -> None:
 
 def test_synthetic_four_puts_the_thumb_inside_the_palm() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     n = 20
     feat = np.stack([F.hand_features(palm_px(-0.2), mirrored=False)] * n)
-    data = train.TrainSet(feat=feat, shape=np.full(n, F.SHAPES.index("palm")), label=np.full(n, "open_palm"),
+    data = train.TrainSet(feat=feat, shape=np.full(n, S.SHAPES.index("palm")), label=np.full(n, "open_palm"),
                           source=np.full(n, "photo"), group=np.full(n, "photo"), fold=np.arange(n) % 5,
                           photo_hash=np.full(n, ""), needs_depth=np.zeros(n, dtype=bool))
     four = train.synthetic_four(data, np.random.default_rng(0), share=1.0)
     assert len(four.label) == n and set(four.label.tolist()) == {"other"}
-    assert (four.shape == F.SHAPES.index("other")).all() and (four.fold == data.fold).all()
+    assert (four.shape == S.SHAPES.index("other")).all() and (four.fold == data.fold).all()
     p = four.feat[:, : F.N_FEATURES].reshape(-1, 21, 2)
     v = p[:, 17] - p[:, 5]
     t = ((p[:, 4] - p[:, 5]) * v).sum(axis=1) / (v * v).sum(axis=1)
@@ -248,7 +265,7 @@ def test_pipeline_gives_the_classifier_depth_only_when_it_has_it() -> None:
         model_hash = sha256 = "0" * 12
 
         def __init__(self) -> None:
-            self.labels = list(ds.LABELS)
+            self.labels = list(GESTURES)
             self.seen: list[np.ndarray] = []
 
         def predict(self, feats: np.ndarray) -> list[tuple[str, float]]:
@@ -271,31 +288,31 @@ def test_ensemble_onnx_matches_the_mean_of_its_members(tmp_path: Path) -> None:
     pytest.importorskip("onnx")
     import onnxruntime as ort
 
-    from services.vision_worker import train
+    from offline import train
+    from offline.gesture_onnx import export_onnx
 
     trainer = train._Trainer(train.TrainConfig(ensemble=3))
     torch.manual_seed(0)
     members = [trainer.build().eval() for _ in range(3)]
     path = tmp_path / "m.onnx"
-    train.export_onnx(members, 1.3, path)
+    export_onnx(members, 1.3, path)
     feat = np.stack([F.hand_features(palm_px(z), mirrored=False) for z in (-0.3, -0.1, 0.0, 0.2)])
     feat[1, F.N_FEATURES :] = 0.0  # a row without depth
     got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(["probs"], {"features": feat})[0]
     logits = trainer.logits(members, feat)
     with torch.no_grad():
-        x = torch.from_numpy(F.shape_features(feat))
+        x = torch.from_numpy(S.shape_features(feat))
         mean = np.mean([m(x).numpy() for m in members], axis=0)
     np.testing.assert_allclose(logits, mean, atol=1e-5)
     np.testing.assert_allclose(trainer.logits(members[0], feat), trainer.logits(members[:1], feat))
     np.testing.assert_allclose(got, train.label_probs(logits, feat, 1.3), atol=1e-5)
     # One member is the plain MLP: exported from a list of one or from the module itself, the same bytes.
-    assert train.export_onnx(members[:1], 1.3, tmp_path / "a.onnx") == train.export_onnx(members[0], 1.3,
-                                                                                          tmp_path / "b.onnx")
+    assert export_onnx(members[:1], 1.3, tmp_path / "a.onnx") == export_onnx(members[0], 1.3, tmp_path / "b.onnx")
 
 
 def test_small_photo_copies_fall_in_their_photos_fold() -> None:
     pytest.importorskip("torch")
-    from services.vision_worker import train
+    from offline import train
 
     hashes = np.array([ds.content_hash(bytes([k])) for k in range(40)])
     pts = np.stack([palm_px(0.1)] * 40)

@@ -1,4 +1,4 @@
-"""The compared methods (services/vision_worker/methods): skeleton drawing, hand crop, skin mask, networks, the
+"""The compared methods (offline/methods): skeleton drawing, hand crop, skin mask, networks, the
 method interface, the shared range detections, and bench/compare_methods.py --quick."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from services.vision_worker import dataset as ds
-from services.vision_worker.features import kz42_features
-from services.vision_worker.methods import base, data, render
+from offline import dataset as ds
+from offline.methods import base, data, render
 from shared.config import REPO_ROOT, data_dir
+from shared.vocabulary import PHOTO_GESTURES
 
 # A g01 "Open" palm of the landmarks CSV (kz42, mirrored convention), as in test_evaluate.py.
 OPEN_PALM_ROW = (
@@ -216,7 +216,7 @@ def _one_torch_thread():
 
 def test_network_forward_shapes():
     torch = pytest.importorskip("torch")
-    from services.vision_worker.methods.nets import KeypointMLP, PaperCNN
+    from offline.methods.nets import KeypointMLP, PaperCNN
 
     assert KeypointMLP(7)(torch.zeros(5, 42)).shape == (5, 7)
     assert PaperCNN(7, 224, (4, 8, 16, 32))(torch.zeros(2, 3, 224, 224)).shape == (2, 7)
@@ -240,7 +240,7 @@ def _frame_and_hand() -> tuple[np.ndarray, base.Hand]:
 
 def test_every_trained_method_classifies_a_hand_through_the_interface():
     torch = pytest.importorskip("torch")
-    from services.vision_worker.methods import compared as cm
+    from offline.methods import compared as cm
 
     torch.manual_seed(0)
     frame, hand = _frame_and_hand()
@@ -252,7 +252,7 @@ def test_every_trained_method_classifies_a_hand_through_the_interface():
         x = m.features(sample)
         assert x.shape == shapes[key], key
         label, score = m.classify(frame, hand)
-        assert label in m.labels == base.TRAIN_LABELS and 0.0 < score <= 1.0
+        assert label in m.labels == PHOTO_GESTURES and 0.0 < score <= 1.0
         probs = m.probabilities(x[None])
         assert probs.shape == (1, 7) and probs.sum() == pytest.approx(1.0, abs=1e-5)
         assert (label, pytest.approx(score)) == (m.labels[int(np.argmax(probs))], float(probs.max()))
@@ -262,7 +262,7 @@ def test_every_trained_method_classifies_a_hand_through_the_interface():
 
 def test_mlp_learns_palm_vs_fist_and_survives_save_and_load(tmp_path):
     pytest.importorskip("torch")
-    from services.vision_worker.methods import compared as cm
+    from offline.methods import compared as cm
 
     rng = np.random.default_rng(0)
 
@@ -290,17 +290,16 @@ def test_mlp_learns_palm_vs_fist_and_survives_save_and_load(tmp_path):
 
 def test_skyhand_row_is_the_production_classifier_on_the_same_landmarks():
     pytest.importorskip("torch")
+    from offline.methods import compared as cm
     from services.vision_worker.classifier import GestureClassifier
-    from services.vision_worker.methods import compared as cm
+    from services.vision_worker.features import hand_features
 
     if not (REPO_ROOT / "models" / "gesture_classifier.onnx").is_file():
         pytest.skip("no production model")
     frame, hand = _frame_and_hand()
     m = cm.SkyhandMethod()
-    from services.vision_worker import features
-
-    feed = getattr(features, "hand_features", kz42_features)  # what the pipeline feeds the model
-    want = GestureClassifier().predict(feed(hand.points_px, mirrored=False)[None])[0]
+    # What the pipeline feeds the model: kz42 and MediaPipe's depth.
+    want = GestureClassifier().predict(hand_features(hand.points_px, mirrored=False)[None])[0]
     label, score = m.classify(frame, hand)
     assert label == want[0] and score == pytest.approx(want[1])
     assert label == "open_palm"

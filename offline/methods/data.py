@@ -20,10 +20,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.vision_worker import dataset as ds
-from services.vision_worker import evaluate as ev
-from services.vision_worker.methods.base import Hand, HandSample, make_sample
-from services.vision_worker.methods.render import CROP_PAD, CROP_SIZE
+from offline import dataset as ds
+from offline import evaluate as ev
+from offline.methods.base import Hand, HandSample, make_sample
+from offline.methods.render import CROP_PAD, CROP_SIZE
+from shared.vocabulary import gesture_of_hagrid
 
 
 def prep_geometry(hand_px: int, pad: float) -> tuple[float, float]:
@@ -61,11 +62,7 @@ class PhotoSet:
 
     @property
     def truths(self) -> list[str]:
-        return [ds.hagrid_label(c) for c in self.classes]
-
-    def subset(self, idx: Sequence[int]) -> PhotoSet:
-        return PhotoSet([self.hashes[i] for i in idx], [self.classes[i] for i in idx],
-                        [self.splits[i] for i in idx], [self.samples[i] for i in idx])
+        return [gesture_of_hagrid(c) for c in self.classes]
 
 
 def extract(photos: Sequence[ds.Photo], cache_file: Path, task: Path | None, progress: bool) -> dict[str, np.ndarray]:
@@ -217,7 +214,7 @@ def detect_range(boxes: Sequence[ds.SceneBox], distances: Sequence[float], task:
 
 
 @dataclass(frozen=True)
-class _Pred:
+class Prediction:
     """What evaluate.nearest_hand reads of a hand: its box and one method's prediction for it."""
 
     box_px: tuple[float, float, float, float]
@@ -230,7 +227,7 @@ def range_predictions(det: RangeDetections, hand_preds: Sequence[tuple[str, floa
     preds, scores = [], []
     for t in range(len(det.truth)):
         a, n = int(det.first[t]), int(det.count[t])
-        hands = [_Pred(tuple(det.boxes[i]), hand_preds[i][0], hand_preds[i][1]) for i in range(a, a + n)]
+        hands = [Prediction(tuple(det.boxes[i]), hand_preds[i][0], hand_preds[i][1]) for i in range(a, a + n)]
         g, s = ev.nearest_hand(hands, (float(det.centre[t, 0]), float(det.centre[t, 1])), float(det.box_h[t]))
         preds.append(g)
         scores.append(s)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import hashlib
+import os
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -26,23 +27,44 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from shared.vocabulary import GESTURES, NO_HAND, NON_COMMANDS, POINTING, UNCLEAR, gesture_of_hagrid
+from shared.config import REPO_ROOT
+from shared.vocabulary import GESTURES, NO_HAND, POINTING, UNCLEAR, gesture_of_hagrid
 
 if TYPE_CHECKING:  # annotations only: MediaPipe is imported inside the functions that need it
     from mediapipe.tasks.python.vision import HandLandmarker
 
-# The project's output vocabulary (model output order), pointing, and what never acts: shared/vocabulary.py.
-LABELS = GESTURES
-NON_ACTION = NON_COMMANDS
 # A landmarks CSV target whose direction the source does not give: any of the three pointing classes is right.
 POINTING_ANY = "pointing_any"
 
 
+# Where the layouts lie in the shared data folder.
+CSV_REL = Path("landmarks") / "landmarks_kz42.csv"
+PHOTOS_REL = Path("photos")
+# Beside a gesture model: the 12-hex content-hash prefixes of the photos it trained on (`skyhand train` writes it;
+# `skyhand eval photos` leaves them out, the appearance trainer trains on them only).
+TRAIN_PHOTOS_FILE = "gesture_train_photos.txt"
+
+
+def resolve_data_dir(arg: str | None) -> Path:
+    """--data, else SKYHAND_DATA, else ../shared/data: a relative path is taken from the current directory first,
+    then from the repository root (so `skyhand train` works from either)."""
+    raw = arg or os.environ.get("SKYHAND_DATA") or "../shared/data"
+    path = Path(raw)
+    if path.is_absolute() or path.exists():
+        return path
+    return REPO_ROOT / path
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 KZ42_COLUMNS: tuple[str, ...] = tuple(f"{a}{i}" for i in range(21) for a in ("x", "y"))
 HELD_OUT_PERCENT = 20
-
-
-hagrid_label = gesture_of_hagrid
 
 
 # A user's own class name (skyhand train --extra): lower-case letters, digits and underscores.
@@ -57,7 +79,7 @@ def csv_target_label(target: str, *, allow_new: bool = False) -> str | None:
     name (NEW_LABEL_RE, not reserved)."""
     if target == "unknown":
         return None
-    if target in LABELS or target == POINTING_ANY:
+    if target in GESTURES or target == POINTING_ANY:
         return target
     if allow_new and NEW_LABEL_RE.fullmatch(target) and target not in RESERVED_LABELS:
         return target
@@ -204,7 +226,7 @@ class Photo:
 
     @property
     def label(self) -> str:
-        return hagrid_label(self.hagrid_class)
+        return gesture_of_hagrid(self.hagrid_class)
 
 
 def list_photos(folder: str | Path) -> list[Photo]:
@@ -306,7 +328,7 @@ class SceneBox:
 
     @property
     def label(self) -> str:
-        return hagrid_label(self.hagrid_class)
+        return gesture_of_hagrid(self.hagrid_class)
 
 
 def read_scenes(folder: str | Path) -> list[SceneBox]:

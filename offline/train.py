@@ -27,46 +27,45 @@ class makes the drone do nothing until it is mapped to a command in the commande
 
 Validation: group K-fold. The CSV's groups are dealt into K folds (person-disjoint); the train photos into K folds
 by hash. Fold k's model trains without CSV fold k and photo fold k and scores both. The fold models are written to
---cv-out (default build/cv_models/) so `python -m services.vision_worker.evaluate landmarks CSV --cv build/cv_models`
+--cv-out (default build/cv_models/) so `python -m offline.evaluate landmarks CSV --cv build/cv_models`
 scores every CSV row with a model that never saw its recorder. The shipped model trains on everything allowed.
 
 Outputs (in --out, default models/): gesture_classifier.onnx, gesture_labels.json, gesture_model_card.json and
 gesture_train_photos.txt (12-hex sha256 prefixes of the photos it trained on, so `eval photos` can refuse to score
 them).
 
-torch is imported here only: services run the exported ONNX with onnxruntime.
+torch is imported inside the functions that train or export (here and in gesture_onnx.py), never at import: services
+run the exported ONNX with onnxruntime.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
-import hashlib
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict
 
-from services.vision_worker import dataset as ds
+from offline import dataset as ds
+from offline import shape_model as S
+from offline.gesture_onnx import write_model
 from services.vision_worker import features as F
 from services.vision_worker.classifier import LABELS_FILE, MODEL_FILE
+from shared.config import REPO_ROOT
+from shared.vocabulary import GESTURES, OTHER, gesture_of_hagrid
 
 if TYPE_CHECKING:  # for annotations only: torch is imported at run time inside the trainer
     import torch
 
 CARD_FILE = "gesture_model_card.json"
-TRAIN_PHOTOS_FILE = "gesture_train_photos.txt"
-CSV_REL = Path("landmarks") / "landmarks_kz42.csv"
-PHOTOS_REL = Path("photos")
-CLASSES = ds.LABELS
-SHAPES = F.SHAPES
 
 # CSV target → shape. Every pointing target (any direction, pointing_any too) is the pointing shape: the direction
 # comes from the rules, so rows whose direction the source does not give are now usable.
@@ -80,7 +79,7 @@ CSV_SHAPE = {
     "point_right_user": "point",
     "pointing_any": "point",
     "victory": "victory",
-    "other": "other",
+    OTHER: "other",
 }
 # g19 (arav1516) "Left"/"Right" are a thumbs-up turned sideways (its README): the thumb *shape*, which the thumb
 # rule turns into `other`. Taught as `other`, they would contradict every tilted thumbs-up of the other recorders.
@@ -138,24 +137,10 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def resolve_data_dir(arg: str | None) -> Path:
-    """--data, else SKYHAND_DATA, else ../shared/data: a relative path is taken from the current directory first,
-    then from the repository root (so `skyhand train` works from either)."""
-    raw = arg or os.environ.get("SKYHAND_DATA") or "../shared/data"
-    path = Path(raw)
-    if path.is_absolute() or path.exists():
-        return path
-    return Path(__file__).resolve().parents[2] / path
-
-
-def repo_root() -> Path:
-    return Path(__file__).resolve().parents[2]
-
-
 @dataclass
 class TrainSet:
     feat: np.ndarray  # (n, F.N_INPUT) kz42+z (CSV rows: no depth, flag 0)
-    shape: np.ndarray  # (n,) int index into the shapes (SHAPES, then the user classes)
+    shape: np.ndarray  # (n,) int index into the shapes (S.SHAPES, then the user classes)
     label: np.ndarray  # (n,) str: the label it is scored as (pointing_any kept)
     source: np.ndarray  # (n,) "csv" | "extra" | "photo" | "photo_small" | "synthetic"
     group: np.ndarray  # (n,) CSV group, or "photo"
@@ -168,7 +153,7 @@ class TrainSet:
 
 def new_labels(targets: np.ndarray) -> list[str]:
     """User classes among CSV targets (not project labels, not pointing_any), in order of first appearance."""
-    known = set(CLASSES) | {ds.POINTING_ANY}
+    known = set(GESTURES) | {ds.POINTING_ANY}
     return list(dict.fromkeys(t for t in targets.tolist() if t not in known))
 
 
@@ -184,7 +169,7 @@ def deal_folds(groups: np.ndarray, folds: int) -> dict[str, int]:
     return fold_of
 
 
-def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES, source: np.ndarray | None = None,
+def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = S.SHAPES, source: np.ndarray | None = None,
              fold_of: dict[str, int] | None = None) -> TrainSet:
     """CSV rows (base and --extra) → a TrainSet; a target that is not a project label is its own (user) shape."""
     sidx = {s: i for i, s in enumerate(shapes)}
@@ -209,7 +194,7 @@ def csv_part(rows: ds.LandmarkRows, folds: int, shapes: tuple[str, ...] = SHAPES
     )
 
 
-def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, ...] = SHAPES,
+def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, ...] = S.SHAPES,
                source: str = "photo") -> TrainSet:
     keep = (extracted["split"] == "train") & extracted["found"]
     pts = extracted["points"][keep]
@@ -223,7 +208,7 @@ def photo_part(extracted: dict[str, np.ndarray], folds: int, shapes: tuple[str, 
     return TrainSet(
         feat=feat,
         shape=np.array([sidx[HAGRID_SHAPE.get(c, "other")] for c in cls], dtype=np.int64),
-        label=np.array([ds.hagrid_label(c) for c in cls]),
+        label=np.array([gesture_of_hagrid(c) for c in cls]),
         source=np.full(n, source),
         group=np.full(n, "photo"),
         # By hash: a photo's small copies fall in its own fold.
@@ -298,16 +283,16 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     palms at t < -0.3 (90 %). A synthetic four moves the thumb tip (4) to t ~ U(0.2, 0.85), u ~ U(-0.15, 0.45)
     and the thumb's IP joint (3) to between its MCP (2) and the new tip; depth, where known, puts the tip just in
     front of the palm. Each synthetic row keeps its source's group and fold (person-disjoint validation holds)."""
-    palm = np.nonzero(data.shape == SHAPES.index("palm"))[0]
+    palm = np.nonzero(data.shape == S.SHAPES.index("palm"))[0]
     take = palm[rng.random(len(palm)) < share]
     if len(take) == 0:
         return TrainSet(*(getattr(data, f)[:0] for f in TrainSet.__dataclass_fields__))
     f = data.feat[take].astype(np.float64).copy()
     p = f[:, : F.N_FEATURES].reshape(-1, 21, 2)
     a, v = p[:, 5], p[:, 17] - p[:, 5]
-    width = np.linalg.norm(v, axis=1, keepdims=True) + F.EPS
+    width = np.linalg.norm(v, axis=1, keepdims=True) + S.EPS
     nrm = np.stack([-v[:, 1], v[:, 0]], axis=1) / width
-    nrm *= np.sign((nrm * (p[:, 9] - p[:, 0])).sum(axis=1, keepdims=True) + F.EPS)
+    nrm *= np.sign((nrm * (p[:, 9] - p[:, 0])).sum(axis=1, keepdims=True) + S.EPS)
     n = len(take)
     tip = a + rng.uniform(0.2, 0.85, (n, 1)) * v + rng.uniform(-0.15, 0.45, (n, 1)) * nrm * width
     p[:, 4] = tip
@@ -321,8 +306,8 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     feat = np.concatenate([rel / peak, z / peak * flag, flag], axis=1).astype(np.float32)
     return TrainSet(
         feat=feat,
-        shape=np.full(n, SHAPES.index("other"), dtype=np.int64),
-        label=np.full(n, "other"),
+        shape=np.full(n, S.SHAPES.index("other"), dtype=np.int64),
+        label=np.full(n, OTHER),
         source=np.full(n, "synthetic"),
         group=data.group[take],
         fold=data.fold[take],
@@ -331,7 +316,7 @@ def synthetic_four(data: TrainSet, rng: np.random.Generator, share: float) -> Tr
     )
 
 
-def class_weights(y: np.ndarray, power: float, n_shapes: int = len(SHAPES)) -> np.ndarray:
+def class_weights(y: np.ndarray, power: float, n_shapes: int = len(S.SHAPES)) -> np.ndarray:
     counts = np.bincount(y, minlength=n_shapes).astype(np.float64)
     w = np.zeros(n_shapes)
     present = counts > 0
@@ -343,7 +328,7 @@ def class_weights(y: np.ndarray, power: float, n_shapes: int = len(SHAPES)) -> n
 class _Trainer:
     """Holds the torch pieces; created only inside `main`, so importing this module does not import torch."""
 
-    def __init__(self, cfg: TrainConfig, n_shapes: int = len(SHAPES)) -> None:
+    def __init__(self, cfg: TrainConfig, n_shapes: int = len(S.SHAPES)) -> None:
         import torch
 
         self.torch = torch
@@ -357,7 +342,7 @@ class _Trainer:
     def build(self) -> torch.nn.Module:
         nn = self.torch.nn
         layers: list[torch.nn.Module] = []
-        width = F.N_SHAPE_FEATURES_Z
+        width = S.N_SHAPE_FEATURES_Z
         for h in self.cfg.hidden:
             layers += [nn.Linear(width, h), nn.ReLU(), nn.Dropout(self.cfg.dropout)]
             width = h
@@ -375,7 +360,7 @@ class _Trainer:
         torch = self.torch
         cfg = self.cfg
         rng = np.random.default_rng(seed)
-        xs = [F.shape_features(feat)] + [F.shape_features(augment(feat, cfg, rng, keep_depth))
+        xs = [S.shape_features(feat)] + [S.shape_features(augment(feat, cfg, rng, keep_depth))
                                          for _ in range(cfg.aug_copies)]
         x = np.concatenate(xs)
         yy = np.tile(y, cfg.aug_copies + 1)
@@ -408,7 +393,7 @@ class _Trainer:
         """Shape logits of one MLP, or averaged over an ensemble's members (a list, as fit returns)."""
         members = [model] if isinstance(model, self.torch.nn.Module) else list(model)
         with self.torch.no_grad():
-            x = self.torch.from_numpy(F.shape_features(F.pad_to_input(feat)))
+            x = self.torch.from_numpy(S.shape_features(F.pad_to_input(feat)))
             return np.mean([m(x).numpy().astype(np.float64) for m in members], axis=0)
 
 
@@ -429,167 +414,7 @@ def label_probs(logits: np.ndarray, feat: np.ndarray, temperature: float) -> np.
     z = logits / temperature
     z = z - z.max(axis=1, keepdims=True)
     p = np.exp(z)
-    return F.combine_shapes(p / p.sum(axis=1, keepdims=True), feat)
-
-
-# -- ONNX export -----------------------------------------------------------------------------------------------
-
-
-def export_onnx(model: object, temperature: float, path: Path, n_classes: int = len(CLASSES)) -> bytes:
-    """Write preprocessing + MLP + temperature + direction rules as one plain ONNX graph (opset 17).
-
-    Built node by node with onnx.helper: it mirrors features.shape_features / combine_shapes line by line (main()
-    checks the two agree), the bytes depend only on the weights, and torch's exporters need extra packages.
-    """
-    import onnx
-    import torch
-    from onnx import TensorProto, helper, numpy_helper
-
-    nodes: list = []
-    inits: list = []
-    counter = [0]
-
-    def const(value: np.ndarray | float | list, dtype: type = np.float32) -> str:
-        counter[0] += 1
-        name = f"c{counter[0]}"
-        inits.append(numpy_helper.from_array(np.asarray(value, dtype=dtype), name))
-        return name
-
-    def op(kind: str, *inputs: str, **attrs: Any) -> str:  # ONNX node attributes, of any type
-        counter[0] += 1
-        out = f"t{counter[0]}"
-        nodes.append(helper.make_node(kind, list(inputs), [out], **attrs))
-        return out
-
-    def col(t: str, idx: int | list[int]) -> str:
-        return op("Gather", t, const(idx if isinstance(idx, list) else [idx], np.int64), axis=1)
-
-    def unit(dx: str, dy: str) -> tuple[str, str]:
-        n = op("Add", op("Sqrt", op("Add", op("Mul", dx, dx), op("Mul", dy, dy))), const(F.EPS))
-        return op("Div", dx, n), op("Div", dy, n)
-
-    def sigmoid_of(t: str, k: float) -> str:
-        return op("Sigmoid", op("Mul", t, const(k)))
-
-    def cols(t: str, lo: int, hi: int) -> str:
-        return op("Slice", t, const([lo], np.int64), const([hi], np.int64), const([1], np.int64))
-
-    kz = cols("features", 0, F.N_FEATURES)
-    zin = cols("features", F.N_FEATURES, F.N_FEATURES + F.N_Z)
-    zflag = cols("features", F.N_INPUT - 1, F.N_INPUT)
-    pts = op("Reshape", kz, const([-1, 21, 2], np.int64))
-    x = op("Squeeze", op("Gather", pts, const([0], np.int64), axis=2), const([2], np.int64))
-    y = op("Squeeze", op("Gather", pts, const([1], np.int64), axis=2), const([2], np.int64))
-    # Shape features (features.shape_features).
-    ax, ay = col(x, 9), col(y, 9)
-    cx, cy = op("Sub", col(x, 5), col(x, 17)), op("Sub", col(y, 5), col(y, 17))
-    cross = op("Sub", op("Mul", ax, cy), op("Mul", ay, cx))
-    s = op("Where", op("Less", cross, const(0.0)), const(-1.0), const(1.0))
-    xf = op("Mul", x, s)
-    ux, uy = unit(op("Mul", ax, s), ay)
-    xc = op("Add", op("Mul", xf, op("Neg", uy)), op("Mul", y, ux))
-    yc = op("Neg", op("Add", op("Mul", xf, ux), op("Mul", y, uy)))
-    r = op("Sqrt", op("Add", op("Mul", xc, xc), op("Mul", yc, yc)))
-    m = op("Add", op("ReduceMax", r, axes=[1], keepdims=1), const(F.EPS))
-    xc, yc = op("Div", xc, m), op("Div", yc, m)
-    i = [a for a, _ in F.TIP_PAIRS]
-    j = [b for _, b in F.TIP_PAIRS]
-    ddx = op("Sub", col(xc, i), col(xc, j))
-    ddy = op("Sub", col(yc, i), col(yc, j))
-    d = op("Sqrt", op("Add", op("Mul", ddx, ddx), op("Mul", ddy, ddy)))
-    zc = op("Mul", op("Div", zin, m), zflag)
-    h = op("Concat", xc, yc, d, zc, zflag, axis=1)
-    # MLP, then temperature and softmax over shapes.
-    # One MLP, or an ensemble's members (a list of them, as _Trainer.fit returns).
-    members: list[Any] = [model] if isinstance(model, torch.nn.Module) else list(model)  # type: ignore[call-overload]
-    feats, member_logits = h, []
-    for member in members:
-        h = feats
-        linears = [mod for mod in member if isinstance(mod, torch.nn.Linear)]
-        for k, lin in enumerate(linears):
-            w = const(lin.weight.detach().numpy())
-            b = const(lin.bias.detach().numpy())
-            h = op("Gemm", h, w, b, transB=1)
-            if k < len(linears) - 1:
-                h = op("Relu", h)
-        member_logits.append(h)
-    if len(member_logits) > 1:  # the members' mean logit (as _Trainer.logits)
-        h = op("Div", op("Sum", *member_logits), const(float(len(member_logits))))
-    shape_p = op("Softmax", op("Div", h, const(temperature)), axis=1)
-    # Direction rules (features.direction_gates / combine_shapes).
-    _, pay = unit(col(x, 9), col(y, 9))
-    palm_up = sigmoid_of(op("Sub", op("Neg", pay), const(math.cos(math.radians(F.PALM_MAX_DEG)))), F.GATE_K)
-    pcx = op("ReduceMean", col(x, list(F.PALM_CENTRE)), axes=[1], keepdims=1)
-    pcy = op("ReduceMean", col(y, list(F.PALM_CENTRE)), axes=[1], keepdims=1)
-    tx, ty = unit(op("Sub", col(x, 4), pcx), op("Sub", col(y, 4), pcy))
-    thumb = op(
-        "Softmax",
-        op("Mul", op("Concat", op("Neg", ty), op("Add", op("Abs", tx), const(F.THUMB_SIDE_BIAS)), ty, axis=1),
-           const(F.GATE_K)),
-        axis=1,
-    )
-    dx, dy = unit(op("Sub", col(x, 8), col(x, 5)), op("Sub", col(y, 8), col(y, 5)))
-    point = op("Softmax", op("Mul", op("Concat", op("Neg", dy), op("Abs", dx), dy, axis=1), const(F.GATE_K)), axis=1)
-    left = sigmoid_of(dx, -F.LEFT_RIGHT_K)
-    one = const(1.0)
-    sp = [col(shape_p, k) for k in range(len(SHAPES))]
-    palm, fist, th, pt, vic, oth = sp
-    not_up = op("Sub", one, palm_up)
-    side = op("Mul", pt, col(point, 1))
-    outs = [
-        op("Mul", palm, palm_up),
-        fist,
-        op("Mul", th, col(thumb, 0)),
-        op("Mul", th, col(thumb, 2)),
-        op("Mul", pt, col(point, 0)),
-        op("Mul", vic, palm_up),
-        op("Mul", side, left),
-        op("Mul", side, op("Sub", one, left)),
-        op(
-            "Add",
-            op("Add", oth, op("Mul", op("Add", palm, vic), not_up)),
-            op("Add", op("Mul", th, col(thumb, 1)), op("Mul", pt, col(point, 2))),
-        ),
-    ]
-    # User classes (skyhand train --extra): their shape probability as it is.
-    if n_classes > len(CLASSES):
-        outs.append(cols(shape_p, len(SHAPES), len(SHAPES) + n_classes - len(CLASSES)))
-    nodes.append(helper.make_node("Concat", outs, ["probs"], axis=1))
-    graph = helper.make_graph(
-        nodes,
-        "skyhand_gesture_shape_mlp",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["N", F.N_INPUT])],
-        [helper.make_tensor_value_info("probs", TensorProto.FLOAT, ["N", n_classes])],
-        initializer=inits,
-    )
-    onnx_model = helper.make_model(
-        graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="skyhand-train", ir_version=8
-    )
-    onnx_model.doc_string = (
-        "kz42+z hand landmarks -> invariant shape features -> MLP (temperature-scaled) -> direction rules -> "
-        "label probabilities; labels in gesture_labels.json, details in gesture_model_card.json"
-    )
-    onnx.checker.check_model(onnx_model, full_check=True)
-    data = onnx_model.SerializeToString(deterministic=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(data)
-    return data
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def write_model(out_dir: Path, model: object, temperature: float, classes: Sequence[str] = CLASSES) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    onnx_path = out_dir / MODEL_FILE
-    export_onnx(model, temperature, onnx_path, len(classes))
-    (out_dir / LABELS_FILE).write_text(json.dumps(list(classes), indent=2) + "\n", encoding="utf-8")
-    return onnx_path
+    return S.combine_shapes(p / p.sum(axis=1, keepdims=True), feat)
 
 
 OPERATING_POINT = {
@@ -649,7 +474,7 @@ def read_extra(paths: Sequence[Path]) -> ds.LandmarkRows | None:
 
 def floor_table(probs: np.ndarray, truths: Sequence[str], classes: Sequence[str]) -> list[dict]:
     """Accuracy / false-action rate of out-of-fold predictions for candidate confidence floors (validation only)."""
-    from services.vision_worker import evaluate as ev
+    from offline import evaluate as ev
 
     pred = [classes[i] for i in probs.argmax(axis=1)]
     score = probs.max(axis=1)
@@ -693,115 +518,223 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+class TrainOptions(BaseModel):
+    """`skyhand train`: where the data and the outputs are and what to train on; the defaults are the command
+    line's (train_options builds these from its flags)."""
 
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    data: str | None = None  # the shared data folder; None: $SKYHAND_DATA, else ../shared/data
+    out: Path | None = None  # the models folder; None: models/ of the project
+    cv_out: Path | None = None  # the fold models; None: build/cv_models/
+    cache: Path | None = None  # the photo landmark cache; None: build/landmark_cache/
+    epochs: int = TrainConfig.epochs
+    seed: int = TrainConfig.seed
+    ensemble: int = TrainConfig.ensemble
+    extra: tuple[Path, ...] = ()  # user-recorded CSVs in the landmarks_kz42 layout
+    keep_inconsistent: bool = False  # also train on CSV rows whose geometry contradicts their label
+    photos: bool = True  # the train part of photos/ too, not the landmark CSV alone
+    small_photos: bool = False  # and those photos shrunk to far-hand sizes (SMALL_PHOTO_HEIGHTS)
+    view_tilt_deg: float = TrainConfig.view_tilt_deg
+    cross_validate: bool = True  # the validation folds (without them the temperature stays 1)
+    quiet: bool = False
+
+    def config(self) -> TrainConfig:
+        return TrainConfig(seed=self.seed, epochs=self.epochs, view_tilt_deg=self.view_tilt_deg,
+                           ensemble=self.ensemble,
+                           small_photo_heights=SMALL_PHOTO_HEIGHTS if self.small_photos and self.photos else ())
+
+
+def train_options(args: argparse.Namespace) -> TrainOptions:
+    """The options of `skyhand train`'s parsed command line."""
+    return TrainOptions(data=args.data, out=args.out, cv_out=args.cv_out, cache=args.cache, epochs=args.epochs,
+                        seed=args.seed, ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble,
+                        extra=tuple(args.extra), keep_inconsistent=args.keep_inconsistent, photos=not args.no_photos,
+                        small_photos=args.small_photos, view_tilt_deg=args.view_tilt, cross_validate=not args.no_cv,
+                        quiet=args.quiet)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return train(train_options(build_parser().parse_args(argv)))
+
+
+@dataclass
+class Corpus:
+    """What the model trains and is validated on, with what its model card says of where it came from."""
+
+    rows: ds.LandmarkRows  # the base landmark CSV
+    consistent: np.ndarray  # (len(rows.target),) bool: the row's geometry agrees with its label
+    data: TrainSet  # every row: base CSV, --extra, photos, small photos, then the synthetic ones
+    use: np.ndarray  # (len(data.label),) bool: trained on
+    classes: tuple[str, ...]  # the model's labels: GESTURES, then the user classes
+    shapes: tuple[str, ...]  # the MLP's outputs: SHAPES, then the user classes
+    n_real: int = 0  # rows before the synthetic ones
+    extra_info: dict | None = None
+    photo_info: dict = field(default_factory=lambda: {"used": False})
+    train_photo_ids: list[str] | None = None  # 12-hex content-hash prefixes of every photo of the train part
+
+    def add(self, part: TrainSet) -> None:
+        self.data = concat(self.data, part)
+        self.use = np.concatenate([self.use, np.ones(len(part.label), dtype=bool)])
+
+
+def train(options: TrainOptions) -> int:
     try:
         import onnxruntime as ort
         import torch
-        from tqdm import tqdm
+        import tqdm  # noqa: F401  # the progress bars of fit_models
     except ImportError as exc:
         _log(f"error: training needs torch and onnx: .venv/bin/pip install torch==2.13.0 onnx==1.23.2 ({exc})")
         return 2
 
-    data_dir = resolve_data_dir(args.data)
-    csv_path = data_dir / CSV_REL
+    data_dir = ds.resolve_data_dir(options.data)
+    csv_path = data_dir / ds.CSV_REL
     if not csv_path.is_file():
         _log(f"error: {csv_path} not found; set SKYHAND_DATA to the shared data folder")
         return 2
-    root = repo_root()
-    out_dir = args.out if args.out is not None else root / "models"
-    cv_dir = args.cv_out if args.cv_out is not None else root / "build" / "cv_models"
-    cache_dir = args.cache if args.cache is not None else root / "build" / "landmark_cache"
-    cfg = TrainConfig(seed=args.seed, epochs=args.epochs, view_tilt_deg=args.view_tilt,
-                      ensemble=args.ensemble if args.ensemble is not None else TrainConfig.ensemble,
-                      small_photo_heights=SMALL_PHOTO_HEIGHTS if args.small_photos and not args.no_photos else ())
+    out_dir = options.out if options.out is not None else REPO_ROOT / "models"
+    cv_dir = options.cv_out if options.cv_out is not None else REPO_ROOT / "build" / "cv_models"
+    cache_dir = options.cache if options.cache is not None else REPO_ROOT / "build" / "landmark_cache"
+    cfg = options.config()
     t_start = time.perf_counter()
 
     rows = ds.read_landmarks_csv(csv_path)
     try:
-        extra = read_extra(args.extra)
+        extra = read_extra(options.extra)
     except ds.DataError as exc:
         _log(f"error: --extra: {exc}")
         return 2
+    corpus = assemble(rows, extra, options, cfg, data_dir, cache_dir)
+    trainer = _Trainer(cfg, len(corpus.shapes))
+    folds = list(range(cfg.folds)) if options.cross_validate else []
+    final, fold_models, oof_logits = fit_models(trainer, corpus, folds, options.quiet)
+    data = corpus.data
+    real = corpus.use & (data.source != "synthetic")
+    temperature = fit_temperature(oof_logits[real], data.shape[real]) if folds else 1.0
+    _log(f"temperature (fitted on out-of-fold shape logits): {temperature:.3f}")
+    validation: dict | None = None
+    if folds:
+        validation = validate(corpus, oof_logits, temperature, cfg.folds)
+        write_fold_models(corpus, fold_models, oof_logits, temperature, cv_dir)
+        validation["cv_models"] = "written to build/cv_models/fold*/ (not committed)"
+
+    onnx_path = write_model(out_dir, final, temperature, corpus.classes)
+    # The exported graph must agree with the numpy reference, or the figures above would describe another model.
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    probe = data.feat[:: max(1, len(data.feat) // 2000)]
+    got = sess.run(["probs"], {"features": probe})[0]
+    want = label_probs(trainer.logits(final, probe), probe, temperature)
+    if not np.allclose(got, want, atol=1e-4):
+        _log(f"error: ONNX output differs from the numpy reference by {np.abs(got - want).max():.2e}")
+        return 1
+    if corpus.train_photo_ids is not None:
+        # Every photo of the train part, hand found or not: the held-out figure must be the held-out part only.
+        (out_dir / ds.TRAIN_PHOTOS_FILE).write_text("\n".join(corpus.train_photo_ids) + "\n", encoding="utf-8")
+
+    card = model_card(onnx_path, corpus, cfg, temperature, validation, csv_path,
+                      keep_inconsistent=options.keep_inconsistent, framework=f"torch {torch.__version__}",
+                      seconds=round(time.perf_counter() - t_start, 1))
+    (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    _log(f"wrote {onnx_path.name} ({card['size_bytes']} bytes, sha256 {card['model_hash']}), {LABELS_FILE}, "
+         f"{CARD_FILE}")
+    _log(f"done in {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+# -- the training data --------------------------------------------------------------------------------------------
+
+
+def assemble(rows: ds.LandmarkRows, extra: ds.LandmarkRows | None, options: TrainOptions, cfg: TrainConfig,
+             data_dir: Path, cache_dir: Path) -> Corpus:
+    """The base CSV, the user's rows, the photos and the synthetic fours, dealt into the validation folds."""
     added = new_labels(extra.target) if extra is not None else []
-    classes = (*CLASSES, *added)
-    shapes = (*SHAPES, *added)
+    shapes = (*S.SHAPES, *added)
     all_groups = rows.group if extra is None else np.concatenate([rows.group, extra.group])
     fold_of = deal_folds(all_groups, cfg.folds)
-    data = csv_part(rows, cfg.folds, shapes, fold_of=fold_of)
     consistent = ds.geometry_consistent(rows.x, rows.target)
-    use = consistent.copy() if not args.keep_inconsistent else np.ones(len(rows.target), dtype=bool)
+    use = consistent.copy() if not options.keep_inconsistent else np.ones(len(rows.target), dtype=bool)
+    corpus = Corpus(rows, consistent, csv_part(rows, cfg.folds, shapes, fold_of=fold_of), use,
+                    classes=(*GESTURES, *added), shapes=shapes)
     _log(f"landmark CSV: {len(rows.target)} rows from {len(set(rows.group.tolist()))} groups (skipped {rows.skipped}); "
          f"{int((~consistent).sum())} rows contradict their label's geometry"
-         + (" (kept)" if args.keep_inconsistent else " (not trained on)"))
-    extra_info: dict | None = None
+         + (" (kept)" if options.keep_inconsistent else " (not trained on)"))
     if extra is not None:
-        part = csv_part(extra, cfg.folds, shapes, source=np.full(len(extra.target), "extra"), fold_of=fold_of)
-        data = concat(data, part)
-        use = np.concatenate([use, np.ones(len(extra.target), dtype=bool)])
-        extra_info = {
-            "files": [p.name for p in args.extra],
+        corpus.add(csv_part(extra, cfg.folds, shapes, source=np.full(len(extra.target), "extra"), fold_of=fold_of))
+        corpus.extra_info = {
+            "files": [p.name for p in options.extra],
             "rows": len(extra.target),
             "skipped": extra.skipped,
             "groups": sorted(set(extra.group.tolist())),
             "new_labels": added,
             "by_target": {t: int((extra.target == t).sum()) for t in sorted(set(extra.target.tolist()))},
         }
-        _log(f"extra: {len(extra.target)} rows from {len(args.extra)} file(s), new labels {added or 'none'}")
-    photo_info: dict = {"used": False}
-    if not args.no_photos:
-        photos_dir = data_dir / PHOTOS_REL
-        photos = ds.list_photos(photos_dir)
-        ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=not args.quiet)
-        part = photo_part(ext, cfg.folds, shapes)
-        data = concat(data, part)
-        use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
-        is_train = ext["split"] == "train"
-        photo_info = {
-            "used": True,
-            "folder": f"$SKYHAND_DATA/{PHOTOS_REL.as_posix()}",
-            "split": f"sha256 of the photo bytes: first 8 hex digits as an integer mod 100 < {ds.HELD_OUT_PERCENT} "
-            "= held out (never trained on), else train",
-            "photos_in_folder": len(photos),
-            "train_part": int(is_train.sum()),
-            "held_out_part": int((~is_train).sum()),
-            "train_with_a_hand_found": len(part.label),
-            "preparation": ds.PREP_KEY,
-            "depth": "MediaPipe z of every landmark (kz42+z input, flag 1)",
-            "train_by_class": {c: int(((ext["cls"] == c) & is_train & ext["found"]).sum())
-                               for c in sorted(set(ext["cls"].tolist()))},
-        }
-        _log(f"photos: {len(part.label)} train photos with a hand found")
-        small_found: dict[str, int] = {}
-        for height in cfg.small_photo_heights:
-            small = ds.extract_photo_landmarks(photos, cache_dir / f"photos_small{height}.npz", small_height=height,
-                                               only_split="train", progress=not args.quiet)
-            part = photo_part(small, cfg.folds, shapes, source="photo_small")
-            data = concat(data, part)
-            use = np.concatenate([use, np.ones(len(part.label), dtype=bool)])
-            small_found[str(height)] = len(part.label)
-            _log(f"photos shrunk to {height} px: a hand found in {len(part.label)} of {len(small['hash'])}")
-        if cfg.small_photo_heights:
-            photo_info["small_copies"] = {
-                "box_heights_px": list(cfg.small_photo_heights),
-                "preparation": [ds.small_view_key(h) for h in cfg.small_photo_heights],
-                "how": "dataset.small_hand_view: the train photo shrunk to that hand height, JPEG q70, one MediaPipe "
-                "attempt in a replicate-padded window; same fold as its photo",
-                "with_a_hand_found": small_found,
-            }
+        _log(f"extra: {len(extra.target)} rows from {len(options.extra)} file(s), new labels {added or 'none'}")
+    if options.photos:
+        add_photos(corpus, data_dir / ds.PHOTOS_REL, cache_dir, cfg, progress=not options.quiet)
 
-    n_real = len(data.label)
+    corpus.n_real = len(corpus.data.label)
+    data, use = corpus.data, corpus.use
     synth = synthetic_four(TrainSet(*(getattr(data, f)[use] for f in TrainSet.__dataclass_fields__)),
                            np.random.default_rng(cfg.seed), cfg.synth_four)
-    data = concat(data, synth)
-    use = np.concatenate([use, np.ones(len(synth.label), dtype=bool)])
+    corpus.add(synth)
     _log(f"synthetic four (thumb folded into the palm, other): {len(synth.label)} rows")
+    return corpus
 
-    trainer = _Trainer(cfg, len(shapes))
-    folds = [] if args.no_cv else list(range(cfg.folds))
-    bar = tqdm(total=cfg.epochs * (len(folds) + 1), desc="training", unit="epoch", disable=args.quiet)
-    oof_logits = np.zeros((len(data.label), len(shapes)))
+
+def add_photos(corpus: Corpus, photos_dir: Path, cache_dir: Path, cfg: TrainConfig, progress: bool) -> None:
+    """The landmarks of the train part of photos/ (and of its small copies, cfg.small_photo_heights)."""
+    photos = ds.list_photos(photos_dir)
+    ext = ds.extract_photo_landmarks(photos, cache_dir / "photos.npz", progress=progress)
+    part = photo_part(ext, cfg.folds, corpus.shapes)
+    corpus.add(part)
+    is_train = ext["split"] == "train"
+    corpus.train_photo_ids = sorted({h[:12] for h in ext["hash"][is_train]})
+    corpus.photo_info = {
+        "used": True,
+        "folder": f"$SKYHAND_DATA/{ds.PHOTOS_REL.as_posix()}",
+        "split": f"sha256 of the photo bytes: first 8 hex digits as an integer mod 100 < {ds.HELD_OUT_PERCENT} "
+        "= held out (never trained on), else train",
+        "photos_in_folder": len(photos),
+        "train_part": int(is_train.sum()),
+        "held_out_part": int((~is_train).sum()),
+        "train_with_a_hand_found": len(part.label),
+        "preparation": ds.PREP_KEY,
+        "depth": "MediaPipe z of every landmark (kz42+z input, flag 1)",
+        "train_by_class": {c: int(((ext["cls"] == c) & is_train & ext["found"]).sum())
+                           for c in sorted(set(ext["cls"].tolist()))},
+    }
+    _log(f"photos: {len(part.label)} train photos with a hand found")
+    small_found: dict[str, int] = {}
+    for height in cfg.small_photo_heights:
+        small = ds.extract_photo_landmarks(photos, cache_dir / f"photos_small{height}.npz", small_height=height,
+                                           only_split="train", progress=progress)
+        part = photo_part(small, cfg.folds, corpus.shapes, source="photo_small")
+        corpus.add(part)
+        small_found[str(height)] = len(part.label)
+        _log(f"photos shrunk to {height} px: a hand found in {len(part.label)} of {len(small['hash'])}")
+    if cfg.small_photo_heights:
+        corpus.photo_info["small_copies"] = {
+            "box_heights_px": list(cfg.small_photo_heights),
+            "preparation": [ds.small_view_key(h) for h in cfg.small_photo_heights],
+            "how": "dataset.small_hand_view: the train photo shrunk to that hand height, JPEG q70, one MediaPipe "
+            "attempt in a replicate-padded window; same fold as its photo",
+            "with_a_hand_found": small_found,
+        }
+
+
+# -- fitting and validation ---------------------------------------------------------------------------------------
+
+
+def fit_models(trainer: _Trainer, corpus: Corpus, folds: Sequence[int],
+               quiet: bool) -> tuple[list[torch.nn.Module], list[list[torch.nn.Module]], np.ndarray]:
+    """The final model (every row trained on) and one model per fold (without that fold's rows), with the fold
+    models' out-of-fold shape logits (zeros where there are no folds)."""
+    from tqdm import tqdm
+
+    cfg = trainer.cfg
+    data, use = corpus.data, corpus.use
+    bar = tqdm(total=cfg.epochs * (len(folds) + 1), desc="training", unit="epoch", disable=quiet)
+    oof_logits = np.zeros((len(data.label), len(corpus.shapes)))
     fold_models = []
     for k in folds:
         bar.set_postfix_str(f"fold {k + 1}/{cfg.folds}")
@@ -815,150 +748,153 @@ def main(argv: list[str] | None = None) -> int:
     final = trainer.fit(data.feat[use], data.shape[use], seed=cfg.seed, progress=bar,
                         keep_depth=data.needs_depth[use])
     bar.close()
+    return final, fold_models, oof_logits
 
-    real = use & (data.source != "synthetic")
-    temperature = fit_temperature(oof_logits[real], data.shape[real]) if folds else 1.0
-    _log(f"temperature (fitted on out-of-fold shape logits): {temperature:.3f}")
 
-    from services.vision_worker import evaluate as ev
+def validate(corpus: Corpus, oof_logits: np.ndarray, temperature: float, n_folds: int) -> dict:
+    """The out-of-fold figures of every part of the data, as `skyhand eval` scores them."""
+    from offline import evaluate as ev
 
-    validation: dict | None = None
-    if folds:
-        probs = label_probs(oof_logits, data.feat, temperature)
-        pred = [classes[i] for i in probs.argmax(axis=1)]
-        score = probs.max(axis=1)
-        validation = {"protocol": (
-            f"group {cfg.folds}-fold: CSV groups (and --extra groups) dealt into folds (person-disjoint), train "
-            "photos into folds by hash; each row scored by the fold model trained without its fold; held-out rows "
-            "not augmented. Photo rows here are only those where MediaPipe found a hand (landmark-level), unlike "
-            "`eval photos`. landmarks_csv scores every scorable CSV row (the evaluation contract), "
-            "landmarks_csv_consistent only the rows whose geometry agrees with their label (the rows trained on)."
-        ), "temperature": temperature}
-        n_csv = len(rows.target)
-        is_csv = data.source == "csv"
-        sets = (
-            ("landmarks_csv", is_csv),
-            ("landmarks_csv_consistent", is_csv & np.concatenate([consistent, np.ones(len(data.label) - n_csv,
-                                                                                        dtype=bool)])),
-            ("extra_csv", data.source == "extra"),
-            ("train_photos_landmarks", data.source == "photo"),
-            ("train_photos_small_landmarks", data.source == "photo_small"),
-        )
-        for name, sel in sets:
-            if not sel.any():
-                continue
-            idx = np.nonzero(sel)[0]
-            rep = ev.score(list(data.label[sel]), [pred[i] for i in idx], score[sel])
-            rep["floors"] = floor_table(probs[sel], list(data.label[sel]), classes)
-            validation[name] = rep
-            _log(f"out-of-fold, {name}:\n" + ev.format_table(rep) + "\n" + ev.summary_line(rep))
-        for k, model in enumerate(fold_models):
-            fdir = cv_dir / f"fold{k}"
-            write_model(fdir, model, temperature, classes)
-            groups = sorted(set(data.group[(data.fold == k) & np.isin(data.source, ("csv", "extra"))].tolist()))
-            (fdir / "heldout_groups.json").write_text(json.dumps(groups) + "\n", encoding="utf-8")
-        validation["cv_models"] = "written to build/cv_models/fold*/ (not committed)"
-        np.savez_compressed(cv_dir / "oof.npz", logits=oof_logits[:n_real], feat=data.feat[:n_real],
-                            label=data.label[:n_real], source=data.source[:n_real], group=data.group[:n_real],
-                            fold=data.fold[:n_real], use=use[:n_real], temperature=temperature,
-                            classes=np.array(classes))
+    data, classes = corpus.data, corpus.classes
+    probs = label_probs(oof_logits, data.feat, temperature)
+    pred = [classes[i] for i in probs.argmax(axis=1)]
+    score = probs.max(axis=1)
+    validation: dict = {"protocol": (
+        f"group {n_folds}-fold: CSV groups (and --extra groups) dealt into folds (person-disjoint), train "
+        "photos into folds by hash; each row scored by the fold model trained without its fold; held-out rows "
+        "not augmented. Photo rows here are only those where MediaPipe found a hand (landmark-level), unlike "
+        "`eval photos`. landmarks_csv scores every scorable CSV row (the evaluation contract), "
+        "landmarks_csv_consistent only the rows whose geometry agrees with their label (the rows trained on)."
+    ), "temperature": temperature}
+    n_csv = len(corpus.rows.target)
+    is_csv = data.source == "csv"
+    sets = (
+        ("landmarks_csv", is_csv),
+        ("landmarks_csv_consistent", is_csv & np.concatenate([corpus.consistent, np.ones(len(data.label) - n_csv,
+                                                                                           dtype=bool)])),
+        ("extra_csv", data.source == "extra"),
+        ("train_photos_landmarks", data.source == "photo"),
+        ("train_photos_small_landmarks", data.source == "photo_small"),
+    )
+    for name, sel in sets:
+        if not sel.any():
+            continue
+        idx = np.nonzero(sel)[0]
+        rep = ev.score(list(data.label[sel]), [pred[i] for i in idx], score[sel])
+        rep["floors"] = floor_table(probs[sel], list(data.label[sel]), classes)
+        validation[name] = rep
+        _log(f"out-of-fold, {name}:\n" + ev.format_table(rep) + "\n" + ev.summary_line(rep))
+    return validation
 
-    onnx_path = write_model(out_dir, final, temperature, classes)
-    # The exported graph must agree with the numpy reference, or the figures above would describe another model.
-    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    probe = data.feat[:: max(1, len(data.feat) // 2000)]
-    got = sess.run(["probs"], {"features": probe})[0]
-    want = label_probs(trainer.logits(final, probe), probe, temperature)
-    if not np.allclose(got, want, atol=1e-4):
-        _log(f"error: ONNX output differs from the numpy reference by {np.abs(got - want).max():.2e}")
-        return 1
-    if not args.no_photos:
-        # Every photo of the train part, hand found or not: the held-out figure must be the held-out part only.
-        train_hashes = sorted({h[:12] for h in ext["hash"][ext["split"] == "train"]})
-        (out_dir / TRAIN_PHOTOS_FILE).write_text("\n".join(train_hashes) + "\n", encoding="utf-8")
 
-    onnx_sha = file_sha256(onnx_path)
-    card = {
+def write_fold_models(corpus: Corpus, fold_models: Sequence[object], oof_logits: np.ndarray, temperature: float,
+                      cv_dir: Path) -> None:
+    """Each fold's model with the groups it never saw (for `skyhand eval landmarks --cv`), and the out-of-fold
+    logits of the real rows."""
+    data, n_real = corpus.data, corpus.n_real
+    for k, model in enumerate(fold_models):
+        fdir = cv_dir / f"fold{k}"
+        write_model(fdir, model, temperature, corpus.classes)
+        groups = sorted(set(data.group[(data.fold == k) & np.isin(data.source, ("csv", "extra"))].tolist()))
+        (fdir / "heldout_groups.json").write_text(json.dumps(groups) + "\n", encoding="utf-8")
+    np.savez_compressed(cv_dir / "oof.npz", logits=oof_logits[:n_real], feat=data.feat[:n_real],
+                        label=data.label[:n_real], source=data.source[:n_real], group=data.group[:n_real],
+                        fold=data.fold[:n_real], use=corpus.use[:n_real], temperature=temperature,
+                        classes=np.array(corpus.classes))
+
+
+# -- the model card -----------------------------------------------------------------------------------------------
+
+
+def model_card(onnx_path: Path, corpus: Corpus, cfg: TrainConfig, temperature: float, validation: dict | None,
+               csv_path: Path, *, keep_inconsistent: bool, framework: str, seconds: float) -> dict:
+    onnx_sha = ds.file_sha256(onnx_path)
+    return {
         "model": MODEL_FILE,
         "sha256": onnx_sha,
         "model_hash": onnx_sha[:12],
         "size_bytes": onnx_path.stat().st_size,
         "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat(),
-        "labels": list(classes),
+        "labels": list(corpus.classes),
         "input": {"name": "features", "shape": ["N", F.N_INPUT], "layout": (
             "kz42+z (features.hand_features): 42 kz42 values, 21 landmark depths (MediaPipe z minus the wrist's, "
             "divided by the kz42 divisor), 1 has-depth flag; GestureClassifier pads a 42-wide kz42 row with "
             "'no depth' (flag 0)")},
-        "output": {"name": "probs", "shape": ["N", len(classes)], "kind": "softmax (rows sum to 1)"},
+        "output": {"name": "probs", "shape": ["N", len(corpus.classes)], "kind": "softmax (rows sum to 1)"},
         "feature_convention": "mirrored (selfie) frame: negative x = the user's own left; "
         "unmirrored cameras negate x (kz42_features(mirrored=False)); depth is not changed by mirroring",
-        "method": {
-            "shapes": list(shapes),
-            "shape_features": "hand mirrored to one handedness (sign of the 2-D cross product of wrist->middle "
-            "knuckle and pinky->index knuckle), rotated so wrist->middle knuckle points up, scaled so the farthest "
-            "landmark is at 1; 21 x, 21 y and the 10 finger-tip distances; then the 21 depths on the same scale "
-            "(zero without depth) and the has-depth flag. Depth is what tells the palm from the back of the hand "
-            "(HaGRID stop_inverted, peace_inverted are `other`): fingers curl towards the palm side. Only the photo "
-            "rows have depth; half of their augmented copies drop it, so the model also works without (CSV rows).",
-            "direction_rules": {
-                "pointing": "index 5->8: within 45° of up -> pointing_up; 45-135° -> point_left_user (x<0, the "
-                "user's own left in the mirrored convention) / point_right_user; pointing down -> other",
-                "thumb": f"palm centre (mean of knuckles 5, 9, 13, 17) -> thumb tip 4: within {F.THUMB_MAX_DEG}° of "
-                "up -> thumbs_up, of down -> thumbs_down, else (sideways) -> other",
-                "palm_and_victory": f"wrist->middle knuckle within {F.PALM_MAX_DEG}° of up, else other "
-                "(fingers down)",
-                "softness": f"logistic in the cosines, sharpness {F.GATE_K}",
-                "user_classes": "no rule: the shape probability is the label probability",
-            },
-            "temperature": temperature,
-            "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {F.N_SHAPE_FEATURES_Z}-"
-            + "-".join(str(h) for h in cfg.hidden) + f"-{len(shapes)}"
-            + (" (mean of the members' shape logits)" if cfg.ensemble > 1 else ""),
-            "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "
-            "palm from back on the photos",
-        },
-        "data": {
-            "landmarks_csv": {
-                "file": f"$SKYHAND_DATA/{CSV_REL.as_posix()}",
-                "sha256": file_sha256(csv_path),
-                "rows_scorable": len(rows.target),
-                "rows_trained_on": int(use[: len(rows.target)].sum()),
-                "skipped": rows.skipped,
-                "geometry_inconsistent_not_trained_on": 0 if args.keep_inconsistent else int((~consistent).sum()),
-                "geometry_rule": "dataset.geometry_consistent: finger f extended when |tip-wrist| > |pip-wrist| and "
-                "> 1.25 |mcp-wrist| (landmarks/README.md's rule, per row); open_palm needs >= 3 of index..pinky out, "
-                "fist and thumbs_up/down <= 1, pointing the index and <= 1 other, victory index+middle and <= 1 of "
-                "ring/pinky; other is never excluded. These rows are still scored in validation.landmarks_csv.",
-                "inconsistent_by_group_label": _inconsistent_counts(rows, consistent),
-                "groups": sorted(set(rows.group.tolist())),
-                "shape_mapping": CSV_SHAPE,
-                "sideways_thumb_rows_as_thumb_shape": sorted(f"{g}:{r}" for g, r in SIDEWAYS_THUMB_ROWS),
-            },
-            "extra": extra_info,
-            "photos": photo_info,
-            "hagrid_shape_mapping": HAGRID_SHAPE,
-            "never_trained_on": ["photos/ held-out part", "photos_wide/", "scenes/", "the sealed holdout"],
-            "licence": "CSV rows: Apache-2.0 keypoint-logger repositories (SOURCES.md); photos: HaGRID CC BY-SA 4.0",
-        },
+        "method": _card_method(corpus.shapes, cfg, temperature),
+        "data": _card_data(corpus, csv_path, keep_inconsistent),
         "training": {
-            "framework": f"torch {torch.__version__}",
+            "framework": framework,
             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-            "seconds": round(time.perf_counter() - t_start, 1),
+            "seconds": seconds,
         },
         "validation": validation,
         "operating_point": OPERATING_POINT,
         "known_limits": KNOWN_LIMITS,
         "evaluation": {
-            "how": "`python -m services.vision_worker.evaluate {landmarks,photos,range} ... --card "
+            "how": "`python -m offline.evaluate {landmarks,photos,range} ... --card "
             "models/gesture_model_card.json` scores the shipped model on held-out data and records its figures "
             "here under `results` (only while the card's sha256 is the model's)",
             "results": {},
         },
     }
-    (out_dir / CARD_FILE).write_text(json.dumps(card, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    _log(f"wrote {onnx_path.name} ({card['size_bytes']} bytes, sha256 {onnx_sha[:12]}), {LABELS_FILE}, {CARD_FILE}")
-    _log(f"done in {time.perf_counter() - t_start:.1f} s")
-    return 0
+
+
+def _card_method(shapes: Sequence[str], cfg: TrainConfig, temperature: float) -> dict:
+    return {
+        "shapes": list(shapes),
+        "shape_features": "hand mirrored to one handedness (sign of the 2-D cross product of wrist->middle "
+        "knuckle and pinky->index knuckle), rotated so wrist->middle knuckle points up, scaled so the farthest "
+        "landmark is at 1; 21 x, 21 y and the 10 finger-tip distances; then the 21 depths on the same scale "
+        "(zero without depth) and the has-depth flag. Depth is what tells the palm from the back of the hand "
+        "(HaGRID stop_inverted, peace_inverted are `other`): fingers curl towards the palm side. Only the photo "
+        "rows have depth; half of their augmented copies drop it, so the model also works without (CSV rows).",
+        "direction_rules": {
+            "pointing": "index 5->8: within 45° of up -> pointing_up; 45-135° -> point_left_user (x<0, the "
+            "user's own left in the mirrored convention) / point_right_user; pointing down -> other",
+            "thumb": f"palm centre (mean of knuckles 5, 9, 13, 17) -> thumb tip 4: within {S.THUMB_MAX_DEG}° of "
+            "up -> thumbs_up, of down -> thumbs_down, else (sideways) -> other",
+            "palm_and_victory": f"wrist->middle knuckle within {S.PALM_MAX_DEG}° of up, else other "
+            "(fingers down)",
+            "softness": f"logistic in the cosines, sharpness {S.GATE_K}",
+            "user_classes": "no rule: the shape probability is the label probability",
+        },
+        "temperature": temperature,
+        "architecture": (f"{cfg.ensemble} x " if cfg.ensemble > 1 else "") + f"MLP {S.N_SHAPE_FEATURES_Z}-"
+        + "-".join(str(h) for h in cfg.hidden) + f"-{len(shapes)}"
+        + (" (mean of the members' shape logits)" if cfg.ensemble > 1 else ""),
+        "handedness": "not used: the photo landmark cache holds no handedness, and depth already separates "
+        "palm from back on the photos",
+    }
+
+
+def _card_data(corpus: Corpus, csv_path: Path, keep_inconsistent: bool) -> dict:
+    rows, consistent = corpus.rows, corpus.consistent
+    return {
+        "landmarks_csv": {
+            "file": f"$SKYHAND_DATA/{ds.CSV_REL.as_posix()}",
+            "sha256": ds.file_sha256(csv_path),
+            "rows_scorable": len(rows.target),
+            "rows_trained_on": int(corpus.use[: len(rows.target)].sum()),
+            "skipped": rows.skipped,
+            "geometry_inconsistent_not_trained_on": 0 if keep_inconsistent else int((~consistent).sum()),
+            "geometry_rule": "dataset.geometry_consistent: finger f extended when |tip-wrist| > |pip-wrist| and "
+            "> 1.25 |mcp-wrist| (landmarks/README.md's rule, per row); open_palm needs >= 3 of index..pinky out, "
+            "fist and thumbs_up/down <= 1, pointing the index and <= 1 other, victory index+middle and <= 1 of "
+            "ring/pinky; other is never excluded. These rows are still scored in validation.landmarks_csv.",
+            "inconsistent_by_group_label": _inconsistent_counts(rows, consistent),
+            "groups": sorted(set(rows.group.tolist())),
+            "shape_mapping": CSV_SHAPE,
+            "sideways_thumb_rows_as_thumb_shape": sorted(f"{g}:{r}" for g, r in SIDEWAYS_THUMB_ROWS),
+        },
+        "extra": corpus.extra_info,
+        "photos": corpus.photo_info,
+        "hagrid_shape_mapping": HAGRID_SHAPE,
+        "never_trained_on": ["photos/ held-out part", "photos_wide/", "scenes/", "the sealed holdout"],
+        "licence": "CSV rows: Apache-2.0 keypoint-logger repositories (SOURCES.md); photos: HaGRID CC BY-SA 4.0",
+    }
 
 
 def _inconsistent_counts(rows: ds.LandmarkRows, consistent: np.ndarray) -> dict[str, int]:
