@@ -43,7 +43,7 @@ from services.vision_worker import dataset as ds
 from services.vision_worker import evaluate as ev
 from services.vision_worker import ranging
 from services.vision_worker.dataset import NON_ACTION
-from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
+from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import data_dir
 
 BANDS = (1, 2, 3, 4, 5, 6, 8, 10, 12)
@@ -68,7 +68,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     readings: list[dict] = []
     t0 = time.perf_counter()
     # A given appearance model goes only to the pipelines that use one.
-    model = appearance_model if pipeline_options(name).get("appearance") else None
+    model = appearance_model if PIPELINES[name].appearance else None
     with ev.open_pipeline(None, None, num_hands=num_hands, pipeline=name, appearance_model=model) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()

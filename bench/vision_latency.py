@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     distances = [float(v) for v in args.distances.split(",")]
 
-    pipes = {name: HandPipeline(task, classifier, **opts) for name, opts in PIPELINES.items()}
+    pipes = {name: HandPipeline.named(name, task, classifier) for name in PIPELINES}
     try:
         frames, screening = pick_frames(data / "photos", pipes["whole-frame"], args.per_class, args.hand_px,
                                         args.quality)

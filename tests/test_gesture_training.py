@@ -257,7 +257,7 @@ def test_pipeline_gives_the_classifier_depth_only_when_it_has_it() -> None:
 
     cap = Capture()
     pts = palm_px(-0.2)
-    with HandPipeline(task, cap, roi_tracking=False) as p:  # type: ignore[arg-type]
+    with HandPipeline.composed(task, cap, roi_tracking=False) as p:  # type: ignore[arg-type]
         p.process_landmarks(pts[:, :2], (1280, 720))
         p.process_landmarks(pts, (1280, 720))
     no_depth, depth = cap.seen

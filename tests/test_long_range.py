@@ -20,7 +20,7 @@ if not all(t.is_file() for t in TASKS):
 from services.vision_worker import dataset as ds  # noqa: E402
 from services.vision_worker.evaluate import range_samples  # noqa: E402
 from services.vision_worker.pipeline import HandPipeline  # noqa: E402
-from services.vision_worker.pipeline_config import pipeline_options  # noqa: E402
+from services.vision_worker.pipeline_config import PIPELINES, pipeline_spec  # noqa: E402
 
 DISTANCE_M = 8.0
 FRAMES = 12  # well under half a decision slot at 30 fps
@@ -40,7 +40,7 @@ def test_person_first_search_finds_more_small_hands_than_tiles_alone() -> None:
     assert len(frames) == len(scenes)
     counts = {}
     for name in ("tracking", "long-range"):
-        with HandPipeline(num_hands=2, **pipeline_options(name)) as pipe:
+        with HandPipeline.named(name, num_hands=2) as pipe:
             counts[name] = sum(found_at_box(pipe, *f) for f in frames)
     assert counts["long-range"] >= 4, counts
     assert counts["long-range"] > counts["tracking"], counts
@@ -52,7 +52,7 @@ def test_a_near_hand_stays_found_in_the_long_range_tracking_window() -> None:
     frames, found again by the search)."""
     first = ds.read_scenes(SCENES)[:1]
     (sample,) = range_samples(first, [1.0])
-    with HandPipeline(num_hands=1, **pipeline_options("long-range")) as pipe:
+    with HandPipeline.named("long-range", num_hands=1) as pipe:
         found = 0
         for _ in range(30):
             result = pipe.process_jpeg(sample.jpeg)
@@ -66,7 +66,7 @@ def test_long_range_appearance_follows_a_3_m_hand_and_reads_a_5_m_hand_afresh() 
     window every frame: following hands that small, their pixels fused in, read more non-commands as commands."""
     scenes = [s for s in ds.read_scenes(SCENES) if s.label not in ("other", "fist")][::6][:6]
     followed: dict[float, int] = {}
-    with HandPipeline(num_hands=2, **pipeline_options("long-range-appearance")) as pipe:
+    with HandPipeline.named("long-range-appearance", num_hands=2) as pipe:
         for distance in (3.0, 5.0):
             before = pipe.frames_followed
             for sample in range_samples(scenes, [distance]):
@@ -79,14 +79,14 @@ def test_long_range_appearance_follows_a_3_m_hand_and_reads_a_5_m_hand_afresh() 
 
 def test_long_range_needs_the_pose_model(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="pose landmarker"):
-        HandPipeline(person_search=True, pose_task_path=tmp_path / "missing.task")
+        HandPipeline.composed(person_search=True, pose_task_path=tmp_path / "missing.task")
     with pytest.raises(ValueError, match="near_pose_pause_frames"):
-        HandPipeline(person_search=True, near_pose_pause_frames=-1)
+        HandPipeline.composed(person_search=True, near_pose_pause_frames=-1)
 
 
 def test_unknown_pipeline_name_is_refused() -> None:
     with pytest.raises(ValueError, match="long-range"):
-        pipeline_options("far-far-away")
+        pipeline_spec("far-far-away")
 
 
 def test_operator_distance_from_the_hand_size_on_the_range_protocol() -> None:
@@ -94,7 +94,7 @@ def test_operator_distance_from_the_hand_size_on_the_range_protocol() -> None:
 
     scenes = [b for b in ds.read_scenes(SCENES) if b.label in ("open_palm", "victory", "fist")][::3][:12]
     errors = []
-    with HandPipeline(**pipeline_options("tracking")) as pipe:
+    with HandPipeline.named("tracking") as pipe:
         for smp in range_samples(scenes, [2.0, 4.0]):
             pipe.reset()
             for _ in range(6):
@@ -117,11 +117,13 @@ def pose_passes_after_a_near_hand(pause: int, blank_frames: int = 24) -> list[in
     (sample,) = range_samples(ds.read_scenes(SCENES)[:1], [1.0])
     ok, blank = cv2.imencode(".jpg", np.zeros((720, 1280, 3), dtype=np.uint8))
     assert ok
-    with HandPipeline(num_hands=1, near_pose_pause_frames=pause, **pipeline_options("long-range")) as pipe:
+    with HandPipeline.named("long-range", num_hands=1, near_pose_pause_frames=pause) as pipe:
         for _ in range(8):
             near = pipe.process_jpeg(sample.jpeg)
         assert near.hands and near.hands[0].box_px[3] >= 48
-        locate = pipe._pose.locate
+        assert pipe._person is not None
+        pose = pipe._person.pose
+        locate = pose.locate
         calls = 0
 
         def counted(*args, **kwargs):
@@ -129,7 +131,7 @@ def pose_passes_after_a_near_hand(pause: int, blank_frames: int = 24) -> list[in
             calls += 1
             return locate(*args, **kwargs)
 
-        pipe._pose.locate = counted
+        pose.locate = counted
         frames = []
         for frame in range(blank_frames):
             before = calls
@@ -142,7 +144,7 @@ def pose_passes_after_a_near_hand(pause: int, blank_frames: int = 24) -> list[in
 def test_after_a_near_hand_is_lost_the_search_pauses_its_pose_passes() -> None:
     """A 1 m hand held, then gone: the next near_pose_pause_frames frames of search make no pose pass (a near
     operator is found by the hand passes; a pose pass costs a frame's budget on its own), later ones do."""
-    grace = pipeline_options("long-range").get("track_grace_frames", 2)
+    grace = PIPELINES["long-range"].track_grace_frames
     unpaused, paused = pose_passes_after_a_near_hand(0), pose_passes_after_a_near_hand(12)
     assert any(f < 12 for f in unpaused), unpaused
     assert paused and min(paused) >= 12 + grace, paused
@@ -151,28 +153,30 @@ def test_after_a_near_hand_is_lost_the_search_pauses_its_pose_passes() -> None:
 
 def test_the_hand_window_at_a_wrist_alternates_its_view() -> None:
     """Person-first search reads the window at a raised wrist as taken, then mirrored, in turn
-    (pipeline.PERSON_HAND_VIEWS): the palm detector is not mirror-symmetric, so the mirror image is another look."""
-    from services.vision_worker.pipeline import PERSON_HAND_VIEWS
+    (finding.PERSON_HAND_VIEWS): the palm detector is not mirror-symmetric, so the mirror image is another look."""
+    from services.vision_worker.finding import PERSON_HAND_VIEWS
 
     looks: list[list[bool]] = []  # per stream, the view of each wrist window read
-    with HandPipeline(num_hands=1, **pipeline_options("long-range")) as pipe:  # one wrist window a frame
-        detect, follow = pipe._detect, pipe._follow_person
+    with HandPipeline.named("long-range", num_hands=1) as pipe:  # one wrist window a frame
+        person = pipe._person
+        assert person is not None
+        detect, follow = pipe.detector.detect, person.find
         in_person_window = False
 
-        def recorded(rgb, window, *, follow=False, mirrored=None):
+        def recorded(rgb, window, mirrored):
             if in_person_window:
                 looks[-1].append(bool(mirrored))
-            return detect(rgb, window, follow=follow, mirrored=mirrored)
+            return detect(rgb, window, mirrored)
 
-        def following(rgb):
+        def following(rgb, mirrored):
             nonlocal in_person_window
             in_person_window = True
             try:
-                return follow(rgb)
+                return follow(rgb, mirrored)
             finally:
                 in_person_window = False
 
-        pipe._detect, pipe._follow_person = recorded, following
+        pipe.detector.detect, person.find = recorded, following
         for sample in range_samples(ds.read_scenes(SCENES)[::7][:8], [10.0]):  # hands too small to be found
             pipe.reset()
             looks.append([])
@@ -196,9 +200,9 @@ def test_a_hand_found_in_the_mirror_image_is_placed_where_it_is_in_the_frame() -
     box_h = sample.box_px[3]
     side = round(4 * box_h)
     window = roi.Window(round(sample.centre[0] - side / 2), round(sample.centre[1] - side / 2), side, side)
-    with HandPipeline(num_hands=1, **pipeline_options("long-range")) as pipe:
-        (as_taken,) = pipe._detect(roi.crop_padded(rgb, window), window, mirrored=False)
-        (mirror,) = pipe._detect(roi.crop_padded(rgb, window), window, mirrored=True)
+    with HandPipeline.named("long-range", num_hands=1) as pipe:
+        (as_taken,) = pipe.detector.detect(roi.crop_padded(rgb, window), window, mirrored=False)
+        (mirror,) = pipe.detector.detect(roi.crop_padded(rgb, window), window, mirrored=True)
     assert mirror.mirrored and not as_taken.mirrored
     gap = np.hypot(*(mirror.points_px[:, :2] - as_taken.points_px[:, :2]).T)
     assert float(np.median(gap)) < 0.15 * box_h, gap  # the same points, not their mirror images

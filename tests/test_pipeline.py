@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -60,13 +61,13 @@ def jpeg(frame: np.ndarray) -> bytes:
 
 @pytest.fixture(scope="module")
 def whole() -> Iterator[HandPipeline]:
-    with HandPipeline(TASK, roi_tracking=False) as p:
+    with HandPipeline.composed(TASK, roi_tracking=False) as p:
         yield p
 
 
 @pytest.fixture(scope="module")
 def tracked() -> Iterator[HandPipeline]:
-    with HandPipeline(TASK, roi_tracking=True) as p:
+    with HandPipeline.composed(TASK, roi_tracking=True) as p:
         yield p
 
 
@@ -111,7 +112,7 @@ def test_roi_tracking_maps_landmarks_back(whole: HandPipeline, tracked: HandPipe
     assert np.abs(a - b).mean() < 6.0, "ROI landmarks do not land where the whole-frame ones do"
     # The hand leaves: the window is searched again for track_grace_frames frames, then the track is dropped.
     blank = jpeg(np.full((FRAME_H, FRAME_W, 3), 120, np.uint8))
-    for _ in range(tracked.track_grace_frames):
+    for _ in range(tracked.spec.track_grace_frames):
         empty = tracked.process_jpeg(blank)
         assert empty.gesture == "none" and not empty.roi_used and tracked.tracked_boxes != []
     tracked.process_jpeg(blank)
@@ -130,24 +131,25 @@ def test_a_held_hand_is_followed_in_its_window_without_a_palm_detection_and_a_mo
             break
     else:
         pytest.fail("no palm photo read as open_palm at 200 px")
-    with HandPipeline(TASK, roi_tracking=True, two_views=True) as pipe:
+    with HandPipeline.composed(TASK, roi_tracking=True, two_views=True) as pipe:
         readings = [pipe.process_jpeg(frame) for _ in range(8)]
         assert all(r.gesture == "open_palm" for r in readings[1:]), [r.gesture for r in readings]
         # Frame 1 searches, frames 2 and 3 start one view each on the window, frames 4-8 follow.
         assert pipe.frames_followed == 5
-        generation = pipe._anchor.generation
+        assert pipe._window is not None
+        generation = pipe._window.anchor.generation
         moved = jpeg(paste(photo, 200, centre=(300, 420))[0])
         # The old window misses for the grace frames, the search finds the hand, a new window is placed on it.
-        for _ in range(pipe.track_grace_frames + 8):
+        for _ in range(pipe.spec.track_grace_frames + 8):
             last = pipe.process_jpeg(moved)
             if last.roi_used:
                 break
         assert last.roi_used and last.gesture == "open_palm"
-        assert pipe._anchor.generation > generation
+        assert pipe._window.anchor.generation > generation
         box = last.hands[0].box_px
         assert abs(box[0] + box[2] / 2 - 300) < 60 and abs(box[1] + box[3] / 2 - 420) < 60
     # A hand under follow_min_px is read afresh every frame (a palm detection in a re-centred window).
-    with HandPipeline(TASK, roi_tracking=True, two_views=True, follow_min_px=1000.0) as afresh:
+    with HandPipeline.composed(TASK, roi_tracking=True, two_views=True, follow_min_px=1000.0) as afresh:
         readings = [afresh.process_jpeg(frame) for _ in range(6)]
         assert all(r.gesture == "open_palm" for r in readings[1:]) and afresh.frames_followed == 0
 
@@ -174,7 +176,8 @@ def test_one_tracked_hand_is_followed_for_one_hand_and_a_second_hand_raised_into
     assert len(palms) >= 2, "fewer than two palm photos read as open_palm at 150 px"
     one, _ = paste(palms[0], 150, centre=(560, 360))
     two, _ = paste(palms[1], 150, centre=(760, 360), onto=one)
-    with HandPipeline(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2, other_hand_look_frames=5) as pipe:
+    with HandPipeline.composed(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2,
+                               other_hand_look_frames=5) as pipe:
         readings = [pipe.process_jpeg(jpeg(one)) for _ in range(8)]
         assert all(len(r.hands) == 1 and r.gesture == "open_palm" for r in readings[1:])
         # Frame 1 searches, frame 2 starts a one-hand follower, the 5th read looks for two (and finds one).
@@ -184,23 +187,25 @@ def test_one_tracked_hand_is_followed_for_one_hand_and_a_second_hand_raised_into
         assert counts[-1] == 2, counts
         assert pipe.frames_followed_by_hands[2] >= 1
     # Without the look, the one-hand followers keep the first hand alone.
-    with HandPipeline(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2, other_hand_look_frames=1000) as pipe:
+    with HandPipeline.composed(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2,
+                               other_hand_look_frames=1000) as pipe:
         for _ in range(8):
             pipe.process_jpeg(jpeg(one))
         assert [len(pipe.process_jpeg(jpeg(two)).hands) for _ in range(6)] == [1] * 6
     # A look that misses the tracked hand (as a palm detection misses small hands that following keeps) leaves
     # the frame to the followers: the hand is reported on every frame.
-    with HandPipeline(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2, other_hand_look_frames=3) as pipe:
+    with HandPipeline.composed(TASK, roi_tracking=True, roi_scale=4.0, num_hands=2,
+                               other_hand_look_frames=3) as pipe:
         pipe.process_jpeg(jpeg(one))
-        real = pipe._landmarker
-        pipe._landmarker = _BlindLandmarker()
+        real, blind = pipe.detector.landmarker, _BlindLandmarker()
+        pipe.detector.landmarker = blind  # type: ignore[assignment]
         try:
             assert [len(pipe.process_jpeg(jpeg(one)).hands) for _ in range(7)] == [1] * 7
-            assert pipe._landmarker.calls == 2  # reads 3 and 6 were looks
+            assert blind.calls == 2  # reads 3 and 6 were looks
         finally:
-            pipe._landmarker = real
+            pipe.detector.landmarker = real
     with pytest.raises(ValueError, match="other_hand_look_frames"):
-        HandPipeline(TASK, other_hand_look_frames=0)
+        HandPipeline.composed(TASK, other_hand_look_frames=0)
 
 
 def test_roi_finds_a_small_hand_the_whole_frame_misses(whole: HandPipeline, tracked: HandPipeline) -> None:
@@ -260,7 +265,7 @@ def test_process_landmarks_classifies_synthetic_hands(whole: HandPipeline) -> No
 
 def test_missing_bundle_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="make models"):
-        HandPipeline(tmp_path / "nope.task")
+        HandPipeline.composed(tmp_path / "nope.task")
 
 
 def test_victory_counts_only_with_the_palm_towards_the_camera(whole: HandPipeline) -> None:
@@ -270,23 +275,21 @@ def test_victory_counts_only_with_the_palm_towards_the_camera(whole: HandPipelin
     if not (wide / "peace_inverted").is_dir():
         pytest.skip("photos_wide/ not in the shared data")
 
-    def readings(cls: str) -> list[str]:
+    def readings(pipe: HandPipeline, cls: str) -> list[str]:
         out = []
         for f in sorted((wide / cls).glob("*.jpg")):
             img = cv2.imread(str(f))
-            r = whole.process_bgr(ds.prepare_crop(img, *ds.PREP_CASCADE[0]))
+            r = pipe.process_bgr(ds.prepare_crop(img, *ds.PREP_CASCADE[0]))
             out.append(r.gesture)
         return out
 
-    inverted, upright = readings("peace_inverted"), readings("peace")
+    inverted, upright = readings(whole, "peace_inverted"), readings(whole, "peace")
     assert len(inverted) >= 8 and len(upright) >= 8
     assert inverted.count("victory") <= 1, inverted  # the back of the hand: not a command
     assert upright.count("victory") >= 0.8 * len(upright), upright
-    whole.back_of_hand_rule = False
-    try:
-        assert readings("peace_inverted").count("victory") >= len(inverted) // 2  # what the rule is there for
-    finally:
-        whole.back_of_hand_rule = True
+    with HandPipeline.composed(TASK, roi_tracking=False, back_of_hand_rule=False) as without_rule:
+        # what the rule is there for
+        assert readings(without_rule, "peace_inverted").count("victory") >= len(inverted) // 2
 
 
 def test_palm_facing_is_the_same_in_a_mirrored_image() -> None:
@@ -320,10 +323,11 @@ def test_a_small_hand_needs_the_small_hand_floor_to_command() -> None:
         pts = 640 + template * side_px / 2.0
         return pipe.process_landmarks([tuple(p) for p in pts], (FRAME_W, FRAME_H)).gesture
 
-    with HandPipeline(TASK, Unsure(), roi_tracking=False, small_hand_floor=0.9) as pipe:  # type: ignore[arg-type]
+    unsure: Any = Unsure()  # a stand-in for a GestureClassifier
+    with HandPipeline.composed(TASK, unsure, roi_tracking=False, small_hand_floor=0.9) as pipe:
         assert read(pipe, 120) == "victory"  # large: the floor does not apply
         assert read(pipe, 30) == "other"  # under 48 px and under 0.9: no command
-        pipe.small_hand_floor = 0.0
+    with HandPipeline.composed(TASK, unsure, roi_tracking=False, small_hand_floor=0.0) as pipe:
         assert read(pipe, 30) == "victory"
 
 
@@ -344,8 +348,8 @@ def test_the_appearance_check_turns_a_command_its_pixels_contradict_into_other()
             return out
 
     frames = [jpeg(paste(photo, 200)[0]) for photo in largest_palms(6)]
-    with HandPipeline(TASK, roi_tracking=False, appearance_check=0.05) as pipe:
-        assert pipe.appearance is not None and not pipe.appearance_fusion
+    with HandPipeline.composed(TASK, roi_tracking=False, appearance_check=0.05) as pipe:
+        assert pipe.appearance is not None and not pipe.spec.fuses_appearance
         agreed = [pipe.process_jpeg(f).gesture for f in frames]
         # The real appearance model agrees with the landmarks on clear palms: the check keeps them.
         assert agreed.count("open_palm") >= 4, agreed
@@ -353,14 +357,14 @@ def test_the_appearance_check_turns_a_command_its_pixels_contradict_into_other()
         vetoed = [pipe.process_jpeg(f).gesture for f in frames]
     assert all(g in ("other", "none") for g in vetoed), vetoed
     assert vetoed.count("other") == agreed.count("open_palm")
-    with HandPipeline(TASK, roi_tracking=False) as unchecked:
+    with HandPipeline.composed(TASK, roi_tracking=False) as unchecked:
         assert unchecked.appearance is None  # no check, no appearance model loaded
 
 
 def test_the_appearance_check_reads_the_landmark_box_grown_to_a_photo_box() -> None:
     """The landmark box runs through the finger tips' centres; the appearance model learnt whole-hand photo boxes,
     which are wider still than they are taller (the thumb's and little finger's sides): the check must crop that."""
-    from services.vision_worker.pipeline import LANDMARK_BOX_GROWTH
+    from services.vision_worker.reading import LANDMARK_BOX_GROWTH
 
     seen: list[tuple[float, float, float, float]] = []
 
@@ -377,7 +381,7 @@ def test_the_appearance_check_reads_the_landmark_box_grown_to_a_photo_box() -> N
             return self._real.probabilities(crops)  # type: ignore[attr-defined]
 
     frames = [jpeg(paste(photo, 200)[0]) for photo in largest_palms(3)]
-    with HandPipeline(TASK, roi_tracking=False, appearance_check=0.05) as pipe:
+    with HandPipeline.composed(TASK, roi_tracking=False, appearance_check=0.05) as pipe:
         pipe.appearance = Recording(pipe.appearance)  # type: ignore[assignment]
         results = [pipe.process_jpeg(f) for f in frames]
     hands = [r.hands[0] for r in results if r.hands and r.hands[0].gesture != "other"]
@@ -392,7 +396,7 @@ def test_the_appearance_check_reads_the_landmark_box_grown_to_a_photo_box() -> N
 
 def test_the_mirror_view_reports_the_hand_where_it_is_in_the_frame_as_taken() -> None:
     frame, (x, _, w, _) = paste(largest_palms(1)[0], 200, centre=(420, 360))
-    with HandPipeline(TASK, roi_tracking=False, two_views=True) as two:
+    with HandPipeline.composed(TASK, roi_tracking=False, two_views=True) as two:
         upright = two.process_bgr(frame)
         mirrored = two.process_bgr(frame)  # a near hand was found as taken: the next frame is read mirrored
     assert mirrored.hands and upright.hands
@@ -428,7 +432,7 @@ def test_with_two_views_the_appearance_check_pools_both_views_readings() -> None
     frame = paste(largest_palms(1)[0], 200)[0]
 
     def read(two_views: bool) -> tuple[list[str], int]:
-        with HandPipeline(TASK, roi_tracking=False, appearance_check=0.3, two_views=two_views) as pipe:
+        with HandPipeline.composed(TASK, roi_tracking=False, appearance_check=0.3, two_views=two_views) as pipe:
             fake = SeesPalmThenFist(pipe.appearance)
             pipe.appearance = fake  # type: ignore[assignment]
             return [pipe.process_bgr(frame).gesture for _ in range(4)], fake.calls

@@ -85,18 +85,19 @@ MODELS = [REPO_ROOT / "models" / name for name in ("hand_landmarker.task", "pose
 @pytest.mark.skipif(not all(m.is_file() for m in MODELS), reason="models missing: run `make models`")
 def test_pipeline_alternates_visual_tracker_and_detector_while_following():
     from services.vision_worker.pipeline import HandPipeline
-    from services.vision_worker.pipeline_config import pipeline_options
 
     rng = np.random.default_rng(3)
     frame = frame_with_patch(300, 150, rng.integers(0, 255, size=(40, 40, 3), dtype=np.uint8))
-    with HandPipeline(**pipeline_options("long-range-appearance")) as pipe:
+    with HandPipeline.named("long-range-appearance") as pipe:
         calls: list[str] = []
-        pipe._detect = lambda rgb, window, **_: calls.append("detector") or []  # the hand is too small to detect
-        assert pipe._visual is not None
-        update = pipe._visual.update
-        pipe._visual.update = lambda rgb: calls.append("tracker") or update(rgb)
+        pipe.detector.detect = lambda rgb, window, mirrored: calls.append("detector") or []  # too small to detect
+        lost = pipe._lost
+        assert lost is not None
+        update = lost.tracker.update
+        lost.tracker.update = lambda rgb: calls.append("tracker") or update(rgb)
         hand = roi.Box(310, 160, 20, 20)
-        pipe._track, pipe._last_good = [hand], (cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), hand)
+        pipe.track_hint([hand.as_tuple()])
+        lost.last_good = (cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), hand)
         for _ in range(9):
             pipe.process_bgr(frame)
             assert pipe.tracked_boxes, calls  # the tracker keeps the hand all along

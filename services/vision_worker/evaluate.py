@@ -243,14 +243,14 @@ def load_classifier(model: Path | None) -> GestureClassifier:
 def open_pipeline(model: Path | None, task: Path | None, num_hands: int,
                   pipeline: str = "whole-frame", appearance_model: Path | None = None) -> HandPipeline:
     from services.vision_worker.pipeline import HandPipeline
-    from services.vision_worker.pipeline_config import pipeline_options
+    from services.vision_worker.pipeline_config import pipeline_spec
 
-    options = pipeline_options(pipeline)
+    changes: dict[str, Path] = {}
     if appearance_model is not None:
-        if not options.get("appearance"):
+        if not pipeline_spec(pipeline).appearance:
             raise ValueError(f"--appearance-model: pipeline {pipeline!r} uses no appearance classifier")
-        options["appearance"] = appearance_model
-    return HandPipeline(task, load_classifier(model), num_hands=num_hands, **options)
+        changes["appearance"] = appearance_model
+    return HandPipeline.named(pipeline, task, load_classifier(model), num_hands=num_hands, **changes)
 
 
 def model_info(clf: GestureClassifier) -> dict:

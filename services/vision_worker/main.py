@@ -10,19 +10,18 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.vision_worker import ranging
-from services.vision_worker.classifier import ModelError
-from services.vision_worker.model_swap import load_offered
-from services.vision_worker.pipeline import FrameDecodeError, HandPipeline
-from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName, pipeline_options
+from services.vision_worker.pipeline import HandPipeline
+from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName
 from services.vision_worker.sharding import ShardPlan
-from shared.bus import Bus, QoS
-from shared.config import models_dir
+from services.vision_worker.worker import RecognitionWorker
+from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import Frame, Gesture, Hand, ModelStatus, ModelUpdate, now_ns
+from shared.messages import Frame, ModelUpdate, now_ns
+from shared.port import MessageBus, QoS
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.vision_worker")
+REPORT_EVERY_S = 10.0
 
 
 class WorkerSettings(BaseModel):
@@ -43,96 +42,41 @@ Settings = WorkerSettings
 
 
 def build_pipeline(settings: WorkerSettings) -> HandPipeline:
-    from services.vision_worker.classifier import GestureClassifier
-
-    models = models_dir()
-    task = settings.hand_task or models / "hand_landmarker.task"
-    if not task.is_file():
-        raise FileNotFoundError(f"hand landmarker bundle not found: {task} (run `make models`)")
-    classifier = GestureClassifier(settings.classifier or models / "gesture_classifier.onnx")
-    options = pipeline_options(settings.pipeline)
-    if settings.roi_tracking is not None:
-        options["roi_tracking"] = settings.roi_tracking
-    return HandPipeline(task, classifier, num_hands=settings.num_hands, **options)
+    changes = {} if settings.roi_tracking is None else {"roi_tracking": settings.roi_tracking}
+    return HandPipeline.named(settings.pipeline, settings.hand_task, settings.classifier,
+                              num_hands=settings.num_hands, **changes)
 
 
 def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:
     pipeline = build_pipeline(settings)  # first: a missing model stops the worker before it waits for a router
-    try:
-        serve(ctx, settings, stop, pipeline)
-    finally:
-        pipeline.close()
+    with pipeline, Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance, stop) as bus:
+        serve(bus, settings, stop, pipeline)
 
 
-def serve(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event, pipeline: HandPipeline) -> None:
-    bus = Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance, stop)
+def serve(bus: MessageBus, settings: WorkerSettings, stop: threading.Event, pipeline: HandPipeline) -> None:
+    camera = bus.key(Topic.CAMERA)
+    worker = RecognitionWorker(pipeline, bus.instance, ShardPlan(bus.instance, settings.shard),
+                               max_frame_age_s=settings.max_frame_age_s, model_cache=settings.model_cache,
+                               reject=lambda reason: bus.drops.drop(camera, reason))
     statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
-    status_seq = 0
-
-    def on_model(update: ModelUpdate) -> None:
-        nonlocal status_seq
-        try:
-            classifier = load_offered(update, keep_dir=settings.model_cache)
-        except ModelError as exc:
-            accepted, reason = False, str(exc)
-            log.error("refused the offered model %s: %s (keeping %s)", update.sha256[:12], exc,
-                      pipeline.classifier.model_hash)
-        else:
-            # The pipeline reads its classifier once per frame, so swapping the reference is enough.
-            pipeline.classifier = classifier
-            accepted, reason = True, ""
-            log.info("now using model %s (labels %s)", classifier.model_hash, ", ".join(classifier.labels))
-        statuses.put(ModelStatus(drone=ctx.drone, seq=status_seq, stamp_ns=now_ns(), sender=ctx.instance,
-                                 worker=ctx.instance, offered_sha256=update.sha256, accepted=accepted,
-                                 reason=reason, model_hash=pipeline.classifier.model_hash))
-        status_seq += 1
-
-    bus.subscribe(Topic.MODEL, ModelUpdate, on_model)
-    shards = ShardPlan(ctx.instance, settings.shard)
-    bus.watch_alive(Service.VISION_WORKER, shards.on_alive)
+    bus.subscribe(Topic.MODEL, ModelUpdate, lambda update: statuses.put(worker.on_model(update)))
+    bus.watch_alive(Service.VISION_WORKER, worker.shards.on_alive)
     inbox = bus.latest(Topic.CAMERA, Frame)
     gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
-    log.info("vision worker %s for drone %s (model %s, shard %s)", ctx.instance, ctx.drone,
+    log.info("vision worker %s for drone %s (model %s, shard %s)", bus.instance, bus.drone,
              pipeline.classifier.model_hash, settings.shard)
-    seq = processed = stale = 0
     last_report = time.monotonic()
     try:
         while not stop.is_set():
             frame = inbox.take(timeout_s=0.2)
-            if frame is None or not shards.mine(frame.seq):
+            if frame is None:
                 continue
-            received = now_ns()
-            if frame.age_s(received) > settings.max_frame_age_s:
-                stale += 1
-                continue
-            try:
-                if frame.landmarks_px is not None:
-                    result = pipeline.process_landmarks(frame.landmarks_px, (frame.width, frame.height))
-                else:
-                    result = pipeline.process_jpeg(frame.jpeg)
-            except FrameDecodeError as exc:
-                bus.drops.drop(bus.key(Topic.CAMERA), str(exc))
-                continue
-            distance = farthest = None
-            if result.hands:
-                distance = ranging.hand_distance_m(result.hands[0], frame.width, frame.hfov_deg)
-                farthest = ranging.hand_distance_m(result.hands[0], frame.width, frame.hfov_deg, as_open_hand=True)
-            hands = [Hand(gesture=h.gesture, score=h.score, handedness=h.handedness, box_px=h.box_px,
-                          landmarks=h.landmarks) for h in result.hands]
-            gestures.put(Gesture(
-                drone=ctx.drone, seq=seq, stamp_ns=frame.stamp_ns, sender=ctx.instance, frame_seq=frame.seq,
-                gesture=result.gesture, score=result.score, hands=hands, frame_publish_ns=frame.publish_ns,
-                received_ns=received, publish_ns=now_ns(), timings_ms=result.timings_ms, worker=ctx.instance,
-                model_hash=pipeline.classifier.model_hash,
-                operator_distance_m=round(distance, 2) if distance is not None else None,
-                operator_distance_max_m=round(farthest, 2) if farthest is not None else None,
-            ))
-            seq += 1
-            processed += 1
-            if time.monotonic() - last_report > 10:
+            gesture = worker.on_frame(frame, now_ns())
+            if gesture is not None:
+                gestures.put(gesture)
+            if time.monotonic() - last_report > REPORT_EVERY_S:
                 log.info("%d frames processed, %d overwritten before processing, %d stale, peers %s",
-                         processed, inbox.overwritten, stale, ",".join(shards.peers))
+                         worker.processed, inbox.overwritten, worker.stale, ",".join(worker.shards.peers))
                 last_report = time.monotonic()
     finally:
-        bus.close()
-        log.info("vision worker %s stopped after %d frames", ctx.instance, processed)
+        log.info("vision worker %s stopped after %d frames", bus.instance, worker.processed)

@@ -108,7 +108,7 @@ def record(label: str, source: str, out: Path, person: str = "me", mirrored: boo
     if pipeline is None:
         from services.vision_worker.pipeline import HandPipeline
 
-        with HandPipeline(num_hands=1, roi_tracking=not Path(source).is_dir()) as own:
+        with HandPipeline.composed(num_hands=1, roi_tracking=not Path(source).is_dir()) as own:
             return _record(frames, label, out, person, mirrored, max_samples, save_frames, own)
     return _record(frames, label, out, person, mirrored, max_samples, save_frames, pipeline)
 

@@ -4,7 +4,7 @@ In IMAGE mode the hand landmarker runs the palm detector on every call, then the
 runs the palm detector only while it holds fewer hands than it was made for (`num_hands`), and otherwise takes the
 hands' regions from the last frame's landmarks: on a tracking window that is about half the landmark stage's cost.
 So a landmarker made for two hands that follows one saves nothing; the pipeline keeps one set of followers per
-number of hands (services/vision_worker/pipeline.py). Its first call on a new window gives
+number of hands (`Followers`). Its first call on a new window gives
 exactly what IMAGE mode gives (checked on the shared photos); later calls read the hand from where its landmarks
 were, as MediaPipe does in video.
 
@@ -18,6 +18,7 @@ the following was cheap.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -100,3 +101,43 @@ class WindowLandmarkers:
         if stale is not None:
             stale.empty()
             self.emptied += 1
+
+
+class Followers:
+    """The tracking window's followers: one set per view (a follower must see the hand the same way round on every
+    frame it reads) and per number of hands followed.
+
+    In VIDEO mode MediaPipe runs the palm detector on every frame on which it holds fewer hands than it was made for,
+    so a landmarker made for two that follows one hand costs a full detection every frame: one tracked hand is
+    followed by landmarkers made for one, more by landmarkers made for `num_hands`.
+    """
+
+    def __init__(self, make: Callable[[int], HandLandmarker], num_hands: int) -> None:
+        self.num_hands = num_hands
+        self._sets: dict[tuple[bool, int], WindowLandmarkers] = {
+            (view, count): WindowLandmarkers(functools.partial(make, count))
+            for view in (False, True) for count in {1, num_hands}}
+
+    def detect(self, image: Image, *, mirrored: bool, tracked: int, window: int) -> HandLandmarkerResult:
+        """Read the window of generation `window` in this view, with the followers for `tracked` hands."""
+        return self._sets[(mirrored, 1 if tracked <= 1 else self.num_hands)].detect(image, window)
+
+    @property
+    def followed(self) -> int:
+        return sum(s.followed for s in self._sets.values())
+
+    @property
+    def followed_by_hands(self) -> dict[int, int]:
+        counts: dict[int, int] = {}
+        for (_, hands), followers in self._sets.items():
+            counts[hands] = counts.get(hands, 0) + followers.followed
+        return counts
+
+    def forget(self) -> None:
+        for followers in self._sets.values():
+            followers.forget()
+
+    def close(self) -> None:
+        for followers in self._sets.values():
+            followers.close()
+

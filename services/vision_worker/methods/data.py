@@ -179,7 +179,7 @@ def detect_range(boxes: Sequence[ds.SceneBox], distances: Sequence[float], task:
     skipped = {float(d): 0 for d in distances}
     desc = "range frames, hand located (MediaPipe)" if located else "range frames (MediaPipe)"
     scenes = tqdm(boxes, desc=desc, unit="box", file=sys.stderr, disable=not progress)
-    with HandPipeline(task, num_hands=2, roi_tracking=located) as pipe:
+    with HandPipeline.composed(task, num_hands=2, roi_tracking=located) as pipe:
         for frame in ev.range_samples(scenes, [float(d) for d in distances], skipped):
             if located:
                 pipe.reset()
