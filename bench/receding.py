@@ -42,7 +42,7 @@ from offline import evaluate as ev
 from services.commander.main import CommanderSettings
 from services.commander.voting import DecisionWindow, Vote
 from services.vision_worker import ranging
-from services.vision_worker.pipeline_config import PIPELINES, pipeline_options
+from services.vision_worker.pipeline_config import PIPELINES
 from shared.config import data_dir
 from shared.vocabulary import NO_HAND, NON_COMMANDS, OTHER
 
@@ -68,7 +68,7 @@ def run_pipeline(name: str, boxes: list[ds.SceneBox], distances: list[float], lo
     readings: list[dict] = []
     t0 = time.perf_counter()
     # A given appearance model goes only to the pipelines that use one.
-    model = appearance_model if pipeline_options(name).get("appearance") else None
+    model = appearance_model if PIPELINES[name].appearance else None
     with ev.open_pipeline(None, None, num_hands=num_hands, pipeline=name, appearance_model=model) as pipe:
         for k, sb in enumerate(boxes, 1):
             pipe.reset()
