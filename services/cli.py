@@ -12,7 +12,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from services.registry import SERVICES, ServiceEntry
+from services.registry import IMAGERY, SERVICES, ServiceEntry
 from services.vision_worker.pipeline_config import PIPELINES
 from shared.bus import Bus, BusError, StoppedWhileConnecting
 from shared.config import DEFAULT_ENDPOINT, load_profile
@@ -224,8 +224,8 @@ def parser() -> argparse.ArgumentParser:
                                  ("demo", "fly a scripted scenario on the simulated drone and report", cmd_demo)):
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--scenario", default="square", help="scenario name (services/demo/scenarios) or file")
-        p.add_argument("--vehicle", default="sim", choices=["sim"])
-        p.add_argument("--imagery", default="auto", choices=["auto", "photos", "landmark-templates"])
+        p.add_argument("--imagery", default="auto", choices=IMAGERY,
+                       help="what the simulated operator's hand looks like")
         p.add_argument("--workers", type=int, default=1, help="vision workers to start")
         p.add_argument("--pipeline", choices=list(PIPELINES), default=None,
                        help="vision workers' recognition pipeline (default: the workers' own, tracking)")

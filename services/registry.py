@@ -66,7 +66,8 @@ def _pipelines() -> Sequence[str]:
     return list(PIPELINES)
 
 
-_IMAGERY = ("auto", "photos", "landmark-templates")
+# The simulator's imagery (services/drone_agent/sim/imagery.py), named here so listing it loads no OpenCV.
+IMAGERY = ("auto", "photos", "landmark-templates")
 
 SERVICES: dict[str, ServiceEntry] = {entry.name: entry for entry in (
     ServiceEntry(Service.DRONE_AGENT, "services.drone_agent.main",
@@ -74,7 +75,7 @@ SERVICES: dict[str, ServiceEntry] = {entry.name: entry for entry in (
                  (Flag("--vehicle", "vehicle", "vehicle backend", choices=_vehicles),
                   Flag("--scenario", "sim.scenario", "sim: scenario name or file"),
                   Flag("--imagery", "sim.imagery", "sim: what the operator's hand looks like",
-                       choices=lambda: _IMAGERY),
+                       choices=lambda: IMAGERY),
                   Flag("--fps", "fps", "camera frame rate", type=float))),
     ServiceEntry(Service.VISION_WORKER, "services.vision_worker.main",
                  "on an edge machine (or onboard): frames in, gestures out; start as many as you like",

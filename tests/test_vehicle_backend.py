@@ -305,3 +305,12 @@ def test_serve_answers_a_command_and_publishes_telemetry_and_frames(ideal):
     assert all(t.vehicle == ideal and t.drone == "sky1" for t in hub.messages(Telemetry))
     assert hub.messages(ScenarioStatus) == []  # only a backend that flies a scenario reports one
     vehicle.close()
+
+
+def test_the_cli_lists_the_simulators_imagery_as_its_settings_do():
+    from typing import get_args
+
+    from services.drone_agent.sim.backend import SimConfig
+    from services.registry import IMAGERY
+
+    assert set(IMAGERY) == set(get_args(SimConfig.model_fields["imagery"].annotation))
