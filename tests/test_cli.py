@@ -29,9 +29,14 @@ def test_profiles_in_deploy_are_valid():
 
     from shared.config import load_profile
 
+    from services.registry import SERVICES
+
     for path in sorted((Path(__file__).resolve().parent.parent / "deploy").glob("*.yaml")):
         profile = load_profile(path)
         assert profile.drone == "sky1"
+        for service, raw in profile.services.items():  # each section is the settings of a service that exists
+            assert service in SERVICES, f"{path.name}: no service {service!r}"
+            SERVICES[service].settings_model().model_validate(raw)
 
 
 def test_a_service_waiting_for_its_router_says_so_and_stops_on_sigterm():
