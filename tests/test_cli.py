@@ -27,9 +27,8 @@ def test_bad_settings_stop_with_a_clear_message(argv, message, capsys):
 def test_profiles_in_deploy_are_valid():
     from pathlib import Path
 
-    from shared.config import load_profile
-
     from services.registry import SERVICES
+    from shared.config import load_profile
 
     for path in sorted((Path(__file__).resolve().parent.parent / "deploy").glob("*.yaml")):
         profile = load_profile(path)
