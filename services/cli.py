@@ -122,21 +122,21 @@ def cmd_model_push(args: argparse.Namespace) -> int:
     from shared.messages import ModelStatus, now_ns
 
     ctx, _ = _context(args, "model-push")
-    offer = offer_from_files(args.model, args.labels, ctx.drone, ctx.instance, 0, now_ns())
+    offer = offer_from_files(args.model, args.labels, now_ns())
     answers: dict[str, ModelStatus] = {}
+    workers: set[str] = set()
     lock = threading.Lock()
     bus = _one_off_bus(ctx, "model", args.wait)
     if bus is None:
         return 1
-    try:
-        workers: set[str] = set()
+
+    def on_status(status: ModelStatus) -> None:
+        if status.offered_sha256 == offer.sha256:
+            with lock:
+                answers[status.worker] = status
+
+    with bus:
         bus.watch_alive(Service.VISION_WORKER, lambda i, alive: workers.add(i) if alive else workers.discard(i))
-
-        def on_status(status: ModelStatus) -> None:
-            if status.offered_sha256 == offer.sha256:
-                with lock:
-                    answers[status.worker] = status
-
         bus.subscribe(Topic.MODEL_STATUS, ModelStatus, on_status)
         time.sleep(0.5)  # let liveliness history arrive
         if not workers:
@@ -151,8 +151,6 @@ def cmd_model_push(args: argparse.Namespace) -> int:
                 if workers <= set(answers):
                     break
             time.sleep(0.05)
-    finally:
-        bus.close()
     for worker in sorted(workers):
         status = answers.get(worker)
         if status is None:
@@ -173,10 +171,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     bus = _one_off_bus(ctx, "status", args.wait)
     if bus is None:
         return 1
-    try:
+    with bus:
         report = summarise(collect(bus, args.listen))
-    finally:
-        bus.close()
     if args.json:
         print(json.dumps({"ready": report.ready, "missing": report.missing, "lines": report.lines}))
     else:

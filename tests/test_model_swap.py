@@ -27,7 +27,7 @@ def offer(onnx: bytes, labels: list[str], sha: str | None = None) -> ModelUpdate
 
 
 def test_good_model_loads(tmp_path):
-    update = offer_from_files(MODEL, None, "sky1", "t", 0, 1)
+    update = offer_from_files(MODEL, None, 1)
     classifier = load_offered(update, keep_dir=tmp_path)
     assert classifier.sha256 == update.sha256
     assert classifier.labels == json.loads(LABELS.read_text())
@@ -57,7 +57,7 @@ def test_a_refused_model_leaves_no_files_behind(tmp_path, monkeypatch):
     with pytest.raises(ModelError):
         load_offered(offer(b"not onnx either", ["a", "b"]), keep_dir=cache)
     assert list(cache.iterdir()) == []
-    good = load_offered(offer_from_files(MODEL, None, "sky1", "t", 0, 1), keep_dir=cache)
+    good = load_offered(offer_from_files(MODEL, None, 1), keep_dir=cache)
     assert good.model_path.is_file()  # an accepted model stays where the worker loads it from
 
 

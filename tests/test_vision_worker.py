@@ -116,7 +116,7 @@ def test_serve_reads_frames_from_the_bus_and_answers_model_offers(pipeline: Hand
             assert [g.seq for g in gestures] == [0, 1, 2] and {g.sender for g in gestures} == {"w1"}
             assert [g.gesture for g in gestures][1:] == ["none", "none"] and gestures[0].hands
 
-            offer = offer_from_files(MODEL, None, "sky1", "cli", 0, now_ns())
+            offer = offer_from_files(MODEL, None, now_ns())
             camera.publisher(Topic.MODEL, QoS.COMMAND).put(offer)
             onnx = b"not a model"
             bad = ModelUpdate(stamp_ns=now_ns(), onnx=onnx, labels=["a", "b"], sha256=hashlib.sha256(onnx).hexdigest())

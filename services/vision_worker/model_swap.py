@@ -39,8 +39,9 @@ def load_offered(update: ModelUpdate, keep_dir: Path | None = None) -> GestureCl
         raise
 
 
-def offer_from_files(model_path: Path, labels_path: Path | None, drone: str, sender: str, seq: int,
-                     stamp_ns: int) -> ModelUpdate:
+def offer_from_files(model_path: Path, labels_path: Path | None, stamp_ns: int) -> ModelUpdate:
+    """A model offer read from its files (labels: ``gesture_labels.json`` beside the model by default); the
+    publisher that sends it stamps drone, seq and sender."""
     model_path = Path(model_path)
     labels_path = Path(labels_path) if labels_path else model_path.with_name("gesture_labels.json")
     card_path = model_path.with_name("gesture_model_card.json")
@@ -50,5 +51,5 @@ def offer_from_files(model_path: Path, labels_path: Path | None, drone: str, sen
     except (OSError, json.JSONDecodeError) as exc:
         raise ModelError(f"cannot read the model to offer: {exc}") from exc
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}
-    return ModelUpdate(drone=drone, seq=seq, stamp_ns=stamp_ns, sender=sender, onnx=onnx, labels=labels,
-                       sha256=hashlib.sha256(onnx).hexdigest(), card=card)
+    return ModelUpdate(stamp_ns=stamp_ns, onnx=onnx, labels=labels, sha256=hashlib.sha256(onnx).hexdigest(),
+                       card=card)
