@@ -16,10 +16,10 @@ from typing import Generic, NoReturn, TypeVar
 import zenoh
 
 from shared import keys
-from shared.codec import DecodeError, DropLog, decode, encode
+from shared.codec import DropLog, encode
 from shared.config import BusSettings
 from shared.messages import Message
-from shared.port import Latest, QoS
+from shared.port import Latest, QoS, accept
 from shared.stamp import Stamp
 
 log = logging.getLogger("skyhand.bus")
@@ -179,13 +179,8 @@ class Bus:
     def _decoder(self, expected: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            try:
-                message = decode(sample.payload.to_bytes(), expected)
-            except DecodeError as exc:
-                self.drops.drop(key, exc.reason)
-                return
-            if message.drone != self.drone:
-                self.drops.drop(key, f"message for drone {message.drone!r} on {self.drone!r}'s key")
+            message = accept(sample.payload.to_bytes(), expected, self.drone, key, self.drops)
+            if message is None:
                 return
             try:
                 on_message(message)

@@ -14,9 +14,9 @@ from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from shared import keys
-from shared.codec import DecodeError, DropLog, decode, encode
+from shared.codec import DropLog, encode
 from shared.messages import Message
-from shared.port import Latest, QoS
+from shared.port import Latest, QoS, accept
 from shared.stamp import Stamp
 
 log = logging.getLogger("skyhand.memory_bus")
@@ -124,15 +124,9 @@ class MemoryBus:
         key = self.key(which)
 
         def handle(payload: bytes) -> None:
-            try:
-                message = decode(payload, expected)
-            except DecodeError as exc:
-                self.drops.drop(key, exc.reason)
-                return
-            if message.drone != self.drone:
-                self.drops.drop(key, f"message for drone {message.drone!r} on {self.drone!r}'s key")
-                return
-            on_message(message)
+            message = accept(payload, expected, self.drone, key, self.drops)
+            if message is not None:
+                on_message(message)
 
         self._handlers.append(handle)
         self.hub.subscribe(key, handle)

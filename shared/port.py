@@ -12,7 +12,7 @@ from enum import StrEnum
 from typing import Generic, Protocol, TypeVar
 
 from shared import keys
-from shared.codec import DropLog
+from shared.codec import DecodeError, DropLog, decode
 from shared.messages import Message
 
 M = TypeVar("M", bound=Message)
@@ -47,6 +47,19 @@ class Latest(Generic[M]):
                 self._cond.wait(timeout_s)
             value, self._value = self._value, None
             return value
+
+
+def accept(payload: bytes, expected: type[M], drone: str, key: str, drops: DropLog) -> M | None:
+    """The message in ``payload`` if it is a valid ``expected`` for ``drone``; otherwise None, the drop counted."""
+    try:
+        message = decode(payload, expected)
+    except DecodeError as exc:
+        drops.drop(key, exc.reason)
+        return None
+    if message.drone != drone:
+        drops.drop(key, f"message for drone {message.drone!r} on {drone!r}'s key")
+        return None
+    return message
 
 
 class PublisherPort(Protocol[M]):

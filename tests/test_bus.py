@@ -4,6 +4,7 @@ import threading
 import time
 
 import pytest
+from waiting import wait_until
 
 from services.launcher import free_port
 from shared.bus import Bus, QoS, run_router
@@ -11,15 +12,6 @@ from shared.codec import encode
 from shared.config import BusSettings
 from shared.keys import Service, Topic
 from shared.messages import Safety, SafetyLevel
-
-
-def wait_until(predicate, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_typed_pubsub_drops_garbage_and_keeps_running(router):

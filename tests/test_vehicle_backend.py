@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable, Iterator
 
 import cv2
 import numpy as np
 import pytest
 from pydantic import BaseModel, ConfigDict, Field
+from waiting import wait_until
 
 from services.drone_agent.agent import DroneAgent
 from services.drone_agent.backends import BACKENDS, Backend, register
@@ -265,15 +265,6 @@ def test_the_simulator_reports_its_scenario_beside_the_telemetry(tmp_path):
     assert readings.scenario.imagery == "landmark-templates" and not readings.scenario.done
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
-
-
 def test_serve_answers_a_command_and_publishes_telemetry_and_frames(ideal):
     agent, vehicle = make_agent(AgentSettings.model_validate({"vehicle": ideal}))
     hub = MemoryHub()
@@ -286,15 +277,15 @@ def test_serve_answers_a_command_and_publishes_telemetry_and_frames(ideal):
                               kwargs={"fps": 30.0, "telemetry_hz": 20.0}, daemon=True)
     server.start()
     try:
-        assert wait_for(lambda: len(hub.messages(Telemetry)) > 0)  # subscribed, and the loops run
+        assert wait_until(lambda: len(hub.messages(Telemetry)) > 0)  # subscribed, and the loops run
         monitor.publisher(Topic.SAFETY, QoS.COMMAND).put(Safety(stamp_ns=now_ns(), level=SafetyLevel.NOMINAL))
         sent = commander.publisher(Topic.COMMAND, QoS.COMMAND).put(
             Command(stamp_ns=now_ns(), action=Action.TAKEOFF, name="takeoff", publish_ns=now_ns()))
-        assert wait_for(lambda: len(acks) == 1)
+        assert wait_until(lambda: len(acks) == 1)
         assert acks[0].accepted and (acks[0].command_seq, acks[0].command_sender) == (sent.seq, "commander-1")
         assert (acks[0].drone, acks[0].sender) == ("sky1", "agent-1")
-        assert wait_for(lambda: any(t.flight_state is FlightState.FLYING for t in hub.messages(Telemetry)))
-        assert wait_for(lambda: len(hub.messages(Frame)) >= 3)
+        assert wait_until(lambda: any(t.flight_state is FlightState.FLYING for t in hub.messages(Telemetry)))
+        assert wait_until(lambda: len(hub.messages(Frame)) >= 3)
     finally:
         stop.set()
         server.join(timeout=5.0)

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -15,6 +14,8 @@ from shared.config import models_dir
 
 if not (models_dir() / "hand_landmarker.task").is_file():
     pytest.skip("models/hand_landmarker.task missing: run `make models`", allow_module_level=True)
+
+from waiting import wait_until
 
 from services.vision_worker.main import WorkerSettings, serve
 from services.vision_worker.model_swap import offer_from_files
@@ -88,15 +89,6 @@ def test_stale_undecodable_and_other_workers_frames_give_no_gesture(pipeline: Ha
     assert w.processed == 0 and split.processed == 1
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
-
-
 def test_serve_reads_frames_from_the_bus_and_answers_model_offers(pipeline: HandPipeline, tmp_path) -> None:
     hub = MemoryHub()
     stop = threading.Event()
@@ -110,7 +102,7 @@ def test_serve_reads_frames_from_the_bus_and_answers_model_offers(pipeline: Hand
             sent = [dict(landmarks=[tuple(p) for p in RING]), dict(jpeg=blank_jpeg()), dict(landmarks=[])]
             for k, fields in enumerate(sent, 1):
                 frames.put(frame(0, **fields))
-                assert wait_for(lambda k=k: len(hub.messages(Gesture)) == k), k
+                assert wait_until(lambda k=k: len(hub.messages(Gesture)) == k, 10.0), k
             gestures = hub.messages(Gesture)
             assert [g.frame_seq for g in gestures] == [0, 1, 2]  # the camera's publisher numbered the frames
             assert [g.seq for g in gestures] == [0, 1, 2] and {g.sender for g in gestures} == {"w1"}
@@ -121,7 +113,7 @@ def test_serve_reads_frames_from_the_bus_and_answers_model_offers(pipeline: Hand
             onnx = b"not a model"
             bad = ModelUpdate(stamp_ns=now_ns(), onnx=onnx, labels=["a", "b"], sha256=hashlib.sha256(onnx).hexdigest())
             camera.publisher(Topic.MODEL, QoS.COMMAND).put(bad)
-            assert wait_for(lambda: len(hub.messages(ModelStatus)) == 2)
+            assert wait_until(lambda: len(hub.messages(ModelStatus)) == 2, 10.0)
             good, refused = hub.messages(ModelStatus)
             assert good.accepted and good.offered_sha256 == offer.sha256 and good.model_hash == offer.sha256[:12]
             assert not refused.accepted and refused.reason and refused.model_hash == good.model_hash

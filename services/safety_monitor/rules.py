@@ -71,6 +71,13 @@ class MonitorView:
         """Services are still expected to appear: one never seen is not missed yet."""
         return now_s - self.started_s < self.startup_grace_s
 
+    def since(self, then_s: float | None, now_s: float) -> float | None:
+        """When something last happened, for a rule that counts from it: ``then_s``, or, for what never happened,
+        the monitor's start once the grace is over (None within it)."""
+        if then_s is not None:
+            return then_s
+        return None if self.in_grace(now_s) else self.started_s
+
 
 @dataclass
 class ServiceLost:
@@ -83,11 +90,9 @@ class ServiceLost:
     def check(self, view: MonitorView, now_s: float) -> Proposal | None:
         if view.alive.get(self.service):
             return None
-        since = view.lost_since_s.get(self.service)
-        if since is None:  # never seen: missed from the start, once the grace is over
-            if view.in_grace(now_s):
-                return None
-            since = view.started_s
+        since = view.since(view.lost_since_s.get(self.service), now_s)  # never seen: missed from the start
+        if since is None:
+            return None
         lost_for = now_s - since
         if lost_for >= self.land_after_s:
             return Proposal(self.fault, Response.LAND, f"no {self.service.value} for {lost_for:.1f} s")
@@ -102,12 +107,8 @@ class GesturesStale:
     fault: Fault = Fault.GESTURES_STALE
 
     def check(self, view: MonitorView, now_s: float) -> Proposal | None:
-        last = view.last_gesture_s
-        if last is None:
-            if view.in_grace(now_s):
-                return None
-            last = view.started_s
-        if now_s - last <= self.stale_s:
+        last = view.since(view.last_gesture_s, now_s)
+        if last is None or now_s - last <= self.stale_s:
             return None
         return Proposal(self.fault, Response.HOVER, f"gestures stale ({now_s - last:.1f} s)")
 
