@@ -12,7 +12,8 @@ $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Skyhand needs Python 3.11)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,tools]'
+	$(PY) -m pip install --quiet -e '.[dev,tools,clients]'
+	$(PY) -m pip install --quiet --no-deps djitellopy==2.5.0
 	@touch $@
 
 install: $(STAMP)

@@ -249,6 +249,8 @@ def parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("eval", help="evaluate recognition: landmarks CSV, photos, range (see skyhand eval --help)",
                    add_help=False)
+    sub.add_parser("emulate", help="a Tello or MAVLink vehicle emulator on the real ports (see skyhand emulate "
+                                   "--help)", add_help=False)
 
     p = sub.add_parser("status", help="what is running for a drone, on any host: services, drone, safety, workers")
     p.add_argument("--listen", type=float, default=2.0, metavar="S", help="seconds to listen (default 2)")
@@ -279,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["eval"]:
         from offline.evaluate import main as eval_main
         return eval_main(argv[1:])
+    if argv[:1] == ["emulate"]:
+        from services.emulators.cli import main as emulate_main
+        return emulate_main(argv[1:])
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
     try:

@@ -40,6 +40,7 @@ class Service(StrEnum):
     COMMANDER = "commander"
     SAFETY_MONITOR = "safety-monitor"
     RECORDER = "recorder"
+    EMULATOR = "emulator"  # a vehicle emulator reporting its scenario's ground truth (services/emulators)
 
 
 class KeyGrammarError(ValueError):

@@ -211,7 +211,9 @@ class ModelStatus(Message):
 class ScenarioStatus(Message):
     """The simulator's scenario: which step the simulated operator is on, and whether the flight is over.
 
-    Simulator only, on its own key (``sim/scenario``): a recorder or a demo knows from it when the flight ended."""
+    Simulator only, on its own key (``sim/scenario``): a recorder or a demo knows from it when the flight ended.
+    Sent by the drone agent flying the simulator, or by a vehicle emulator (services/emulators), which also says
+    where the drone truly is: behind a real vehicle's wire protocol the agent only has the vehicle's estimate."""
 
     kind: Literal["scenario_status"] = "scenario_status"
     scenario: str
@@ -219,6 +221,7 @@ class ScenarioStatus(Message):
     done: bool = False
     failed: str | None = None  # why, when the scenario failed
     imagery: str = ""  # photos or landmark-templates
+    true_position_m: tuple[float, float, float] | None = None  # the simulated drone's true position (world frame)
 
 
 KINDS: dict[str, type[Message]] = {

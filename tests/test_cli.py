@@ -9,9 +9,10 @@ from services.cli import main
 @pytest.mark.parametrize("argv, message", [
     (["run", "commander", "--slot-s", "0.01"], "setting slot_s: Input should be greater than 0.05"),
     (["run", "drone-agent", "--set", "executor.geofence.radius_mm=30"], "setting executor.geofence.radius_mm"),
-    (["run", "drone-agent", "--set", "vehicle=tello"], "setting vehicle: unknown vehicle 'tello': choose one of sim"),
+    (["run", "drone-agent", "--set", "vehicle=crazyflie"],
+     "setting vehicle: unknown vehicle 'crazyflie': choose one of mavlink, sim, tello"),
     (["run", "drone-agent", "--set", "seed=3"], "setting seed: not a drone-agent setting, nor a vehicle backend's "
-                                                "section (sim); did you mean sim.seed?"),
+                                                "section (mavlink, sim, tello); did you mean sim.seed?"),
     (["run", "drone-agent", "--imagery", "photos", "--set", "sim.imagery=pictures"], "setting sim.imagery: Input"),
     (["run", "commander", "--drone", "bad/id"], "invalid drone id 'bad/id'"),
     (["run", "commander", "--set", "novalue"], "--set expects KEY=VALUE"),

@@ -12,7 +12,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # Besides each service's main.py: the command line, the demo runner and `skyhand status`, which are bus clients.
-BUS_CLIENTS = {"services/cli.py", "services/demo/run.py", "services/status.py"}
+BUS_CLIENTS = {"services/cli.py", "services/demo/run.py", "services/status.py", "services/emulators/cli.py"}
 # The packages whose import graph must have no cycle.
 GRAPH_ROOTS = ("shared", "services", "offline", "bench", "scripts")
 # The training extra of pyproject.toml: a running service imports none of it.

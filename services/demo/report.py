@@ -121,7 +121,16 @@ def stage_latencies(rec: Recording) -> dict[str, dict[str, float]]:
     return {stage: percentiles(values) for stage, values in samples.items()}
 
 
+# Below this height an emulator's true position counts as on the ground.
+AIRBORNE_M = 0.05
+
+
 def flight_trajectory(rec: Recording) -> list[tuple[float, float, float]]:
+    """Where the drone flew: the emulator's ground truth where one reported it (behind a wire protocol the agent's
+    telemetry is the vehicle's own estimate, a Tello's dead reckoning), else the telemetry (the simulator's truth)."""
+    truth = [s.true_position_m for s in rec.scenario if s.true_position_m is not None]
+    if truth:
+        return [p for p in truth if p[2] > AIRBORNE_M]
     return [t.position_m for t in rec.telemetry if t.flight_state.value != "landed"]
 
 

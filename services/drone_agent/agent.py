@@ -13,18 +13,19 @@ from dataclasses import dataclass
 import cv2
 
 from services.drone_agent.executor import CommandExecutor, ExecutorSettings
-from services.drone_agent.vehicle import ScenarioReporter, Vehicle
-from shared.messages import Command, CommandAck, Frame, Safety, ScenarioStatus, Telemetry, now_ns
+from services.drone_agent.vehicle import ActionOutcome, LateOutcomes, ScenarioReporter, Vehicle
+from shared.messages import Action, Command, CommandAck, Frame, Safety, ScenarioStatus, Telemetry, now_ns
 from shared.safety import SafetyLevel
 
 
 @dataclass(frozen=True)
 class Readings:
-    """What the agent sends at each telemetry tick: the telemetry, and a scenario's progress where the vehicle
-    flies one (the simulator; on its own key)."""
+    """What the agent sends at each telemetry tick: the telemetry, a scenario's progress where the vehicle flies one
+    (the simulator; on its own key), and the acknowledgements of actions the vehicle refused after accepting them."""
 
     telemetry: Telemetry
     scenario: ScenarioStatus | None = None
+    late_acks: tuple[CommandAck, ...] = ()
 
 
 class DroneAgent:
@@ -35,10 +36,14 @@ class DroneAgent:
         self.executor = CommandExecutor(vehicle, executor)
         self._jpeg_params = [int(cv2.IMWRITE_JPEG_QUALITY), jpeg_quality]
         self._scenario = vehicle if isinstance(vehicle, ScenarioReporter) else None
+        self._late = vehicle if isinstance(vehicle, LateOutcomes) else None
+        self._started_by: dict[Action, Command] = {}  # the last accepted command of each action
 
     def on_command(self, command: Command, now_ns: int) -> CommandAck:
         """Executes the command or refuses it; the acknowledgement says which, and why."""
         verdict = self.executor.on_command(command, now_ns)
+        if verdict.accepted:
+            self._started_by[command.action] = command
         return CommandAck(stamp_ns=command.stamp_ns, command_seq=command.seq, command_sender=command.sender,
                           name=command.name, result=verdict.result, fault=verdict.fault, reason=verdict.reason,
                           command_publish_ns=command.publish_ns, received_ns=now_ns)
@@ -66,7 +71,20 @@ class DroneAgent:
             failsafe=ex.failsafe, failsafe_reason=ex.failsafe_reason, vehicle=self.vehicle_name,
         )
         scenario = self._scenario.scenario_status(now_ns) if self._scenario is not None else None
-        return Readings(telemetry, scenario)
+        late = self._late.outcomes() if self._late is not None else []
+        return Readings(telemetry, scenario, tuple(self._late_ack(o, now_ns) for o in late if not o.result.accepted))
+
+    def _late_ack(self, outcome: ActionOutcome, now_ns: int) -> CommandAck:
+        """A refusal that came after the action was accepted, as the acknowledgement of the command that started it
+        (an onboard failsafe's own action has none: sender and sequence are then empty)."""
+        command = self._started_by.get(outcome.action)
+        reason = f"the vehicle answered later: {outcome.reason or outcome.result.value}"
+        if command is None:
+            return CommandAck(stamp_ns=now_ns, command_seq=0, command_sender="", name=outcome.action.value,
+                              result=outcome.result, reason=reason, command_publish_ns=now_ns, received_ns=now_ns)
+        return CommandAck(stamp_ns=command.stamp_ns, command_seq=command.seq, command_sender=command.sender,
+                          name=command.name, result=outcome.result, reason=reason,
+                          command_publish_ns=command.publish_ns, received_ns=now_ns)
 
     def frame(self) -> Frame | None:
         """The camera's next image as a JPEG frame, when one is due. Reads only the camera, which is safe to read

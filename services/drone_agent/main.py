@@ -86,6 +86,9 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
             telemetry.put(readings.telemetry)
             if readings.scenario is not None:
                 scenario.put(readings.scenario)
+            for ack in readings.late_acks:
+                log.warning("%s refused by the vehicle after it was accepted: %s", ack.name, ack.reason)
+                acks.put(ack)
     finally:
         stop.set()
         camera.join(timeout=2.0)

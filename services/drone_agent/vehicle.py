@@ -25,10 +25,10 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.messages import ActionResult, FlightState, ScenarioStatus
+from shared.messages import Action, ActionResult, FlightState, ScenarioStatus
 
-__all__ = ["ActionResult", "BodyVelocity", "Camera", "CameraImage", "FlightState", "ScenarioReporter", "Vehicle",
-           "VehicleState", "body_to_world", "world_to_body"]
+__all__ = ["ActionOutcome", "ActionResult", "BodyVelocity", "Camera", "CameraImage", "FlightState", "LateOutcomes",
+           "ScenarioReporter", "Vehicle", "VehicleState", "body_to_world", "world_to_body"]
 
 
 def body_to_world(forward: float, left: float, yaw: float) -> tuple[float, float]:
@@ -131,3 +131,26 @@ class ScenarioReporter(Protocol):
     """A backend that flies a scripted scenario (the simulator): the agent publishes its progress on its own key."""
 
     def scenario_status(self, stamp_ns: int) -> ScenarioStatus: ...
+
+
+class ActionOutcome(BaseModel):
+    """How an action ended that a vehicle answered only after its call returned (a Tello answers ``takeoff`` once
+    it has climbed; an autopilot may refuse a mode later): the action's name, the typed result, and the vehicle's
+    own words."""
+
+    model_config = ConfigDict(frozen=True)
+
+    action: Action
+    result: ActionResult
+    reason: str = ""
+
+
+@runtime_checkable
+class LateOutcomes(Protocol):
+    """A backend whose actions may end after the call returned ACCEPTED (it waits a short while, not for the whole
+    manoeuvre, so the agent's loops never stall): the agent drains the outcomes that are not plain success at each
+    telemetry tick and publishes each on ``cmd/ack`` as the acknowledgement of the command that started it."""
+
+    def outcomes(self) -> list[ActionOutcome]:
+        """The outcomes since the last call, oldest first (each returned once)."""
+        ...

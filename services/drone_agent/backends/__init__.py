@@ -31,6 +31,8 @@ class Backend(Generic[C]):
 # name → the module that defines its BACKEND (or, for one registered at run time, the backend itself)
 BACKENDS: dict[str, str | Backend[Any]] = {
     "sim": "services.drone_agent.sim.backend",
+    "tello": "services.drone_agent.tello.backend",
+    "mavlink": "services.drone_agent.mavlink.backend",
 }
 
 
