@@ -235,6 +235,11 @@ def parser() -> argparse.ArgumentParser:
         p.add_argument("--fps", type=float, default=30.0)
         p.add_argument("--seed", type=int, default=0, help="the simulator's seed (photos, wind)")
         p.add_argument("--log-level", default="INFO")
+        p.add_argument("--vehicle", default="sim", choices=["sim", "tello-emulator", "mavlink-emulator"],
+                       help="the simulator in the drone agent (default), or an emulator of a real vehicle's wire "
+                            "protocol flying it (skyhand emulate)")
+        p.add_argument("--autopilot", default="px4", choices=["px4", "ardupilot"],
+                       help="with --vehicle mavlink-emulator: which autopilot it emulates (default px4)")
         p.set_defaults(func=func)
         if name == "demo":
             p.add_argument("--json", type=Path, metavar="OUT", help="write the report as JSON")

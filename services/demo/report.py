@@ -136,7 +136,8 @@ def flight_trajectory(rec: Recording) -> list[tuple[float, float, float]]:
 
 def print_summary(report: dict) -> None:
     print()
-    print(f"Scenario {report['scenario']!r}: {'completed' if report['completed'] else 'NOT completed'}"
+    print(f"Scenario {report['scenario']!r} on {report.get('vehicle', 'sim')}: "
+          f"{'completed' if report['completed'] else 'NOT completed'}"
           + (f" ({report['failure']})" if report.get("failure") else ""))
     print(f"Imagery: {report['imagery']}"
           + ("  (no photo data found: gestures are landmark templates, not images)"
@@ -158,5 +159,6 @@ def print_summary(report: dict) -> None:
     print(f"{'stage':<20}{'p50 ms':>10}{'p99 ms':>10}{'n':>8}")
     for stage, row in report["latency_ms"].items():
         print(f"{stage:<20}{row['p50']:>10.2f}{row['p99']:>10.2f}{row['n']:>8}")
-    print("(decision is the commander's own time after the last vote; end_to_end runs from the capture of the"
-          " newest voting frame to execution and includes waiting for the slot to close)")
+    print("(capture_to_publish is the frame's age when its JPEG went out: behind an emulator it includes the H.264 "
+          "encode, the UDP hop and the decode; decision is the commander's own time after the last vote; end_to_end "
+          "runs from the capture of the newest voting frame to execution and includes waiting for the slot to close)")

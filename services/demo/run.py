@@ -55,10 +55,40 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
     for i in range(1, args.workers + 1):
         pipeline = ["--set", f"pipeline={args.pipeline}"] if getattr(args, "pipeline", None) else []
         launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}", *pipeline])
-    launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1",
-                                   "--scenario", args.scenario, "--imagery", args.imagery, "--fps", str(args.fps),
-                                   "--set", f"sim.seed={args.seed}"])
+    launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1", "--fps", str(args.fps),
+                                   *_vehicle(launcher, args, endpoint)])
     return endpoint
+
+
+# The vehicles a demo can fly: the simulator in the drone agent, or an emulator behind a real wire protocol.
+VEHICLES = ("sim", "tello-emulator", "mavlink-emulator")
+
+
+def _vehicle(launcher: Launcher, args: argparse.Namespace, endpoint: str) -> list[str]:
+    """The drone agent's vehicle settings; for an emulator, starts it first on free loopback ports. The emulator flies
+    the scenario and publishes its ground truth; the agent knows only what the wire protocol tells it."""
+    vehicle = getattr(args, "vehicle", "sim")
+    if vehicle == "sim":
+        return ["--scenario", args.scenario, "--imagery", args.imagery, "--set", f"sim.seed={args.seed}"]
+    from services.drone_agent.sim.scenario import load_scenario
+
+    home = list(load_scenario(args.scenario).home_m)
+    world = ["--scenario", args.scenario, "--imagery", args.imagery, "--seed", str(args.seed), "--fps", str(args.fps),
+             "--connect", endpoint, "--drone", args.drone, "--log-level", args.log_level]
+    if vehicle == "tello-emulator":
+        command, state, video = free_port(), free_port(), free_port()
+        launcher.start("tello-emulator", ["emulate", "tello", *world, "--command-port", str(command),
+                                          "--state-port", str(state), "--video-port", str(video)])
+        return ["--set", "vehicle=tello", "--set", "tello.host=127.0.0.1", "--set", f"tello.command_port={command}",
+                "--set", f"tello.state_port={state}", "--set", f"tello.video_port={video}",
+                "--set", f"tello.home_m={home}"]
+    autopilot = getattr(args, "autopilot", "px4")
+    offboard, ground, video = free_port(), free_port(), free_port()
+    launcher.start("mavlink-emulator", ["emulate", "mavlink", *world, "--autopilot", autopilot,
+                                        "--api-port", str(offboard), "--gcs-port", str(ground),
+                                        "--video-port", str(video)])
+    return ["--set", "vehicle=mavlink", "--set", f"mavlink.endpoint=udpin:127.0.0.1:{offboard}",
+            "--set", f"mavlink.camera=h264-udp://127.0.0.1:{video}", "--set", f"mavlink.home_m={home}"]
 
 
 def run_up(args: argparse.Namespace) -> int:
@@ -182,6 +212,7 @@ def _fail_before_flight(args: argparse.Namespace, reason: str) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from services.drone_agent.sim.imagery import default_data_dir, resolve_imagery
     from services.drone_agent.sim.scenario import ScenarioError, load_scenario, planned_waypoints
 
     # A scenario that cannot be flown is the user's typo, not a flight failure: say so before any service starts.
@@ -192,7 +223,12 @@ def run_demo(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     port = args.port or free_port()
-    print(f"Skyhand demo: scenario {args.scenario!r} on a simulated drone; logs in {out / 'logs'}", flush=True)
+    vehicle = {"sim": "a simulated drone", "tello-emulator": "a Tello emulator (Tello SDK over UDP)",
+               "mavlink-emulator": f"a {args.autopilot} emulator (MAVLink)"}[args.vehicle]
+    if args.vehicle != "sim" and resolve_imagery(default_data_dir(), args.imagery) != "photos":
+        return _fail_before_flight(args, "an emulator sends video only, and the simulator's landmark templates are "
+                                         "not images: it needs the photo data (set SKYHAND_DATA)")
+    print(f"Skyhand demo: scenario {args.scenario!r} on {vehicle}; logs in {out / 'logs'}", flush=True)
     with Launcher(log_dir=out / "logs") as launcher:
         try:
             endpoint = _start_stack(launcher, args, port)
@@ -206,6 +242,7 @@ def run_demo(args: argparse.Namespace) -> int:
     with recorder.lock:
         report, planned = build_report(args.scenario, recorder.rec, recorder.flight_started_ns,
                                        recorder.flight_ended_ns)
+    report["vehicle"] = args.vehicle if args.vehicle != "mavlink-emulator" else f"{args.vehicle} ({args.autopilot})"
     report["plot"] = str(plot_trajectory(out / "trajectory.png", recorder.rec.telemetry, planned,
                                          f"Skyhand demo: {report['scenario']}"))
     print_summary(report)
@@ -219,7 +256,9 @@ def run_demo(args: argparse.Namespace) -> int:
           f"false_actions={len(report['false_actions'])} "
           f"path_dev_mean_cm={report['path_deviation_cm']['mean']} "
           f"path_dev_max_cm={report['path_deviation_cm']['max']} "
+          f"frame_age_p50_ms={lat['capture_to_publish']['p50']} frame_age_p99_ms={lat['capture_to_publish']['p99']} "
           f"frame_to_gesture_p50_ms={lat['frame_to_gesture']['p50']} end_to_end_p50_ms={lat['end_to_end']['p50']} "
+          f"end_to_end_p99_ms={lat['end_to_end']['p99']} "
           f"flight_time_s={report['flight_time_s']:.1f} approach_moves={report['approach_moves']}")
     return 0 if report["completed"] else 1
 
