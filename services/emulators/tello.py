@@ -136,6 +136,7 @@ class TelloEmulator:
         self.command_port: int = self.sock.getsockname()[1]
         self.video = VideoStreamer(world, self.sock, s.video_bitrate)
         self.received: list[str] = []  # every command, in order (tests check what was never sent)
+        self.received_at: list[float] = []
         self.client: str | None = None
         self.speed_cmps = 100.0
         self._power_on_yaw = world.vehicle.state().yaw_rad
@@ -175,6 +176,7 @@ class TelloEmulator:
                 return
             command = data.decode("utf-8", errors="replace").strip()
             self.received.append(command)
+            self.received_at.append(time.monotonic())
             self._last_command = time.monotonic()
             self.client = sender[0]
             self.video.target = (sender[0], self.settings.video_port)

@@ -239,7 +239,10 @@ class TelloVehicle:
                 return ActionResult.ACCEPTED
             reply = pending.reply
             assert reply is not None
-            return action_result(reply, battery_low=self._battery_low())
+            result = action_result(reply, battery_low=self._battery_low())
+            if not result.accepted:
+                log.warning("%s answered %r", command, reply.text)  # the typed result cannot carry the words
+            return result
 
     def _answered(self, pending: Pending) -> None:
         """The reply to takeoff or land (or its time-out): the flight state, and an outcome if the call returned."""
