@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import itertools
 import socket
 import threading
 import time
@@ -96,7 +97,7 @@ def test_takeoff_move_keepalive_video_and_land_through_the_emulator(rig):
     assert rig.truth() is FlightState.LANDED
     # never more than 10 datagrams a second to the vehicle
     stamps = rig.emulator.received_at
-    assert all(b - a > 0.08 for a, b in zip(stamps, stamps[1:], strict=False))
+    assert all(b - a > 0.08 for a, b in itertools.pairwise(stamps))
 
 
 class FakeTello:

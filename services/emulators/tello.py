@@ -230,9 +230,10 @@ class TelloEmulator:
 
     def _read(self, command: str) -> str:
         t = tello_state(self.world, self._power_on_yaw, self._motor_s)
-        return {"battery?": f"{t.bat}", "speed?": f"{self.speed_cmps:.1f}", "time?": f"{t.time}s",
-                "height?": f"{round(t.h / 10)}dm", "temp?": f"{t.templ}~{t.temph}C",
-                "attitude?": f"pitch:{t.pitch};roll:{t.roll};yaw:{t.yaw};", "baro?": f"{t.baro:.2f}",
+        # Plain integers where the SDK 2.0 document and djitellopy read one (height in cm, baro in whole metres).
+        return {"battery?": f"{t.bat}", "speed?": f"{round(self.speed_cmps)}", "time?": f"{t.time}",
+                "height?": f"{t.h}", "temp?": f"{(t.templ + t.temph) // 2}",
+                "attitude?": f"pitch:{t.pitch};roll:{t.roll};yaw:{t.yaw};", "baro?": f"{round(t.baro)}",
                 "tof?": f"{t.tof * 10}mm", "wifi?": "90", "sdk?": "20", "sn?": self.settings.serial}[command]
 
     # ------------------------------------------------------------------ the manoeuvres, one at a time
