@@ -95,6 +95,9 @@ class MavlinkEmulator:
         self._threads: list[threading.Thread] = []
         self._sockets: list[socket.socket] = []
         self.tcp_address: tuple[str, int] | None = None
+        # For tests: commands it takes without a COMMAND_ACK, and a switch that silences its telemetry (a link lost).
+        self.unanswered_commands: set[int] = set()
+        self.muted = threading.Event()
 
     def start(self) -> None:
         target = self.config.target or ("127.0.0.1" if self.config.bind in ("0.0.0.0", "") else self.config.bind)
@@ -149,7 +152,9 @@ class MavlinkEmulator:
 
     def _receive(self, link: Link, data: bytes) -> None:
         for msg in link.parser.parse_buffer(data) or []:
-            if msg.get_type() == "BAD_DATA":
+            if msg.get_type() == "BAD_DATA" or self.muted.is_set():
+                continue
+            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and msg.command in self.unanswered_commands:
                 continue
             try:
                 replies = self.wire.answer(msg)
@@ -202,6 +207,8 @@ class MavlinkEmulator:
         while not self._stop.wait(1.0 / rate):
             self.autopilot.tick()
             messages = self.wire.telemetry(tick, rate)
+            if self.muted.is_set():
+                continue
             for link in self._current_links():
                 link.send(messages)
             tick += 1

@@ -6,7 +6,7 @@ Modes, arming checks, the command results and the setpoint rules, as the real on
   ``Preflight Fail: …``) until the estimator is ready (``ready_after_s`` after start) and while the battery is at or
   below ``arm_battery_min_pct`` (PX4's BAT_LOW_THR is 15 %);
 * ArduCopter flies velocity targets only in GUIDED and stops when none came for 3 s (its GUIDED velocity timeout);
-* PX4 enters OFFBOARD only while setpoints arrive above 2 Hz, and when they stop for COM_OF_LOSS_T (1 s) it takes
+* PX4 enters OFFBOARD only while its newest setpoint is younger than half a second (setpoints above 2 Hz), and when they stop for COM_OF_LOSS_T (1 s) it takes
   the offboard-loss action: Land, the default of COM_OBL_ACT (the action without an RC link, as a companion flies),
   or Hold;
 * both disarm by themselves after landing (ArduCopter at touchdown in LAND/RTL, PX4 after COM_DISARM_LAND 2 s) and
@@ -221,10 +221,11 @@ class EmulatedAutopilot:
             self.vehicle.set_body_velocity(BodyVelocity(forward=forward, left=left, up=up, yaw_rate=-yaw_rate_ned))
 
     def _offboard_stream_ok(self) -> bool:
-        now = self._clock()
-        window = 1.0
-        recent = [t for t in self._setpoint_times if now - t <= window]
-        return len(recent) > self.config.offboard_min_rate_hz * window
+        """PX4 offers OFFBOARD while its newest setpoint is fresh: younger than one period of the 2 Hz the rule asks
+        for (one setpoint just before the switch will do, as MAVSDK's offboard start relies on)."""
+        if not self._setpoint_times:
+            return False
+        return self._clock() - self._setpoint_times[-1] <= 1.0 / self.config.offboard_min_rate_hz
 
     # ------------------------------------------------------------------ the autopilot's own clock
     def tick(self) -> None:

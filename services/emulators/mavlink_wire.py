@@ -44,6 +44,7 @@ VELOCITY_IGNORED = 0b111000
 YAW_RATE_IGNORED = 0b100000000000
 BODY_FRAMES = (mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED)
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND = 129, 9
+PROTOCOL_VERSION_ID = 300  # in the dialect as a message, without its id constant
 
 
 class AutopilotWire:
@@ -178,7 +179,7 @@ class AutopilotWire:
 
     def command(self, msg: Any) -> list[Any]:
         ap, cmd = self.ap, msg.command
-        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        p = [0.0 if math.isnan(x) else float(x) for x in (msg.param1, msg.param2, msg.param3, msg.param4)]  # NaN: unset
         extra: list[Any] = []
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             result = ap.arm(p[0] >= 0.5, force=round(p[1]) == FORCE_ARM_MAGIC)
@@ -208,12 +209,12 @@ class AutopilotWire:
         elif cmd == mav.MAV_CMD_GET_HOME_POSITION:
             message_id = mav.MAVLINK_MSG_ID_HOME_POSITION
         elif cmd == mav.MAV_CMD_REQUEST_PROTOCOL_VERSION:
-            message_id = mav.MAVLINK_MSG_ID_PROTOCOL_VERSION
+            message_id = PROTOCOL_VERSION_ID
         state = self.ap.state()
         builders = {
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             mav.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
-            mav.MAVLINK_MSG_ID_PROTOCOL_VERSION: lambda: self.enc.protocol_version_encode(200, 100, 200, [0] * 8,
+            PROTOCOL_VERSION_ID: lambda: self.enc.protocol_version_encode(200, 100, 200, [0] * 8,
                                                                                           [0] * 8),
             mav.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: lambda: self.sys_status(state),
