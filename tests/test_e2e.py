@@ -76,3 +76,29 @@ def test_a_drone_adrift_out_of_range_is_flown_back_within_reach(tmp_path):
     arrived = re.search(r"approach ended ([\d.]+) m from the operator \(arrived\)", log)
     assert arrived is not None, log[-3000:]
     assert 3.5 < float(arrived.group(1)) <= 4.5
+
+
+def photos_missing() -> bool:
+    from services.drone_agent.sim.imagery import default_data_dir, photos_available
+
+    return not photos_available(default_data_dir())
+
+
+needs_photos = pytest.mark.skipif(photos_missing(), reason="an emulator sends video only: the demo through it needs "
+                                                           "the photo data (set SKYHAND_DATA)")
+
+
+@needs_photos
+@pytest.mark.parametrize("vehicle", [["tello-emulator"]], ids=["tello"])
+def test_the_demo_flies_through_an_emulators_wire_protocol(tmp_path, vehicle):
+    """Same demo, same report: the agent knows the vehicle only through its wire protocol, and the report's path is
+    the emulator's ground truth."""
+    code, report, output = fly(tmp_path, "--vehicle", *vehicle)
+    assert code == 0, output[-4000:]
+    assert report["vehicle"] == vehicle[0] and report["imagery"] == "photos"
+    assert report["commands_executed"] == report["commands_intended"] == ["takeoff", "forward", "land"], \
+        output[-4000:]
+    assert report["false_actions"] == []
+    assert report["path_deviation_cm"]["max"] < 100
+    assert 0 < report["latency_ms"]["capture_to_publish"]["p50"] < 500  # the frame's age, through the video link
+    assert report["latency_ms"]["end_to_end"]["n"] > 0
