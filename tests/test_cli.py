@@ -152,8 +152,10 @@ def test_every_skyhand_command_in_the_docs_code_blocks_parses():
 
     from offline import evaluate, record, train
     from services.cli import parser
+    from services.emulators import cli as emulators
 
-    own = {"eval": evaluate.build_parser, "record": record.build_parser, "train": train.build_parser}
+    own = {"eval": evaluate.build_parser, "record": record.build_parser, "train": train.build_parser,
+           "emulate": emulators.parser}
     root = Path(__file__).resolve().parent.parent
     lines = []
     for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
