@@ -6,9 +6,9 @@ Modes, arming checks, the command results and the setpoint rules, as the real on
   ``Preflight Fail: …``) until the estimator is ready (``ready_after_s`` after start) and while the battery is at or
   below ``arm_battery_min_pct`` (PX4's BAT_LOW_THR is 15 %);
 * ArduCopter flies velocity targets only in GUIDED and stops when none came for 3 s (its GUIDED velocity timeout);
-* PX4 enters OFFBOARD only while its newest setpoint is younger than half a second (setpoints above 2 Hz), and when they stop for COM_OF_LOSS_T (1 s) it takes
-  the offboard-loss action: Land, the default of COM_OBL_ACT (the action without an RC link, as a companion flies),
-  or Hold;
+* PX4 enters OFFBOARD only while its newest setpoint is younger than half a second (setpoints above 2 Hz), and
+  when they stop for COM_OF_LOSS_T (1 s) it takes the offboard-loss action: Land, the default of COM_OBL_ACT (the
+  action without an RC link, as a companion flies), or Hold;
 * both disarm by themselves after landing (ArduCopter at touchdown in LAND/RTL, PX4 after COM_DISARM_LAND 2 s) and
   when armed on the ground without taking off (DISARM_DELAY / COM_DISARM_PRFLT, 10 s).
 

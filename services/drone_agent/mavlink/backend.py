@@ -118,6 +118,7 @@ class MavlinkVehicle:
         self._run: _Run | None = None
         self._outcomes: deque[ActionOutcome] = deque(maxlen=50)
         self._expected_mode = ""
+        self._mode_reached = False  # a heartbeat showed _expected_mode since it was asked for
         self._was_connected = False
         self._stop = threading.Event()
         self._stream: threading.Thread | None = None
@@ -255,8 +256,6 @@ class MavlinkVehicle:
         for step in run.steps:
             if run.superseded or self._stop.is_set():
                 break
-            if step.what.startswith("mode "):
-                self._expected_mode = step.what[5:]
             sent_s = time.monotonic()
             result = self.link.command(step, self.config.reply_timeout_s)
             if result is not None and result != 0:
@@ -267,6 +266,9 @@ class MavlinkVehicle:
                 run.result, run.reason = outcome, refusal_reason(step, result, said)
                 log.warning("%s refused: %s", run.action.value, run.reason)
                 break
+            if step.what.startswith("mode "):
+                # Only a mode the autopilot took is one it can later leave by itself.
+                self._expected_mode, self._mode_reached = step.what[5:], False
         with run.lock:
             run.done.set()
             late = run.detached
@@ -288,11 +290,15 @@ class MavlinkVehicle:
             self._watch_mode()
 
     def _watch_mode(self) -> None:
-        """The autopilot leaving the control mode by itself (PX4's offboard loss, a failsafe) ends the move."""
+        """The autopilot leaving the control mode by itself (PX4's offboard loss, a failsafe) ends the move.
+        Only after a heartbeat showed the control mode: one sent before the switch still carries the old mode."""
         ap = self.view.autopilot
-        if ap is None or self._expected_mode != CONTROL_MODE[ap] or self.view.mode == self._expected_mode:
+        if ap is None or self._expected_mode != CONTROL_MODE[ap]:
             return
-        if self.view.mode in (CONTROL_MODE[ap], ""):
+        if self.view.mode == self._expected_mode:
+            self._mode_reached = True
+            return
+        if not self._mode_reached or self.view.mode == "":
             return
         said = self.view.texts_since(time.monotonic() - 2.0)
         reason = f"the vehicle left {self._expected_mode} for {self.view.mode}" + (f" ({said})" if said else "")
