@@ -171,6 +171,9 @@ class AutopilotWire:
             case "MISSION_COUNT":
                 return [self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
                                                     mav.MAV_MISSION_UNSUPPORTED, msg.mission_type)]
+            case "PING" if msg.target_system == 0:
+                # A ping request (target 0) is answered to its sender, as PX4 and ArduPilot do: MAVSDK times links so.
+                return [self.enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())]
             case "TIMESYNC" if msg.tc1 == 0:
                 return [self.enc.timesync_encode(time.monotonic_ns(), msg.ts1)]
             case "FILE_TRANSFER_PROTOCOL":
