@@ -22,13 +22,14 @@ def free_udp_port() -> int:
 
 @contextmanager
 def emulator(autopilot: Autopilot, *, ready_after_s: float = 0.0, battery_pct: float = 100.0, tcp: bool = False,
-             **changes: Any) -> Iterator[MavlinkEmulator]:
+             video_port: int | None = None, fps: float = 2.0, **changes: Any) -> Iterator[MavlinkEmulator]:
     """An emulator sending to one free udp port (``.udp_ports[0]``) and, with ``tcp``, serving a free tcp port
-    (``.tcp_address``). Its world flies the short-hop scenario without photos at a small frame rate."""
-    world = make_world(WorldSettings(scenario="short-hop", imagery="landmark-templates", fps=2.0,
+    (``.tcp_address``); with ``video_port``, its camera as H.264 there. Its world flies the short-hop scenario
+    without photos at a small frame rate."""
+    world = make_world(WorldSettings(scenario="short-hop", imagery="landmark-templates", fps=fps,
                                      battery_start_pct=battery_pct))
     config = EmulatorConfig(autopilot=AutopilotConfig(autopilot=autopilot, ready_after_s=ready_after_s, **changes),
-                            udp_ports=[free_udp_port()], tcp_port=0 if tcp else None)
+                            udp_ports=[free_udp_port()], tcp_port=0 if tcp else None, video_port=video_port)
     emu = MavlinkEmulator(world, config)
     world.start()
     emu.start()

@@ -5,7 +5,12 @@ Ports as the SITLs use them, each movable by a flag:
 
 * PX4 (``make px4_sitl``) sends to udp 14540 (an offboard API: MAVSDK, MAVROS, Skyhand's backend) and udp 14550 (a
   ground station) from ports of its own, and listens for the replies where it sends from;
-* ArduPilot (``sim_vehicle.py``) serves tcp 5760, and MAVProxy's usual output is udp 14550.
+* ArduPilot (``sim_vehicle.py``) serves tcp 5760, and MAVProxy's usual output is udp 14550;
+* with ``--video-port``, the simulated camera as H.264 over udp to that port (off by default), as Gazebo's camera
+  plugin sends it to udp 5600 for a SITL; a backend takes it as ``camera: h264-udp://HOST:PORT``.
+
+Naming any udp port (``--udp``, ``--api-port``, ``--gcs-port``) replaces the default ones and turns the default tcp
+port off, so that emulators started side by side on free ports share none.
 
 The autopilot's rules are :mod:`services.emulators.mavlink_autopilot`'s, its messages
 :mod:`services.emulators.mavlink_wire`'s. The world flies with ``face_operator=False`` and no setpoint time-out of
@@ -25,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from services.drone_agent.mavlink.modes import Autopilot
+from services.emulators.h264_sender import H264Sender
 from services.emulators.mavlink_autopilot import AutopilotConfig, EmulatedAutopilot
 from services.emulators.mavlink_wire import AutopilotWire
 from services.emulators.world import EmulatedWorld, WorldSettings
@@ -44,6 +50,9 @@ class EmulatorConfig(BaseModel):
     udp_ports: list[int] = Field(default_factory=list)
     tcp_port: int | None = None
     telemetry_hz: int = Field(10, gt=0, le=50)
+    video_port: int | None = Field(None, ge=1, le=65535)  # H.264 of the simulated camera to this udp port
+    video_host: str = ""  # where the video goes; empty: the udp target
+    video_bitrate: int = Field(1_500_000, gt=0)
 
 
 class Link:
@@ -95,6 +104,7 @@ class MavlinkEmulator:
         self._threads: list[threading.Thread] = []
         self._sockets: list[socket.socket] = []
         self.tcp_address: tuple[str, int] | None = None
+        self.video: H264Sender | None = None
         # For tests: commands it takes without a COMMAND_ACK, and a switch that silences its telemetry (a link lost).
         self.unanswered_commands: set[int] = set()
         self.muted = threading.Event()
@@ -119,11 +129,27 @@ class MavlinkEmulator:
             self._sockets.append(server)
             self._spawn("mavlink-tcp", self._accept, server)
         self._spawn("mavlink-telemetry", self._telemetry)
-        log.info("%s emulator: udp to %s, tcp %s", self.config.autopilot.autopilot.value,
-                 ", ".join(f"{target}:{p}" for p in self.udp_ports), self.tcp_address or "off")
+        video = self._start_video(target)
+        log.info("%s emulator: udp to %s, tcp %s, video %s", self.config.autopilot.autopilot.value,
+                 ", ".join(f"{target}:{p}" for p in self.udp_ports), self.tcp_address or "off", video or "off")
+
+    def _start_video(self, udp_target: str) -> str:
+        """The camera's H.264 to the video port, from a socket of its own; where it goes ("" when off)."""
+        if self.config.video_port is None:
+            return ""
+        host = self.config.video_host or udp_target
+        sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind((self.config.bind if ":" not in host else "::", 0))
+        self._sockets.append(sock)
+        self.video = H264Sender(self.world, sock, self.config.video_bitrate, (host, self.config.video_port))
+        self.video.start()
+        self.video.stream(True)
+        return f"h264 to {host}:{self.config.video_port}"
 
     def close(self) -> None:
         self._stop.set()
+        if self.video is not None:
+            self.video.close()
         for sock in self._sockets:
             sock.close()
         for thread in self._threads:
@@ -227,10 +253,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--udp", type=int, action="append", metavar="PORT",
                         help="a udp port to send to and answer from (repeatable; default px4 14540 and 14550, "
                              "ardupilot 14550)")
+    parser.add_argument("--api-port", type=int, metavar="PORT",
+                        help="the offboard API's udp port (PX4's 14540), as one more --udp")
+    parser.add_argument("--gcs-port", type=int, metavar="PORT",
+                        help="the ground station's udp port (14550), as one more --udp")
     parser.add_argument("--target", default="", metavar="ADDRESS",
                         help="the host of the udp ports (default the --bind address, 127.0.0.1 for 0.0.0.0)")
     parser.add_argument("--tcp", type=int, metavar="PORT",
-                        help="serve MAVLink on this tcp port (default ardupilot 5760, px4 none; 0 for any port)")
+                        help="serve MAVLink on this tcp port (default ardupilot 5760 unless a udp port is named, "
+                             "px4 none; 0 for any port)")
+    parser.add_argument("--video-port", type=int, metavar="PORT",
+                        help="send the camera as H.264 over udp to this port (off unless given; Gazebo's is 5600)")
+    parser.add_argument("--video-host", default="", metavar="ADDRESS",
+                        help="the host of the video port (default the host of the udp ports)")
     parser.add_argument("--ready-after", type=float, default=3.0, metavar="S",
                         help="seconds before the estimator is ready and arming is allowed (default 3)")
     parser.add_argument("--offboard-loss", choices=["land", "hold"], default="land",
@@ -240,9 +275,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def config_from(args: argparse.Namespace) -> EmulatorConfig:
     autopilot = AutopilotConfig(autopilot=Autopilot(args.autopilot), ready_after_s=args.ready_after,
                                 offboard_loss_action=args.offboard_loss)
-    return EmulatorConfig(autopilot=autopilot, bind=args.bind, target=args.target, udp_ports=args.udp or [],
-                          tcp_port=args.tcp if args.tcp is not None
-                          else (None if args.udp else DEFAULT_TCP[autopilot.autopilot]))
+    named = [*(args.udp or []), *(p for p in (args.api_port, args.gcs_port) if p is not None)]
+    udp_ports = list(dict.fromkeys(named))  # in order, each once
+    tcp = args.tcp if args.tcp is not None else (None if udp_ports else DEFAULT_TCP[autopilot.autopilot])
+    return EmulatorConfig(autopilot=autopilot, bind=args.bind, target=args.target, udp_ports=udp_ports, tcp_port=tcp,
+                          video_port=args.video_port, video_host=args.video_host)
 
 
 def make_world(settings: WorldSettings, args: argparse.Namespace | None = None) -> EmulatedWorld:

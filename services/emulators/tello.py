@@ -16,16 +16,14 @@ import math
 import socket
 import threading
 import time
-from fractions import Fraction
 
-import av
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.drone_agent.sim.physics import wrap_angle
 from services.drone_agent.tello.protocol import TelloState, format_state, parse_rc, sticks_velocity
-from services.drone_agent.tello.video import DATAGRAM_BYTES, insert_capture_sei
 from services.drone_agent.vehicle import ActionResult, BodyVelocity, FlightState, world_to_body
+from services.emulators.h264_sender import H264Sender
 from services.emulators.world import EmulatedWorld, WorldSettings
 
 log = logging.getLogger("skyhand.emulator.tello")
@@ -59,71 +57,6 @@ def tello_state(world: EmulatedWorld, power_on_yaw: float, motor_s: float) -> Te
                       baro=round(100.0 + s.position_m[2], 2), time=int(motor_s), agz=-1000.0)
 
 
-class VideoStreamer:
-    """The world's newest camera image, encoded and sent as a Tello does, from ``streamon`` to ``streamoff``."""
-
-    def __init__(self, world: EmulatedWorld, sock: socket.socket, bitrate: int) -> None:
-        self.world, self.sock, self.bitrate = world, sock, bitrate
-        self.target: tuple[str, int] | None = None
-        self.frames_sent = 0
-        self._on = threading.Event()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="tello-emulator-video", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stream(self, on: bool) -> None:
-        (self._on.set if on else self._on.clear)()
-
-    def close(self) -> None:
-        self._stop.set()
-        self._on.set()
-        self._thread.join(timeout=2.0)
-
-    def _encoder(self, width: int, height: int) -> av.VideoCodecContext:
-        fps = max(1, round(self.world.settings.fps))
-        codec = av.CodecContext.create("libx264", "w")
-        assert isinstance(codec, av.VideoCodecContext)
-        codec.width, codec.height, codec.pix_fmt = width, height, "yuv420p"
-        codec.time_base = Fraction(1, fps)
-        codec.framerate = Fraction(fps, 1)
-        codec.gop_size = fps  # a keyframe every second: a late joiner decodes quickly
-        codec.bit_rate = self.bitrate
-        codec.options = {"preset": "ultrafast", "tune": "zerolatency"}
-        codec.open()
-        return codec
-
-    def _run(self) -> None:
-        seq, codec, pts = 0, None, 0
-        while not self._stop.is_set():
-            self._on.wait()
-            got = self.world.wait_image(seq, 0.5)
-            if got is None or self._stop.is_set() or not self._on.is_set() or self.target is None:
-                continue
-            seq, image = got
-            height, width = image.bgr.shape[:2]
-            if codec is None:
-                codec = self._encoder(width, height)
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image.bgr), format="bgr24").reformat(
-                format="yuv420p")
-            frame.pts, pts = pts, pts + 1
-            for packet in codec.encode(frame):
-                self._send(insert_capture_sei(bytes(packet), image.capture_ns))
-
-    def _send(self, access_unit: bytes) -> None:
-        target = self.target
-        if target is None:
-            return
-        for at in range(0, len(access_unit), DATAGRAM_BYTES):
-            try:
-                self.sock.sendto(access_unit[at:at + DATAGRAM_BYTES], target)
-            except OSError as exc:
-                log.debug("video datagram not sent: %s", exc)
-                return
-        self.frames_sent += 1
-
-
 class TelloEmulator:
     """The emulated Tello's sockets and threads; ``start()`` binds, ``close()`` lets go (tests run it in-process)."""
 
@@ -134,7 +67,7 @@ class TelloEmulator:
         self.sock.bind((s.bind, s.command_port))
         self.sock.settimeout(0.2)
         self.command_port: int = self.sock.getsockname()[1]
-        self.video = VideoStreamer(world, self.sock, s.video_bitrate)
+        self.video = H264Sender(world, self.sock, s.video_bitrate)
         self.received: list[str] = []  # every command, in order (tests check what was never sent)
         self.received_at: list[float] = []
         self.client: str | None = None

@@ -6,7 +6,8 @@ Settings, under ``mavlink:`` in the drone agent's::
       endpoint: udpin:0.0.0.0:14540     # PX4's offboard API port; udpin:0.0.0.0:14550, tcp:127.0.0.1:5760,
       baud: 921600                      # or a serial device such as /dev/ttyAMA0 at this baud rate
       autopilot: auto                   # auto (from the heartbeat), ardupilot or px4
-      camera: 0                         # the companion's camera: a V4L2 index, a GStreamer pipeline, a file
+      camera: 0                         # the companion's camera: a V4L2 index, a GStreamer pipeline, a file,
+                                        # or h264-udp://HOST:PORT (H.264 over udp, as Gazebo sends a SITL's to 5600)
 
 Actions never hold the agent for long: each sends its commands and waits at most ``action_wait_s`` for the answers.
 A refusal in that window is the action's result; a sequence still running then (take-off: GUIDED, arm,
@@ -29,9 +30,10 @@ import time
 from collections import deque
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from services.drone_agent.backends import Backend
+from services.drone_agent.h264_udp import H264UdpCamera, parse_h264_udp
 from services.drone_agent.mavlink.camera import LocalCamera, NoCamera
 from services.drone_agent.mavlink.link import MavlinkLink
 from services.drone_agent.mavlink.modes import CONTROL_MODE, HOLD_MODE, LAND_MODE, RTL_MODE, Autopilot
@@ -85,6 +87,13 @@ class MavlinkConfig(BaseModel):
     camera_loop: bool = True  # a video file starts over at its end
     home_m: tuple[float, float, float] = (2.0, 0.0, 0.0)
     north_yaw_deg: float | None = None
+
+    @field_validator("camera")
+    @classmethod
+    def _stream_has_a_port(cls, camera: int | str | None) -> int | str | None:
+        if isinstance(camera, str):
+            parse_h264_udp(camera)  # a malformed h264-udp:// fails here, not when the camera starts
+        return camera
 
 
 class _Run:
@@ -335,10 +344,18 @@ class MavlinkVehicle:
             0, *target, MAV_FRAME_LOCAL_NED, VELOCITY_AND_YAW_RATE, 0, 0, 0, *ned, 0, 0, 0, 0, yaw_rate_ned))
 
 
+def camera_of(config: MavlinkConfig, camera_fps: float) -> Camera:
+    """The ``camera`` setting's source: none, an H.264 udp stream received here, or a local OpenCV one."""
+    if config.camera is None:
+        return NoCamera(config.camera_hfov_deg)
+    stream = parse_h264_udp(config.camera) if isinstance(config.camera, str) else None
+    if stream is not None:
+        return H264UdpCamera(*stream, hfov_deg=config.camera_hfov_deg)
+    return LocalCamera(config.camera, fps=camera_fps, hfov_deg=config.camera_hfov_deg, loop=config.camera_loop)
+
+
 def create(config: MavlinkConfig, camera_fps: float) -> MavlinkVehicle:
-    camera: Camera = NoCamera(config.camera_hfov_deg) if config.camera is None else LocalCamera(
-        config.camera, fps=camera_fps, hfov_deg=config.camera_hfov_deg, loop=config.camera_loop)
-    return MavlinkVehicle(config, camera)
+    return MavlinkVehicle(config, camera_of(config, camera_fps))
 
 
 BACKEND = Backend(config=MavlinkConfig, create=create)

@@ -1,196 +1,32 @@
-"""The Tello's H.264 video: UDP datagrams on the video port, parsed and decoded by PyAV on their own thread.
-
-Only the newest decoded frame is kept: a frame the agent has not read by the time the next one is decoded is
-dropped, never queued (stale video is what people meet most with Tello tools). A frame's capture time is the one the
-emulator writes into an SEI user-data-unregistered NAL before each frame (:func:`capture_sei`), and where there is
-none (a real Tello) the arrival time of the frame's first datagram.
-"""
+"""The Tello's H.264 video: UDP datagrams on the video port (11111), received and decoded as any H.264 UDP stream
+is (:mod:`services.drone_agent.h264_udp`: the newest frame only, the capture time from the emulator's SEI or the
+arrival of the frame's first datagram)."""
 
 from __future__ import annotations
 
 import logging
-import socket
-import threading
-import time
 
-import av
-import numpy as np
+from services.drone_agent.h264_udp import (
+    CAPTURE_SEI_UUID,
+    DATAGRAM_BYTES,
+    MAX_DATAGRAM,
+    H264UdpCamera,
+    NewestFrameDecoder,
+    capture_sei,
+    insert_capture_sei,
+    read_capture_ns,
+)
 
-from services.drone_agent.vehicle import CameraImage
+__all__ = ["CAPTURE_SEI_UUID", "DATAGRAM_BYTES", "MAX_DATAGRAM", "TELLO_HFOV_DEG", "NewestFrameDecoder",
+           "TelloVideo", "capture_sei", "insert_capture_sei", "read_capture_ns"]
 
 log = logging.getLogger("skyhand.tello.video")
 
-# Ours, with no zero byte, so that no emulation-prevention byte ever lands inside it.
-CAPTURE_SEI_UUID = bytes.fromhex("5b1e7a4d9c3f4e21a8b6d2e7f1c94a3b")
-_START = b"\x00\x00\x00\x01"
-_SEI_HEAD = b"\x06\x05\x18"  # NAL type 6 (SEI), payload type 5 (user data unregistered), 24 bytes
 TELLO_HFOV_DEG = 82.6
-# A Tello cuts each frame into datagrams of this size; a shorter one ends the frame, so the parser is flushed there
-# rather than holding the frame until the next one starts (a whole frame period of delay).
-DATAGRAM_BYTES = 1460
-MAX_DATAGRAM = 2048
 
 
-def _escape(rbsp: bytes) -> bytes:
-    """Emulation prevention: no 00 00 0x (x ≤ 3) inside a NAL unit."""
-    out = bytearray()
-    zeros = 0
-    for byte in rbsp:
-        if zeros >= 2 and byte <= 3:
-            out.append(3)
-            zeros = 0
-        out.append(byte)
-        zeros = zeros + 1 if byte == 0 else 0
-    return bytes(out)
-
-
-def _unescape(data: bytes) -> bytes:
-    return data.replace(b"\x00\x00\x03", b"\x00\x00")
-
-
-def capture_sei(capture_ns: int) -> bytes:
-    """The SEI NAL unit (with its start code) that carries ``capture_ns``."""
-    return _START + _SEI_HEAD[:1] + _escape(_SEI_HEAD[1:] + CAPTURE_SEI_UUID + capture_ns.to_bytes(8, "big") + b"\x80")
-
-
-def insert_capture_sei(access_unit: bytes, capture_ns: int) -> bytes:
-    """``access_unit`` (Annex B) with the capture SEI before its first slice, after any SPS/PPS."""
-    at = 0
-    while True:
-        at = access_unit.find(b"\x00\x00\x01", at)
-        if at < 0 or at + 3 >= len(access_unit):
-            return capture_sei(capture_ns) + access_unit
-        if access_unit[at + 3] & 0x1F in (1, 5):
-            start = at - 1 if at > 0 and access_unit[at - 1] == 0 else at
-            return access_unit[:start] + capture_sei(capture_ns) + access_unit[start:]
-        at += 3
-
-
-def read_capture_ns(access_unit: bytes) -> int | None:
-    """The capture time in the access unit's capture SEI, or None when it has none."""
-    at = access_unit.find(b"\x00\x00\x01" + _SEI_HEAD + CAPTURE_SEI_UUID)
-    if at < 0:
-        return None
-    start = at + 3 + len(_SEI_HEAD) + len(CAPTURE_SEI_UUID)
-    payload = _unescape(access_unit[start:start + 16])
-    return int.from_bytes(payload[:8], "big") if len(payload) >= 8 else None
-
-
-class NewestFrameDecoder:
-    """Datagrams in, the newest decoded frame out; not thread-safe on its own (:class:`TelloVideo` locks)."""
-
-    def __init__(self) -> None:
-        self._codec = av.CodecContext.create("h264", "r")
-        self.frame: av.VideoFrame | None = None
-        self.capture_ns = 0
-        self.decoded = 0
-        self.dropped = 0  # decoded frames replaced before anyone read them
-        self.errors = 0
-        self._first_arrival_ns: int | None = None
-        self._warned = False
-
-    def feed(self, datagram: bytes, arrival_ns: int) -> bool:
-        """Parses and decodes ``datagram``; whether a new frame came out of it."""
-        if self._first_arrival_ns is None:
-            self._first_arrival_ns = arrival_ns
-        try:
-            packets = self._codec.parse(datagram)
-            if len(datagram) < DATAGRAM_BYTES:
-                packets += self._codec.parse(b"")
-        except av.error.FFmpegError as exc:
-            self._bad(f"unparsable video datagram ({len(datagram)} bytes): {exc}")
-            return False
-        fresh = False
-        for packet in packets:
-            arrived, self._first_arrival_ns = self._first_arrival_ns or arrival_ns, arrival_ns
-            stamped = read_capture_ns(bytes(packet))
-            try:
-                frames = self._codec.decode(packet)
-            except av.error.FFmpegError as exc:  # a lost or truncated datagram: wait for the next keyframe
-                self._bad(f"undecodable video packet ({packet.size} bytes): {exc}")
-                continue
-            for frame in frames:
-                if self.frame is not None:
-                    self.dropped += 1
-                self.frame, self.capture_ns = frame, stamped if stamped is not None else arrived
-                self.decoded += 1
-                fresh = True
-        return fresh
-
-    def take(self) -> tuple[av.VideoFrame, int] | None:
-        """The newest frame and its capture time, once."""
-        if self.frame is None:
-            return None
-        frame, self.frame = self.frame, None
-        return frame, self.capture_ns
-
-    def _bad(self, what: str) -> None:
-        self.errors += 1
-        if not self._warned:
-            self._warned = True
-            log.warning("%s; the decoder resyncs at the next keyframe (said once)", what)
-
-
-class TelloVideo:
-    """The Camera of a Tello: a receiver thread on the video port; ``read()`` gives the newest frame once."""
+class TelloVideo(H264UdpCamera):
+    """The Camera of a Tello: the video port bound on ``bind``; ``read()`` gives the newest frame once."""
 
     def __init__(self, bind: str, port: int) -> None:
-        self.bind, self.port = bind, port
-        self._decoder = NewestFrameDecoder()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-
-    @property
-    def hfov_deg(self) -> float:
-        return TELLO_HFOV_DEG
-
-    @property
-    def decoder(self) -> NewestFrameDecoder:
-        return self._decoder
-
-    def start(self) -> None:
-        if self._thread is not None:
-            return
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-        sock.bind((self.bind, self.port))
-        sock.settimeout(0.2)
-        self._sock = sock
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._receive, name="tello-video", daemon=True)
-        self._thread.start()
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def read(self) -> CameraImage | None:
-        with self._lock:
-            newest = self._decoder.take()
-        if newest is None:
-            return None
-        frame, capture_ns = newest
-        bgr: np.ndarray = frame.to_ndarray(format="bgr24")
-        return CameraImage(bgr=bgr, capture_ns=capture_ns)
-
-    def _receive(self) -> None:
-        assert self._sock is not None
-        sock = self._sock
-        while not self._stop.is_set():
-            try:
-                datagram = sock.recv(MAX_DATAGRAM)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            arrival = time.time_ns()
-            with self._lock:
-                self._decoder.feed(datagram, arrival)
+        super().__init__(bind, port, TELLO_HFOV_DEG, logger=log)
