@@ -6,7 +6,8 @@ Settings, under ``mavlink:`` in the drone agent's::
       endpoint: udpin:0.0.0.0:14540     # PX4's offboard API port; udpin:0.0.0.0:14550, tcp:127.0.0.1:5760,
       baud: 921600                      # or a serial device such as /dev/ttyAMA0 at this baud rate
       autopilot: auto                   # auto (from the heartbeat), ardupilot or px4
-      camera: 0                         # the companion's camera: a V4L2 index, a GStreamer pipeline, a file
+      camera: 0                         # the companion's camera: a V4L2 index, a GStreamer pipeline, a file,
+                                        # or h264-udp://HOST:PORT (H.264 over udp, as Gazebo sends a SITL's to 5600)
 
 Actions never hold the agent for long: each sends its commands and waits at most ``action_wait_s`` for the answers.
 A refusal in that window is the action's result; a sequence still running then (take-off: GUIDED, arm,
@@ -29,9 +30,10 @@ import time
 from collections import deque
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from services.drone_agent.backends import Backend
+from services.drone_agent.h264_udp import H264UdpCamera, parse_h264_udp
 from services.drone_agent.mavlink.camera import LocalCamera, NoCamera
 from services.drone_agent.mavlink.link import MavlinkLink
 from services.drone_agent.mavlink.modes import CONTROL_MODE, HOLD_MODE, LAND_MODE, RTL_MODE, Autopilot
@@ -86,6 +88,13 @@ class MavlinkConfig(BaseModel):
     home_m: tuple[float, float, float] = (2.0, 0.0, 0.0)
     north_yaw_deg: float | None = None
 
+    @field_validator("camera")
+    @classmethod
+    def _stream_has_a_port(cls, camera: int | str | None) -> int | str | None:
+        if isinstance(camera, str):
+            parse_h264_udp(camera)  # a malformed h264-udp:// fails here, not when the camera starts
+        return camera
+
 
 class _Run:
     """One action's command sequence on its own thread: done once it ended; ``result`` how."""
@@ -118,6 +127,7 @@ class MavlinkVehicle:
         self._run: _Run | None = None
         self._outcomes: deque[ActionOutcome] = deque(maxlen=50)
         self._expected_mode = ""
+        self._mode_reached = False  # a heartbeat showed _expected_mode since it was asked for
         self._was_connected = False
         self._stop = threading.Event()
         self._stream: threading.Thread | None = None
@@ -255,8 +265,6 @@ class MavlinkVehicle:
         for step in run.steps:
             if run.superseded or self._stop.is_set():
                 break
-            if step.what.startswith("mode "):
-                self._expected_mode = step.what[5:]
             sent_s = time.monotonic()
             result = self.link.command(step, self.config.reply_timeout_s)
             if result is not None and result != 0:
@@ -267,6 +275,9 @@ class MavlinkVehicle:
                 run.result, run.reason = outcome, refusal_reason(step, result, said)
                 log.warning("%s refused: %s", run.action.value, run.reason)
                 break
+            if step.what.startswith("mode "):
+                # Only a mode the autopilot took is one it can later leave by itself.
+                self._expected_mode, self._mode_reached = step.what[5:], False
         with run.lock:
             run.done.set()
             late = run.detached
@@ -288,11 +299,15 @@ class MavlinkVehicle:
             self._watch_mode()
 
     def _watch_mode(self) -> None:
-        """The autopilot leaving the control mode by itself (PX4's offboard loss, a failsafe) ends the move."""
+        """The autopilot leaving the control mode by itself (PX4's offboard loss, a failsafe) ends the move.
+        Only after a heartbeat showed the control mode: one sent before the switch still carries the old mode."""
         ap = self.view.autopilot
-        if ap is None or self._expected_mode != CONTROL_MODE[ap] or self.view.mode == self._expected_mode:
+        if ap is None or self._expected_mode != CONTROL_MODE[ap]:
             return
-        if self.view.mode in (CONTROL_MODE[ap], ""):
+        if self.view.mode == self._expected_mode:
+            self._mode_reached = True
+            return
+        if not self._mode_reached or self.view.mode == "":
             return
         said = self.view.texts_since(time.monotonic() - 2.0)
         reason = f"the vehicle left {self._expected_mode} for {self.view.mode}" + (f" ({said})" if said else "")
@@ -329,10 +344,18 @@ class MavlinkVehicle:
             0, *target, MAV_FRAME_LOCAL_NED, VELOCITY_AND_YAW_RATE, 0, 0, 0, *ned, 0, 0, 0, 0, yaw_rate_ned))
 
 
+def camera_of(config: MavlinkConfig, camera_fps: float) -> Camera:
+    """The ``camera`` setting's source: none, an H.264 udp stream received here, or a local OpenCV one."""
+    if config.camera is None:
+        return NoCamera(config.camera_hfov_deg)
+    stream = parse_h264_udp(config.camera) if isinstance(config.camera, str) else None
+    if stream is not None:
+        return H264UdpCamera(*stream, hfov_deg=config.camera_hfov_deg)
+    return LocalCamera(config.camera, fps=camera_fps, hfov_deg=config.camera_hfov_deg, loop=config.camera_loop)
+
+
 def create(config: MavlinkConfig, camera_fps: float) -> MavlinkVehicle:
-    camera: Camera = NoCamera(config.camera_hfov_deg) if config.camera is None else LocalCamera(
-        config.camera, fps=camera_fps, hfov_deg=config.camera_hfov_deg, loop=config.camera_loop)
-    return MavlinkVehicle(config, camera)
+    return MavlinkVehicle(config, camera_of(config, camera_fps))
 
 
 BACKEND = Backend(config=MavlinkConfig, create=create)
