@@ -298,6 +298,63 @@ def test_serve_answers_a_command_and_publishes_telemetry_and_frames(ideal):
     vehicle.close()
 
 
+class PushedCamera:
+    """A stream that delivers images by itself, as a video link does (services.drone_agent.vehicle.StreamingCamera)."""
+
+    hfov_deg = 82.6
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._fresh = threading.Event()
+        self._image: CameraImage | None = None
+        self.pushed: list[int] = []
+
+    def push(self) -> None:
+        image = CameraImage(bgr=np.full((48, 64, 3), 90, np.uint8), capture_ns=now_ns())
+        with self._lock:
+            self._image = image
+            self.pushed.append(image.capture_ns)
+            self._fresh.set()
+
+    def wait_new(self, timeout_s: float) -> bool:
+        return self._fresh.wait(timeout_s)
+
+    def read(self) -> CameraImage | None:
+        with self._lock:
+            image, self._image = self._image, None
+            self._fresh.clear()
+        return image
+
+
+def test_a_streamed_camera_is_published_as_its_images_arrive_each_once_and_at_most_fps(ideal):
+    agent, vehicle = make_agent(AgentSettings.model_validate({"vehicle": ideal}))
+    camera = PushedCamera()
+    vehicle.camera = camera  # type: ignore[attr-defined]
+    hub = MemoryHub()
+    stop = threading.Event()
+    server = threading.Thread(target=serve, args=(hub.bus("sky1", Service.DRONE_AGENT, "agent-1"), agent, stop),
+                              kwargs={"fps": 10.0, "telemetry_hz": 20.0}, daemon=True)
+    server.start()
+    try:
+        assert wait_until(lambda: len(hub.messages(Telemetry)) > 0)
+        for _ in range(5):  # slower than the agent's rate: every image goes out
+            camera.push()
+            stop.wait(0.25)
+        slow = [f.stamp_ns for f in hub.messages(Frame)]
+        assert slow == camera.pushed, "each image of a slow stream is published once, in order"
+        started = now_ns()
+        while now_ns() - started < 1.5e9:  # 50 images/s into a 10 fps agent: the newest goes out, the rest drop
+            camera.push()
+            stop.wait(0.02)
+    finally:
+        stop.set()
+        server.join(timeout=5.0)
+    fast = [f.stamp_ns for f in hub.messages(Frame)][len(slow):]
+    assert 8 <= len(fast) <= 16, len(fast)
+    assert len(set(fast)) == len(fast) and set(fast) <= set(camera.pushed)
+    vehicle.close()
+
+
 def test_the_cli_lists_the_simulators_imagery_as_its_settings_do():
     from typing import get_args
 

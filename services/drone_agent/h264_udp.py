@@ -160,6 +160,7 @@ class H264UdpCamera:
         self._hfov = hfov_deg
         self._decoder = NewestFrameDecoder(logger)
         self._lock = threading.Lock()
+        self._fresh = threading.Event()  # a decoded frame not yet read
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
@@ -195,9 +196,13 @@ class H264UdpCamera:
             self._sock.close()
             self._sock = None
 
+    def wait_new(self, timeout_s: float) -> bool:
+        return self._fresh.wait(timeout_s)
+
     def read(self) -> CameraImage | None:
         with self._lock:
             newest = self._decoder.take()
+            self._fresh.clear()
         if newest is None:
             return None
         frame, capture_ns = newest
@@ -216,4 +221,5 @@ class H264UdpCamera:
                 return
             arrival = time.time_ns()
             with self._lock:
-                self._decoder.feed(datagram, arrival)
+                if self._decoder.feed(datagram, arrival):
+                    self._fresh.set()

@@ -12,6 +12,7 @@ import time
 
 from services.drone_agent.agent import DroneAgent
 from services.drone_agent.settings import AgentSettings
+from services.drone_agent.vehicle import StreamingCamera
 from shared.bus import Bus
 from shared.keys import Service, Topic
 from shared.messages import Command, Safety, now_ns
@@ -76,7 +77,27 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
                 next_at = time.monotonic()
             stop.wait(max(0.0, delay))
 
-    camera = threading.Thread(target=camera_loop, name="camera", daemon=True)
+    def streaming_loop(camera: StreamingCamera) -> None:
+        # Each image is published as soon as it has arrived, at most fps a second: after a frame the next may go
+        # out a period after the last one was due, or 0.8 of a period after it went out, whichever is later, so
+        # the loop locks onto the stream's own rhythm instead of sampling it, and a faster stream is thinned to fps.
+        period = 1.0 / fps
+        due = 0.0
+        while not stop.is_set():
+            with lock:
+                agent.poll(time.monotonic())
+            if not camera.wait_new(timeout_s=period):
+                continue
+            if stop.wait(max(0.0, due - time.monotonic())):
+                return
+            frame = agent.frame()
+            if frame is not None:
+                frames.put(frame)
+            due = max(due + period, time.monotonic() + 0.8 * period)
+
+    stream = agent.vehicle.camera if isinstance(agent.vehicle.camera, StreamingCamera) else None
+    camera = threading.Thread(target=camera_loop if stream is None else streaming_loop,
+                              args=() if stream is None else (stream,), name="camera", daemon=True)
     camera.start()
     try:
         while not stop.wait(1.0 / telemetry_hz):

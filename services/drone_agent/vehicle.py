@@ -93,6 +93,17 @@ class Camera(Protocol):
 
 
 @runtime_checkable
+class StreamingCamera(Protocol):
+    """A camera whose images arrive by themselves (a video stream, a capture thread): the agent waits for the next
+    one instead of polling at its frame rate, so an image is published as soon as it is there, not up to a frame
+    period later."""
+
+    def wait_new(self, timeout_s: float) -> bool:
+        """True once an image not yet read is there; False after ``timeout_s`` without one."""
+        ...
+
+
+@runtime_checkable
 class Vehicle(Protocol):
     """Small on purpose: each call is a setpoint; the backend owns its own control loop."""
 

@@ -45,6 +45,7 @@ class LocalCamera:
         self._newest: CameraImage | None = None
         self._given: CameraImage | None = None
         self._lock = threading.Lock()
+        self._fresh = threading.Event()  # an image not yet read
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ended = threading.Event()  # a file played to its end without loop
@@ -68,8 +69,12 @@ class LocalCamera:
             self._thread.join(timeout=2.0)
             self._thread = None
 
+    def wait_new(self, timeout_s: float) -> bool:
+        return self._fresh.wait(timeout_s)
+
     def read(self) -> CameraImage | None:
         with self._lock:
+            self._fresh.clear()
             if self._newest is None or self._newest is self._given:
                 return None
             self._given = self._newest
@@ -122,6 +127,7 @@ class LocalCamera:
             image = CameraImage(bgr=bgr, capture_ns=time.time_ns())
             with self._lock:
                 self._newest = image
+                self._fresh.set()
             if period:
                 due += period
                 self._stop.wait(max(0.0, due - time.monotonic()))
