@@ -116,6 +116,16 @@ def test_policy_rejection_never_moves():
         assert policy.on_slot(decision("none"), state) is None
 
 
+def test_policy_moves_wait_until_flying_but_a_land_does_not():
+    """A take-off through an autopilot climbs for seconds: a move shown meanwhile is not sent (the agent would refuse
+    it), and a fist still lands."""
+    policy = CommandPolicy(load_map())
+    for state in (FlightState.TAKING_OFF, FlightState.LANDING, FlightState.RETURNING):
+        assert policy.on_slot(decision("victory"), state) is None, state
+    assert policy.on_slot(decision("fist"), FlightState.TAKING_OFF).spec.name == "land"
+    assert policy.on_slot(decision("victory"), FLYING).spec.name == "forward"
+
+
 def test_policy_nothing_moves_on_the_ground():
     policy = CommandPolicy(load_map())
     assert policy.on_slot(decision("victory"), LANDED) is None

@@ -99,5 +99,7 @@ class CommandPolicy:
         landed = flight_state is FlightState.LANDED
         if spec.action is Action.TAKEOFF:
             return landed
+        if spec.is_move:  # as the agent checks: a move only once flying (not while a take-off still climbs)
+            return flight_state is FlightState.FLYING
         return not landed
 
