@@ -89,15 +89,19 @@ needs_photos = pytest.mark.skipif(photos_missing(), reason="an emulator sends vi
 
 
 @needs_photos
-@pytest.mark.parametrize("vehicle", [["tello-emulator"]], ids=["tello"])
+@pytest.mark.parametrize("vehicle", [["tello-emulator"], ["mavlink-emulator", "--autopilot", "px4"],
+                                     ["mavlink-emulator", "--autopilot", "ardupilot"]],
+                         ids=["tello", "px4", "ardupilot"])
 def test_the_demo_flies_through_an_emulators_wire_protocol(tmp_path, vehicle):
     """Same demo, same report: the agent knows the vehicle only through its wire protocol, and the report's path is
     the emulator's ground truth."""
     code, report, output = fly(tmp_path, "--vehicle", *vehicle)
     assert code == 0, output[-4000:]
-    assert report["vehicle"] == vehicle[0] and report["imagery"] == "photos"
+    assert report["vehicle"] == vehicle[0] + (f" ({vehicle[2]})" if len(vehicle) > 1 else "")
+    assert report["imagery"] == "photos"
     assert report["commands_executed"] == report["commands_intended"] == ["takeoff", "forward", "land"], \
         output[-4000:]
+    assert report["commands_refused"] == 0, output[-4000:]
     assert report["false_actions"] == []
     assert report["path_deviation_cm"]["max"] < 100
     assert 0 < report["latency_ms"]["capture_to_publish"]["p50"] < 500  # the frame's age, through the video link

@@ -93,8 +93,11 @@ def test_takeoff_move_keepalive_video_and_land_through_the_emulator(rig):
     image = v.camera.read()
     assert image is not None and (time.time_ns() - image.capture_ns) / 1e9 < 0.5 and dropped >= 3
     assert v.land() is ActionResult.ACCEPTED
+    assert v.land() is ActionResult.ACCEPTED  # a land repeated while landing is the same land, not a second one
     assert wait_until(lambda: v.state().flight_state is FlightState.LANDED, 6.0)
     assert rig.truth() is FlightState.LANDED
+    assert list(v.link.sent).count("land") == 1
+    assert all(o.result is ActionResult.ACCEPTED for o in v.outcomes())
     # never more than 10 datagrams a second to the vehicle
     stamps = rig.emulator.received_at
     assert all(b - a > 0.08 for a, b in itertools.pairwise(stamps))

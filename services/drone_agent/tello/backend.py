@@ -218,6 +218,8 @@ class TelloVehicle:
         with self._lock:
             if self.flight is FlightState.LANDED:
                 return ActionResult.DENIED_LANDED
+            if self.flight is FlightState.LANDING:  # a second land would be answered "error Motor stop" once down
+                return ActionResult.ACCEPTED
             self.flight = FlightState.LANDING
             self._setpoint = BodyVelocity()
             self.link.clear_rc()
