@@ -97,6 +97,15 @@ def test_ardupilot_over_tcp_flies_guided_returns_home_and_disarms():
         assert vehicle.outcomes() == []  # the refused GUIDED was the hover's answer, not a failsafe later
 
 
+@pytest.mark.parametrize("autopilot", [PX4, APM])
+def test_disarm_is_refused_in_the_air_but_an_emergency_stop_is_not(autopilot):
+    with emulator(autopilot) as emu, backend(emu) as vehicle:
+        fly_to_flying(vehicle)
+        assert vehicle.disarm() is ActionResult.DENIED_STATE and emu.autopilot.armed  # never sent in the air
+        assert vehicle.emergency() is ActionResult.ACCEPTED
+        assert wait_until(lambda: not emu.autopilot.armed, 2.0)
+
+
 @pytest.mark.parametrize(("autopilot", "expected"), [(PX4, ActionResult.DENIED_STATE), (APM, ActionResult.FAILED)])
 def test_arming_before_the_estimator_is_ready_is_refused(autopilot, expected):
     with emulator(autopilot, ready_after_s=30.0) as emu, backend(emu) as vehicle:

@@ -38,9 +38,11 @@ from services.drone_agent.mavlink.camera import LocalCamera, NoCamera
 from services.drone_agent.mavlink.link import MavlinkLink
 from services.drone_agent.mavlink.modes import CONTROL_MODE, HOLD_MODE, LAND_MODE, RTL_MODE, Autopilot
 from services.drone_agent.mavlink.sequences import (
+    EMERGENCY_STOP,
     Frames,
     Step,
     ack_result,
+    arm_step,
     body_to_ned,
     mode_steps,
     refusal_reason,
@@ -193,6 +195,17 @@ class MavlinkVehicle:
             return ActionResult.DENIED_LANDED
         ap = self._autopilot()
         return self._start(Action.LAND, mode_steps(ap, self.view.mode, LAND_MODE[ap]))
+
+    def disarm(self) -> ActionResult:
+        """Stops the motors on the ground; in the air it is refused here, never sent (both autopilots also disarm
+        by themselves after landing)."""
+        if self.view.flight_state() is not FlightState.LANDED:
+            return ActionResult.DENIED_STATE
+        return self._start(Action.LAND, [arm_step(False)])
+
+    def emergency(self) -> ActionResult:
+        """Stops the motors at once, wherever the vehicle is (it falls): a forced disarm, for the safety path only."""
+        return self._start(Action.LAND, [EMERGENCY_STOP])
 
     def return_home(self) -> ActionResult:
         match self.view.flight_state():

@@ -64,6 +64,10 @@ def arm_step(arm: bool = True) -> Step:
                 (1.0 if arm else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
 
+# A disarm with param2 21196 is forced: both autopilots then stop the motors even in the air.
+EMERGENCY_STOP = Step("emergency stop", MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
 def takeoff_steps(autopilot: Autopilot, mode: str, armed: bool, altitude_m: float) -> list[Step]:
     """ArduCopter: GUIDED, arm, NAV_TAKEOFF to ``altitude_m`` above home (param7). PX4: arm, then NAV_TAKEOFF, which
     switches to AUTO.TAKEOFF itself (param7 is AMSL there; NaN keeps MIS_TAKEOFF_ALT, as MAVSDK sends it)."""
