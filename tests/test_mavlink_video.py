@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from mavlink_rig import emulator, free_udp_port
 from pydantic import ValidationError
@@ -132,3 +134,43 @@ def test_the_demos_flags_and_settings_fly_the_emulator_as_a_command(autopilot):
             process.wait(5.0)
         reader.join(2.0)
     assert "tcp off" in "".join(output)  # a named udp port turns ArduPilot's default tcp 5760 off
+
+
+def write_video(path: Path, frames: int, fps: float = 20.0) -> None:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (160, 120))
+    assert writer.isOpened()
+    for i in range(frames):
+        writer.write(np.full((120, 160, 3), 40 + 40 * i, np.uint8))  # a grey level per frame: which frame it is
+    writer.release()
+
+
+def test_a_companion_camera_plays_a_video_file_newest_first_and_loops(tmp_path):
+    """The companion's local camera (``camera: FILE``): images at the file's own rate, each read once, started over
+    at the end with ``camera_loop``, and ended without it."""
+    video = tmp_path / "operator.avi"
+    write_video(video, frames=4)
+    camera = camera_of(MavlinkConfig(camera=str(video)), 10.0)
+    assert isinstance(camera, LocalCamera)
+    camera.start()
+    try:
+        levels: list[int] = []
+
+        def read_one() -> bool:
+            if camera.wait_new(0.2):
+                image = camera.read()
+                if image is not None:
+                    assert image.bgr.shape == (120, 160, 3) and abs(time.time_ns() - image.capture_ns) < 1e9
+                    levels.append(round(float(image.bgr.mean()) / 40) - 1)
+            return len(levels) >= 10
+
+        assert wait_until(read_one, 5.0, step_s=0.0), levels
+        assert camera.read() is None  # each image once
+        assert set(levels) <= {0, 1, 2, 3} and levels.count(0) >= 2, levels  # the file started over
+    finally:
+        camera.close()
+    once = LocalCamera(str(video), fps=10.0, hfov_deg=62.2, loop=False)
+    once.start()
+    try:
+        assert once.ended.wait(3.0)
+    finally:
+        once.close()
