@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 from waiting import wait_until
@@ -31,11 +32,27 @@ def free_udp() -> int:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
+
 def emulated_world(battery_pct: float) -> EmulatedWorld:
     return EmulatedWorld(WorldSettings(scenario="short-hop", imagery="landmark-templates", fps=2.0,
                                        battery_start_pct=battery_pct),
                          face_operator=False, setpoint_timeout_s=None,
                          battery_drain_flying_pct_per_s=DRAIN_PCT_PER_S)
+
+
+@contextmanager
+def running(world: EmulatedWorld, emulator: Any, vehicle: Vehicle) -> Iterator[None]:
+    """Starts the world, then its emulator, then connects the backend; closes them the other way round."""
+    world.start()
+    emulator.start()
+    vehicle.connect()
+    try:
+        yield
+    finally:
+        vehicle.close()
+        emulator.close()
+        world.close()
+
 
 @contextmanager
 def tello(battery_pct: float) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
@@ -49,15 +66,9 @@ def tello(battery_pct: float) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
     vehicle = TelloVehicle(TelloConfig(host="127.0.0.1", command_port=emulator.command_port, bind="127.0.0.1",
                                        state_port=state_port, video_port=video_port,
                                        home_m=world.vehicle.state().home_m))
-    world.start()
-    emulator.start()
-    vehicle.connect()
-    try:
+    with running(world, emulator, vehicle):
         yield world, vehicle
-    finally:
-        vehicle.close()
-        emulator.close()
-        world.close()
+
 
 def mavlink(kind: str) -> Callable[[float], AbstractContextManager[tuple[EmulatedWorld, Vehicle]]]:
     @contextmanager
@@ -73,18 +84,13 @@ def mavlink(kind: str) -> Callable[[float], AbstractContextManager[tuple[Emulate
             autopilot=AutopilotConfig(autopilot=Autopilot(kind), ready_after_s=0.0), udp_ports=[port]))
         vehicle = create(MavlinkConfig(endpoint=f"udpin:127.0.0.1:{port}", home_m=world.vehicle.state().home_m,
                                        low_battery_pct=0.0), 10.0)
-        world.start()
-        emulator.start()
-        vehicle.connect()
-        try:
+        with running(world, emulator, vehicle):
             yield world, vehicle
-        finally:
-            vehicle.close()
-            emulator.close()
-            world.close()
     return rig
 
+
 BACKENDS = {"tello": tello, "px4": mavlink("px4"), "ardupilot": mavlink("ardupilot")}
+
 
 @dataclass
 class Flight:
@@ -116,6 +122,7 @@ class Flight:
         assert self.command(Action.TAKEOFF, "takeoff") is ActionResult.ACCEPTED
         assert wait_until(lambda: self.step() is FlightState.FLYING, 15.0, step_s=0.05), self.vehicle.state()
 
+
 @pytest.fixture(params=sorted(BACKENDS))
 def flight(request) -> Iterator[Flight]:
     settings = ExecutorSettings(land_battery_pct=LAND_AT_PCT, geofence=Geofence(radius_m=3.0))
@@ -124,6 +131,7 @@ def flight(request) -> Iterator[Flight]:
         agent = DroneAgent(vehicle, settings, vehicle_name=request.param)
         agent.on_safety(Safety(stamp_ns=now_ns(), level=SafetyLevel.NOMINAL), now_ns())
         yield Flight(world, vehicle, agent)
+
 
 @pytest.mark.low_battery
 def test_a_low_battery_lands_the_vehicle_at_the_configured_level(flight):
@@ -136,6 +144,7 @@ def test_a_low_battery_lands_the_vehicle_at_the_configured_level(flight):
     assert wait_until(lambda: flight.step() is FlightState.LANDED and flight.truth() is FlightState.LANDED,
                       15.0, step_s=0.05)
     assert flight.command(Action.TAKEOFF, "takeoff") in (ActionResult.DENIED_FAILSAFE, ActionResult.DENIED_BATTERY)
+
 
 def test_geofence_age_and_rate_are_checked_before_the_vehicle_hears_of_it(flight):
     assert flight.command(Action.MOVE, "forward", (0.3, 0.0, 0.0), 1.0) is ActionResult.DENIED_STATE
