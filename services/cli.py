@@ -113,6 +113,33 @@ def _one_off_bus(ctx: ServiceContext, command: str, wait_s: float) -> Bus | None
         return None
 
 
+def cmd_keys(args: argparse.Namespace) -> int:
+    """``skyhand keys create|install|show``: the drone's command-channel key (shared.auth), never printed."""
+    from shared import auth
+
+    drone = check_id(args.drone, "drone id")
+    target = Path(args.out).expanduser() if getattr(args, "out", None) else auth.default_key_path(drone)
+    if args.keys_command == "create":
+        key = auth.new_key()
+        auth.write_key(target, key, overwrite=args.force)
+        print(f"key {auth.fingerprint(key)} for drone {drone} written to {target} (readable by you only). Copy it to "
+              f"every host that runs a Skyhand service for this drone and install it there with "
+              f"`skyhand keys install --drone {drone} FILE`, or point $SKYHAND_KEY_FILE at it.")
+        return 0
+    if args.keys_command == "install":
+        key = auth.read_key_file(Path(args.file).expanduser())
+        auth.write_key(target, key, overwrite=args.force)
+        print(f"key {auth.fingerprint(key)} for drone {drone} installed at {target}")
+        return 0
+    found = auth.find_key(drone)
+    if found is None:
+        print(f"no key for drone {drone} (looked at $SKYHAND_KEY_FILE, $SKYHAND_KEY and {target}): its commands are "
+              "not authenticated; `skyhand keys create` makes one")
+        return 1
+    print(f"drone {drone}: key {auth.fingerprint(found[0])} from {found[1]}")
+    return 0
+
+
 def cmd_model_push(args: argparse.Namespace) -> int:
     import time
 
@@ -263,6 +290,22 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON line instead of the table")
     _add_bus_args(p)
     p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("keys", help="the drone's command-channel key: create, install, show (docs/safety.md)")
+    keys_sub = p.add_subparsers(dest="keys_command", required=True)
+    for name, helptext in (("create", "make a new random key for a drone"),
+                           ("install", "install a key file copied from another host"),
+                           ("show", "where this host finds the drone's key, and its fingerprint")):
+        q = keys_sub.add_parser(name, help=helptext)
+        q.add_argument("--drone", default="sky1", help="drone id (default sky1)")
+        q.add_argument("--log-level", default="WARNING")
+        if name == "install":
+            q.add_argument("file", help="the key file to install")
+        if name != "show":
+            q.add_argument("--out", help="where to write it (default: the keys folder, ~/.config/skyhand/keys "
+                                         "or $SKYHAND_KEYS_DIR, as DRONE.key)")
+            q.add_argument("--force", action="store_true", help="replace a key already there")
+        q.set_defaults(func=cmd_keys)
 
     p = sub.add_parser("model", help="manage the gesture model of running vision workers")
     model_sub = p.add_subparsers(dest="model_command", required=True)

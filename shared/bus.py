@@ -16,6 +16,7 @@ from typing import Generic, NoReturn, TypeVar
 import zenoh
 
 from shared import keys
+from shared.auth import Verifier, find_key, fingerprint
 from shared.codec import DropLog, encode
 from shared.config import BusSettings
 from shared.messages import Message
@@ -135,6 +136,11 @@ def open_session(settings: BusSettings, stop: threading.Event | None = None, giv
     return outcome["session"]  # type: ignore[return-value]
 
 
+# The services that send or obey the signed kinds: each says so when the drone has no key.
+_CHANNEL_SERVICES = frozenset({keys.Service.DRONE_AGENT, keys.Service.COMMANDER, keys.Service.SAFETY_MONITOR,
+                               keys.Service.VISION_WORKER})
+
+
 class Publisher(Generic[M]):
     """Sends messages on one key, each stamped with this bus's drone, its own next sequence number and the sender."""
 
@@ -158,8 +164,18 @@ class Bus:
         self.drone = keys.check_id(drone, "drone id")
         self.service = service
         self.instance = keys.check_id(instance, "instance id")
+        found = find_key(self.drone, settings.key_file)
+        self.channel_key = found[0] if found else None
+        self.verifier = Verifier(self.channel_key)
         self.session = open_session(settings, stop, give_up_after_s)
         self.drops = DropLog(log)
+        if found:
+            log.info("command channel of drone %s signed and checked with key %s (from %s)", self.drone,
+                     fingerprint(found[0]), found[1])
+        elif service in _CHANNEL_SERVICES:
+            log.warning("no key for drone %s: commands, safety verdicts and model updates are not authenticated, "
+                        "anyone who reaches the router can send them (`skyhand keys create --drone %s`)",
+                        self.drone, self.drone)
         self._keep: list[object] = []
         self._token = self.session.liveliness().declare_token(keys.alive(drone, service, instance))
         self._closed = False
@@ -174,12 +190,12 @@ class Bus:
         return keys.topic(self.drone, which)
 
     def publisher(self, which: keys.Topic, qos: QoS) -> Publisher:
-        return Publisher(self.session, self.key(which), qos, Stamp(self.drone, self.instance))
+        return Publisher(self.session, self.key(which), qos, Stamp(self.drone, self.instance, self.channel_key))
 
     def _decoder(self, expected: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            message = accept(sample.payload.to_bytes(), expected, self.drone, key, self.drops)
+            message = accept(sample.payload.to_bytes(), expected, self.drone, key, self.drops, self.verifier)
             if message is None:
                 return
             try:

@@ -28,6 +28,8 @@ class BusSettings(BaseModel):
     # not the network. Off for hosts that share a machine but not a network link: network namespaces standing
     # for separate hosts in tests and benchmarks.
     shared_memory: bool = True
+    # The drone's command-channel key (shared.auth); unset: $SKYHAND_KEY_FILE, $SKYHAND_KEY, then the keys folder.
+    key_file: str | None = None
 
 
 class Profile(BaseModel):

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from shared import keys
+from shared.auth import Verifier
 from shared.codec import DropLog, encode
 from shared.messages import Message
 from shared.port import Latest, QoS, accept
@@ -33,8 +34,8 @@ class MemoryHub:
         self._watchers: dict[str, list[tuple[keys.Service, Callable[[str, bool], None]]]] = defaultdict(list)
         self.sent: list[tuple[str, Message]] = []  # every message put, in order: what a recorder would see
 
-    def bus(self, drone: str, service: keys.Service, instance: str) -> MemoryBus:
-        return MemoryBus(self, drone, service, instance)
+    def bus(self, drone: str, service: keys.Service, instance: str, channel_key: bytes | None = None) -> MemoryBus:
+        return MemoryBus(self, drone, service, instance, channel_key)
 
     def put(self, key: str, message: Message) -> None:
         payload = encode(message)
@@ -98,8 +99,11 @@ class MemoryPublisher(Generic[M]):
 class MemoryBus:
     """One service's session on a :class:`MemoryHub`; see :class:`shared.port.MessageBus`."""
 
-    def __init__(self, hub: MemoryHub, drone: str, service: keys.Service, instance: str) -> None:
+    def __init__(self, hub: MemoryHub, drone: str, service: keys.Service, instance: str,
+                 channel_key: bytes | None = None) -> None:
         self.hub = hub
+        self.channel_key = channel_key
+        self.verifier = Verifier(channel_key)
         self.drone = keys.check_id(drone, "drone id")
         self.service = service
         self.instance = keys.check_id(instance, "instance id")
@@ -118,13 +122,13 @@ class MemoryBus:
         return keys.topic(self.drone, which)
 
     def publisher(self, which: keys.Topic, qos: QoS) -> MemoryPublisher:
-        return MemoryPublisher(self.hub, self.key(which), Stamp(self.drone, self.instance))
+        return MemoryPublisher(self.hub, self.key(which), Stamp(self.drone, self.instance, self.channel_key))
 
     def subscribe(self, which: keys.Topic, expected: type[M], on_message: Callable[[M], None]) -> None:
         key = self.key(which)
 
         def handle(payload: bytes) -> None:
-            message = accept(payload, expected, self.drone, key, self.drops)
+            message = accept(payload, expected, self.drone, key, self.drops, self.verifier)
             if message is not None:
                 on_message(message)
 

@@ -33,6 +33,9 @@ class Message(BaseModel):
     seq: Annotated[int, Field(ge=0)] = 0
     stamp_ns: Annotated[int, Field(ge=0)]
     sender: str = ""
+    # Signed by the publisher for the kinds that move the drone (shared.auth): when, and the HMAC over the rest.
+    signed_ns: Annotated[int, Field(ge=0)] = 0
+    auth: str = ""
 
     def age_s(self, at_ns: int | None = None) -> float:
         return ((at_ns if at_ns is not None else now_ns()) - self.stamp_ns) / 1e9

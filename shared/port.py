@@ -12,8 +12,9 @@ from enum import StrEnum
 from typing import Generic, Protocol, TypeVar
 
 from shared import keys
+from shared.auth import Verifier
 from shared.codec import DecodeError, DropLog, decode
-from shared.messages import Message
+from shared.messages import Message, now_ns
 
 M = TypeVar("M", bound=Message)
 
@@ -49,8 +50,10 @@ class Latest(Generic[M]):
             return value
 
 
-def accept(payload: bytes, expected: type[M], drone: str, key: str, drops: DropLog) -> M | None:
-    """The message in ``payload`` if it is a valid ``expected`` for ``drone``; otherwise None, the drop counted."""
+def accept(payload: bytes, expected: type[M], drone: str, key: str, drops: DropLog,
+           verifier: Verifier | None = None) -> M | None:
+    """The message in ``payload`` if it is a valid ``expected`` for ``drone``, signed where it must be; otherwise
+    None, the drop counted."""
     try:
         message = decode(payload, expected)
     except DecodeError as exc:
@@ -59,6 +62,11 @@ def accept(payload: bytes, expected: type[M], drone: str, key: str, drops: DropL
     if message.drone != drone:
         drops.drop(key, f"message for drone {message.drone!r} on {drone!r}'s key")
         return None
+    if verifier is not None:
+        rejected = verifier.reject_reason(message, now_ns())
+        if rejected is not None:
+            drops.drop(key, rejected)
+            return None
     return message
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import threading
 import time
@@ -24,6 +25,7 @@ from services.demo.report import (
     stage_latencies,
 )
 from services.launcher import Launcher, free_port, wait_for_port
+from shared import auth
 from shared.bus import Bus
 from shared.config import BusSettings
 from shared.keys import Service, Topic
@@ -228,7 +230,12 @@ def run_demo(args: argparse.Namespace) -> int:
     if args.vehicle != "sim" and resolve_imagery(default_data_dir(), args.imagery) != "photos":
         return _fail_before_flight(args, "an emulator sends video only, and the simulator's landmark templates are "
                                          "not images: it needs the photo data (set SKYHAND_DATA)")
-    print(f"Skyhand demo: scenario {args.scenario!r} on {vehicle}; logs in {out / 'logs'}", flush=True)
+    # Every service of the demo signs and checks the command channel with a key of this run's own.
+    key_path = out / "keys" / f"{args.drone}.key"
+    auth.write_key(key_path, auth.new_key(), overwrite=True)
+    os.environ["SKYHAND_KEY_FILE"] = str(key_path)
+    print(f"Skyhand demo: scenario {args.scenario!r} on {vehicle}; logs in {out / 'logs'}; commands signed with "
+          f"the key in {key_path}", flush=True)
     with Launcher(log_dir=out / "logs") as launcher:
         try:
             endpoint = _start_stack(launcher, args, port)
