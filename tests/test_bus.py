@@ -159,3 +159,29 @@ def test_shared_memory_can_be_turned_off_for_hosts_that_share_a_machine():
     assert json.loads(zenoh_config(BusSettings()).get_json("transport/shared_memory/enabled")) is True
     off = zenoh_config(BusSettings(shared_memory=False))
     assert json.loads(off.get_json("transport/shared_memory/enabled")) is False
+
+
+def test_over_zenoh_a_drone_with_a_key_obeys_only_what_is_signed_with_it(router, tmp_path):
+    from shared import auth
+
+    ours, theirs = tmp_path / "sky1.key", tmp_path / "stranger.key"
+    auth.write_key(ours, auth.new_key())
+    auth.write_key(theirs, auth.new_key())
+    agent = Bus(BusSettings(connect=[router], key_file=str(ours)), "sky1", Service.DRONE_AGENT, "agent")
+    monitor = Bus(BusSettings(connect=[router], key_file=str(ours)), "sky1", Service.SAFETY_MONITOR, "monitor")
+    stranger = Bus(BusSettings(connect=[router], key_file=str(theirs)), "sky1", Service.RECORDER, "intruder")
+    got: list[Safety] = []
+    try:
+        agent.subscribe(Topic.SAFETY, Safety, got.append)
+        time.sleep(0.3)
+        sent = monitor.publisher(Topic.SAFETY, QoS.COMMAND).put(Safety(stamp_ns=1, level=SafetyLevel.LAND))
+        assert wait_until(lambda: len(got) == 1) and got[0] == sent
+        stranger.publisher(Topic.SAFETY, QoS.COMMAND).put(Safety(stamp_ns=2, level=SafetyLevel.NOMINAL))
+        stranger.session.put(agent.key(Topic.SAFETY), encode(sent))  # the genuine verdict, captured and resent
+        assert wait_until(lambda: agent.drops.total == 2), agent.drops.counts
+        assert len(got) == 1
+        assert any("forged or altered" in k for k in agent.drops.counts)
+        assert any("replayed" in k for k in agent.drops.counts)
+    finally:
+        for bus in (agent, monitor, stranger):
+            bus.close()
