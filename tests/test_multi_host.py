@@ -7,6 +7,7 @@ the companion's own that is joined to the edge's. Needs root and
 Every wait is bounded.
 """
 
+import itertools
 import json
 import os
 import shutil
@@ -316,3 +317,30 @@ def test_recognition_moves_onboard_when_the_edge_worker_leaves(network, tmp_path
     (t0, b0), (t1, b1) = marks["both"], marks["both_end"]
     assert (b1 - b0) / (t1 - t0) > FRAMES_CROSS_BPS  # while the edge read too, the frames crossed
     assert flight.drone_sent_bps(since=marks["onboard"]) < FRAMES_STAY_BPS
+
+
+def test_an_edge_hosts_link_cut_mid_flight_loses_no_frames_for_long(network, tmp_path):
+    """A cut link leaves the worker's liveliness token up for the Zenoh lease (about 12 s); the other worker sees
+    its gestures stop and takes its share within peer_stall_s (0.3 s), so the gesture stream keeps its rate."""
+    marks: dict[str, float] = {}
+
+    def cut_first_edge(fleet: Fleet, next_line: Callable[[], str]) -> None:
+        assert next_line() == "two workers", fleet.logs()
+        time.sleep(2.0)
+        marks["cut"] = time.time()
+        ip("-n", f"skyhand-edge-a-{fleet.tag}", "link", "set", "dev", network.devices["edge-a"], "down")
+
+    flight = fly(network, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=cut_first_edge)
+    seen = flight.seen
+    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{flight.fleet.logs()}"
+    cut = marks["cut"]
+    stamps = [t for t, _ in seen["gestures"]]
+    before = [t for t in stamps if cut - 2.0 <= t < cut]
+    after = [t for t in stamps if cut + 1.0 <= t < cut + 3.0]
+    around = [t for t in stamps if cut - 0.5 <= t <= cut + 3.0]
+    largest_gap = max(b - a for a, b in itertools.pairwise(around))
+    assert largest_gap < 0.5, largest_gap
+    assert len(after) >= 0.8 * len(before), (len(before), len(after))  # the frames the cut host had are read
+    assert {w for t, w in seen["gestures"] if t > cut + 0.5} == {"worker-edge-b"}
+    print(f"link cut: largest gesture gap {largest_gap * 1000:.0f} ms; gestures/s {len(before) / 2:.1f} before, "
+          f"{len(after) / 2:.1f} after")

@@ -27,3 +27,43 @@ def test_all_mode_and_bad_mode():
     assert all(plan.mine(i) for i in range(4))
     with pytest.raises(ValueError):
         ShardPlan("a", "half")
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_a_peer_whose_gestures_stop_loses_its_frames_until_it_answers_again():
+    """A hung worker, or one whose link was cut, keeps its liveliness token for the whole lease: what it does tells."""
+    clock = Clock()
+    a = ShardPlan("a", stall_s=0.3, grace_s=1.0, clock=clock)
+    a.on_alive("b", True)
+    assert a.taking_part == ["a", "b"]  # just joined: time to answer
+    a.on_result("b")
+    clock.t += 0.25
+    assert a.taking_part == ["a", "b"] and not all(a.mine(i) for i in range(4))
+    clock.t += 0.1  # 0.35 s since b's last gesture
+    assert a.taking_part == ["a"] and all(a.mine(i) for i in range(4))
+    assert a.peers == ["a", "b"]  # its token is still there
+    a.on_result("b")
+    assert a.taking_part == ["a", "b"]
+    clock.t += 5.0
+    assert a.taking_part == ["a"]  # no frames for a while: each worker takes all until the others answer
+    a.on_alive("b", False)
+    a.on_alive("b", True)
+    assert a.taking_part == ["a", "b"]  # back with a new token: a new grace
+
+
+def test_a_peer_that_never_answers_leaves_after_its_grace_and_stall_detection_can_be_off():
+    clock = Clock()
+    a = ShardPlan("a", stall_s=0.3, grace_s=1.0, clock=clock)
+    off = ShardPlan("a", stall_s=None, clock=clock)
+    for plan in (a, off):
+        plan.on_alive("b", True)
+    clock.t += 1.5
+    assert a.taking_part == ["a"]
+    assert off.taking_part == ["a", "b"]

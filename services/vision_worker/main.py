@@ -16,7 +16,7 @@ from services.vision_worker.sharding import ShardPlan
 from services.vision_worker.worker import RecognitionWorker
 from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import Frame, ModelUpdate, now_ns
+from shared.messages import Frame, Gesture, ModelUpdate, now_ns
 from shared.port import MessageBus, QoS
 from shared.service import ServiceContext
 
@@ -34,6 +34,9 @@ class WorkerSettings(BaseModel):
         DEFAULT_PIPELINE, description="recognition pipeline (services/vision_worker/pipeline_config.py)")
     roi_tracking: bool | None = Field(None, description="override the pipeline's ROI tracking (false: whole frame)")
     shard: Literal["auto", "all"] = "auto"
+    peer_stall_s: float | None = Field(
+        0.3, gt=0, description="a peer worker with no gesture for this long loses its share of the frames until it "
+                               "answers again (null: only when its liveliness token goes)")
     max_frame_age_s: float = Field(0.5, gt=0)
     model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
 
@@ -55,12 +58,14 @@ def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) ->
 
 def serve(bus: MessageBus, settings: WorkerSettings, stop: threading.Event, pipeline: HandPipeline) -> None:
     camera = bus.key(Topic.CAMERA)
-    worker = RecognitionWorker(pipeline, bus.instance, ShardPlan(bus.instance, settings.shard),
+    worker = RecognitionWorker(pipeline, bus.instance,
+                               ShardPlan(bus.instance, settings.shard, stall_s=settings.peer_stall_s),
                                max_frame_age_s=settings.max_frame_age_s, model_cache=settings.model_cache,
                                reject=lambda reason: bus.drops.drop(camera, reason))
     statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
     bus.subscribe(Topic.MODEL, ModelUpdate, lambda update: statuses.put(worker.on_model(update)))
     bus.watch_alive(Service.VISION_WORKER, worker.shards.on_alive)
+    bus.subscribe(Topic.GESTURE, Gesture, lambda gesture: worker.shards.on_result(gesture.worker))
     inbox = bus.latest(Topic.CAMERA, Frame)
     gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
     log.info("vision worker %s for drone %s (model %s, shard %s)", bus.instance, bus.drone,
