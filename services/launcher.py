@@ -37,6 +37,7 @@ class Child:
     process: subprocess.Popen
     log_path: Path | None
     log_file: IO[bytes] | None = field(default=None, repr=False)
+    stop_timeout_s: float = 5.0
 
 
 class Launcher:
@@ -49,7 +50,10 @@ class Launcher:
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, args: list[str]) -> Child:
+    def start(self, name: str, args: list[str], stop_timeout_s: float = 5.0) -> Child:
+        """Starts ``skyhand ARGS``; ``stop_all`` gives it ``stop_timeout_s`` to end after SIGTERM (a drone agent lands
+        its drone first). Each child has a session of its own, so a Ctrl-C in the terminal reaches only this process,
+        which then stops them one by one, in order."""
         cmd = [sys.executable, "-m", "services.cli", *args]
         log_file = None
         log_path = None
@@ -57,8 +61,9 @@ class Launcher:
             log_path = self.log_dir / f"{name}.log"
             log_file = log_path.open("wb")
         process = subprocess.Popen(cmd, stdout=log_file or None, stderr=subprocess.STDOUT if log_file else None,
-                                   env=self.env, cwd=Path(__file__).resolve().parent.parent)
-        child = Child(name, process, log_path, log_file)
+                                   env=self.env, cwd=Path(__file__).resolve().parent.parent,
+                                   start_new_session=True)
+        child = Child(name, process, log_path, log_file, stop_timeout_s)
         self.children.append(child)
         return child
 
@@ -82,7 +87,7 @@ class Launcher:
 
     def stop_all(self) -> None:
         for child in reversed(self.children):
-            self.stop(child)
+            self.stop(child, child.stop_timeout_s)
 
     def __enter__(self) -> Launcher:
         return self

@@ -26,10 +26,21 @@ def setup_logging(level: str = "INFO") -> None:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", datefmt="%H:%M:%S")
 
 
-def stop_on_signals() -> threading.Event:
-    stop = threading.Event()
+class StopSignal(threading.Event):
+    """Set by the first SIGINT/SIGTERM; ``again`` by the next, for a service that winds down (a drone agent landing
+    its drone) to stop winding down."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.again = threading.Event()
+
+
+def stop_on_signals() -> StopSignal:
+    stop = StopSignal()
 
     def handler(signum: int, _frame: object) -> None:
+        if stop.is_set():
+            stop.again.set()
         stop.set()
 
     signal.signal(signal.SIGINT, handler)

@@ -362,3 +362,41 @@ def test_the_cli_lists_the_simulators_imagery_as_its_settings_do():
     from services.registry import IMAGERY
 
     assert set(IMAGERY) == set(get_args(SimConfig.model_fields["imagery"].annotation))
+
+
+def fly_and_stop(ideal: str, again: bool) -> tuple[Vehicle, threading.Thread, float]:
+    from shared.service import StopSignal
+
+    agent, vehicle = make_agent(AgentSettings.model_validate({"vehicle": ideal}))
+    hub = MemoryHub()
+    stop = StopSignal()
+    server = threading.Thread(target=serve, args=(hub.bus("sky1", Service.DRONE_AGENT, "agent-1"), agent, stop),
+                              kwargs={"fps": 10.0, "telemetry_hz": 20.0, "land_on_stop_s": 10.0}, daemon=True)
+    server.start()
+    assert wait_until(lambda: len(hub.messages(Telemetry)) > 0)
+    hub.bus("sky1", Service.SAFETY_MONITOR, "safety-1").publisher(Topic.SAFETY, QoS.COMMAND).put(
+        Safety(stamp_ns=now_ns(), level=SafetyLevel.NOMINAL))
+    hub.bus("sky1", Service.COMMANDER, "commander-1").publisher(Topic.COMMAND, QoS.COMMAND).put(
+        Command(stamp_ns=now_ns(), action=Action.TAKEOFF, name="takeoff", publish_ns=now_ns()))
+    assert wait_until(lambda: vehicle.state().flight_state is FlightState.FLYING)
+    stopped = now_ns()
+    stop.set()
+    if again:
+        stop.again.set()
+    server.join(timeout=8.0)
+    assert not server.is_alive()
+    landing = [t for t in hub.messages(Telemetry) if t.stamp_ns > stopped]
+    vehicle.close()
+    return vehicle, server, len(landing)
+
+
+def test_a_stopped_agent_lands_its_flying_drone_first_publishing_telemetry_all_the_way(ideal):
+    vehicle, _, after_stop = fly_and_stop(ideal, again=False)
+    assert vehicle.state().flight_state is FlightState.LANDED
+    assert after_stop >= 3  # the operator sees it come down
+
+
+def test_a_second_stop_leaves_it_flying(ideal, caplog):
+    vehicle, _, _ = fly_and_stop(ideal, again=True)
+    assert vehicle.state().flight_state is not FlightState.LANDED
+    assert "leaving the drone" in caplog.text

@@ -35,6 +35,10 @@ from shared.service import stop_on_signals
 log = logging.getLogger("skyhand.demo")
 
 
+# Stopped while its drone flies, the drone agent lands it first (its land_on_stop_s, 30 s by default).
+AGENT_STOP_S = 40.0
+
+
 def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str:
     endpoint = f"tcp/127.0.0.1:{port}"
     common = ["--connect", endpoint, "--drone", args.drone, "--log-level", args.log_level]
@@ -58,7 +62,8 @@ def _start_stack(launcher: Launcher, args: argparse.Namespace, port: int) -> str
         pipeline = ["--set", f"pipeline={args.pipeline}"] if getattr(args, "pipeline", None) else []
         launcher.start(f"vision-worker-{i}", ["run", "vision-worker", *common, "--instance", f"worker-{i}", *pipeline])
     launcher.start("drone-agent", ["run", "drone-agent", *common, "--instance", "agent-1", "--fps", str(args.fps),
-                                   *_vehicle(launcher, args, endpoint)])
+                                   *_vehicle(launcher, args, endpoint)],
+                   stop_timeout_s=AGENT_STOP_S)
     return endpoint
 
 
@@ -111,7 +116,7 @@ def run_up(args: argparse.Namespace) -> int:
                 for child in dead:
                     print(f"{child.name} exited with code {child.process.returncode}; stopping the rest", flush=True)
                 return 1
-        print("stopping every service", flush=True)
+        print("stopping every service (the drone agent first: a drone in the air is landed before it stops)", flush=True)
     return 0
 
 

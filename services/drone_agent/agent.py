@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 
 from services.drone_agent.executor import CommandExecutor, ExecutorSettings
-from services.drone_agent.vehicle import ActionOutcome, LateOutcomes, ScenarioReporter, Vehicle
+from services.drone_agent.vehicle import ActionOutcome, ActionResult, LateOutcomes, ScenarioReporter, Vehicle
 from shared.messages import Action, Command, CommandAck, Frame, Safety, ScenarioStatus, Telemetry, now_ns
 from shared.safety import SafetyLevel
 
@@ -50,6 +50,11 @@ class DroneAgent:
 
     def on_safety(self, safety: Safety, now_ns: int) -> None:
         self.executor.on_safety(safety.level, safety.reason, now_ns, safety.fault)
+
+    def land_to_stop(self) -> ActionResult:
+        """The agent is stopping with the vehicle in the air: it lands, past the command checks (no command asked)."""
+        self.executor.active_action = "landing: the drone agent is stopping"
+        return self.vehicle.land()
 
     def poll(self, now_s: float) -> None:
         """The vehicle's regular work (``now_s``: a monotonic clock), once a camera period."""

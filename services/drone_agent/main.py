@@ -9,10 +9,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 from services.drone_agent.agent import DroneAgent
 from services.drone_agent.settings import AgentSettings
-from services.drone_agent.vehicle import StreamingCamera
+from services.drone_agent.vehicle import ActionResult, FlightState, StreamingCamera
 from shared.bus import Bus
 from shared.keys import Service, Topic
 from shared.messages import Command, Safety, now_ns
@@ -33,14 +34,17 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
                                jpeg_quality=settings.jpeg_quality)
             log.info("drone agent %s: drone %s, %s vehicle, %.0f fps", ctx.instance, ctx.drone, settings.vehicle,
                      settings.fps)
-            serve(bus, agent, stop, fps=settings.fps, telemetry_hz=settings.telemetry_hz)
+            serve(bus, agent, stop, fps=settings.fps, telemetry_hz=settings.telemetry_hz,
+                  land_on_stop_s=settings.land_on_stop_s)
     finally:
         vehicle.close()
 
 
-def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: float, telemetry_hz: float) -> None:
+def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: float, telemetry_hz: float,
+          land_on_stop_s: float = 0.0) -> None:
     """Subscribes to commands and verdicts, runs the camera loop on its own thread and the telemetry loop on this one,
-    and publishes what the agent returns, until ``stop`` is set."""
+    and publishes what the agent returns, until ``stop`` is set; then, with the drone in the air, lands it first for
+    up to ``land_on_stop_s`` (a second stop, ``stop.again`` of shared.service.StopSignal, leaves it flying)."""
     lock = threading.Lock()  # the core is not thread-safe: the bus's threads and both loops take turns
     frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
     telemetry = bus.publisher(Topic.TELEMETRY, QoS.STATE)
@@ -99,17 +103,53 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
     camera = threading.Thread(target=camera_loop if stream is None else streaming_loop,
                               args=() if stream is None else (stream,), name="camera", daemon=True)
     camera.start()
+    def publish_tick() -> FlightState:
+        with lock:
+            readings = agent.tick(now_ns())
+        telemetry.put(readings.telemetry)
+        if readings.scenario is not None:
+            scenario.put(readings.scenario)
+        for ack in readings.late_acks:
+            log.warning("%s refused by the vehicle after it was accepted: %s", ack.name, ack.reason)
+            acks.put(ack)
+        return readings.telemetry.flight_state
+
     try:
         while not stop.wait(1.0 / telemetry_hz):
-            now = now_ns()
-            with lock:
-                readings = agent.tick(now)
-            telemetry.put(readings.telemetry)
-            if readings.scenario is not None:
-                scenario.put(readings.scenario)
-            for ack in readings.late_acks:
-                log.warning("%s refused by the vehicle after it was accepted: %s", ack.name, ack.reason)
-                acks.put(ack)
+            publish_tick()
     finally:
         stop.set()
         camera.join(timeout=2.0)
+    _land_before_leaving(agent, lock, publish_tick, getattr(stop, "again", threading.Event()), land_on_stop_s,
+                         1.0 / telemetry_hz)
+
+
+def _land_before_leaving(agent: DroneAgent, lock: threading.Lock, publish_tick: Callable[[], FlightState],
+                         again: threading.Event, within_s: float, period_s: float) -> None:
+    """A drone agent that stops must not leave its drone flying without a word: it lands it, publishing telemetry
+    all the way down, or says loudly that it is still in the air."""
+    state = publish_tick()
+    if state is FlightState.LANDED:
+        return
+    if within_s <= 0:
+        log.warning("stopping with the drone %s: it is left to its own failsafes (land_on_stop_s is 0)", state.value)
+        return
+    log.warning("stopping with the drone %s: landing it first (up to %.0f s; stop again to leave it flying)",
+                state.value, within_s)
+    with lock:
+        result = agent.land_to_stop()
+    if not result.accepted and result is not ActionResult.DENIED_LANDED:
+        log.error("the vehicle refused to land (%s): the drone is still %s", result.value, state.value)
+        return
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        if again.wait(period_s):
+            log.warning("stopped again: leaving the drone %s", state.value)
+            return
+        with lock:
+            agent.poll(time.monotonic())
+        state = publish_tick()
+        if state is FlightState.LANDED:
+            log.info("landed; the drone agent stops")
+            return
+    log.error("the drone is still %s after %.0f s of landing: the drone agent stops anyway", state.value, within_s)

@@ -24,6 +24,9 @@ class AgentSettings(BaseModel):
     fps: float = Field(30.0, gt=0, le=60)
     jpeg_quality: int = Field(80, ge=30, le=100)
     telemetry_hz: float = Field(10.0, gt=0, le=100)
+    # Stopped (Ctrl-C, SIGTERM) with the drone in the air: land it first, for up to this long; a second stop, or 0
+    # here, leaves it flying (its own failsafes then: a Tello lands after 15 s, PX4 on offboard loss, ArduCopter holds).
+    land_on_stop_s: float = Field(30.0, ge=0)
     executor: ExecutorSettings = Field(default_factory=ExecutorSettings)
 
     @field_validator("vehicle")
