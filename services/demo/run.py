@@ -116,7 +116,8 @@ def run_up(args: argparse.Namespace) -> int:
                 for child in dead:
                     print(f"{child.name} exited with code {child.process.returncode}; stopping the rest", flush=True)
                 return 1
-        print("stopping every service (the drone agent first: a drone in the air is landed before it stops)", flush=True)
+        print("stopping every service (the drone agent first: a drone in the air is landed before it stops)",
+              flush=True)
     return 0
 
 
