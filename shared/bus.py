@@ -7,15 +7,18 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 import threading
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Generic, NoReturn, TypeVar
 
 import zenoh
 
 from shared import keys
+from shared.access import access_control
 from shared.auth import Verifier, find_key, fingerprint
 from shared.codec import DropLog, encode
 from shared.config import BusSettings
@@ -47,7 +50,33 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
     if settings.mode == "client":
         # Keep retrying the router forever: services may start before it.
         config.insert_json5("connect/timeout_ms", "-1")
+    user = settings.user or os.environ.get("SKYHAND_ZENOH_USER")
+    if user:
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(zenoh_password(settings)))
+    if settings.users_file:
+        users = Path(settings.users_file).expanduser()
+        if not users.is_file():
+            raise BusError(f"users file {users} not found (lines of user:password)")
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
+    if settings.roles:
+        config.insert_json5("access_control", json.dumps(access_control(settings.roles)))
     return config
+
+
+def zenoh_password(settings: BusSettings) -> str:
+    """The user's password: from ``password_file``, else $SKYHAND_ZENOH_PASSWORD; never from a profile itself."""
+    if settings.password_file:
+        path = Path(settings.password_file).expanduser()
+        try:
+            return path.read_text().strip()
+        except OSError as exc:
+            raise BusError(f"password file {path}: {exc.strerror or exc}") from None
+    password = os.environ.get("SKYHAND_ZENOH_PASSWORD")
+    if not password:
+        raise BusError("a Zenoh user needs a password: set password_file in the profile's bus section, or "
+                       "$SKYHAND_ZENOH_PASSWORD")
+    return password
 
 
 class StoppedWhileConnecting(RuntimeError):

@@ -30,6 +30,22 @@ class BusSettings(BaseModel):
     shared_memory: bool = True
     # The drone's command-channel key (shared.auth); unset: $SKYHAND_KEY_FILE, $SKYHAND_KEY, then the keys folder.
     key_file: str | None = None
+    # Zenoh user/password authentication: this process's user (or $SKYHAND_ZENOH_USER), its password in a file
+    # (or $SKYHAND_ZENOH_PASSWORD).
+    user: str | None = None
+    password_file: str | None = None
+    # A router's side: the users it admits ("user:password" lines, a file only its owner reads) and the Skyhand
+    # roles each may publish as (shared.access): with roles, every other put is dropped at the router.
+    users_file: str | None = None
+    roles: dict[str, list[str]] = Field(default_factory=dict)
+
+    @field_validator("roles")
+    @classmethod
+    def _known_roles(cls, roles: dict[str, list[str]]) -> dict[str, list[str]]:
+        from shared.access import access_control
+
+        access_control(roles)  # raises, naming the unknown role and the known ones
+        return roles
 
 
 class Profile(BaseModel):

@@ -1,0 +1,9 @@
+# Every other host of a deployment behind deploy/secure-router.yaml: the user comes from $SKYHAND_ZENOH_USER (or
+# user: here), its password from $SKYHAND_ZENOH_PASSWORD or password_file. The drone's command-channel key
+# (skyhand keys) is found as always: $SKYHAND_KEY_FILE or ~/.config/skyhand/keys/DRONE.key.
+drone: sky1
+bus:
+  mode: client
+  connect: []                                  # give the router with --connect tcp/EDGE_IP:7447
+  multicast_scouting: false
+  password_file: ~/.config/skyhand/zenoh/password

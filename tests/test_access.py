@@ -1,0 +1,98 @@
+"""A router with user/password authentication and access control (shared.access): only the commander may put on
+the command keys; a stranger with other credentials is dropped at the router, a wrong password never gets in, and
+the drone ignores what is not signed with its key anyway."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+from pydantic import ValidationError
+from waiting import wait_until
+
+from services.launcher import free_port
+from shared import auth
+from shared.access import AccessError, access_control
+from shared.bus import Bus, BusError, QoS, StoppedWhileConnecting, run_router
+from shared.config import BusSettings
+from shared.keys import Service, Topic
+from shared.messages import Action, Command, now_ns
+
+PASSWORDS = {"commander": "c-secret", "agent": "a-secret", "stranger": "s-secret"}
+ROLES = {"commander": ["commander"], "agent": ["drone-agent"], "stranger": ["observer"]}
+
+
+@pytest.fixture()
+def secured(tmp_path) -> Iterator[tuple[str, dict[str, BusSettings]]]:
+    users = tmp_path / "users.txt"
+    users.write_text("".join(f"{user}:{password}\n" for user, password in PASSWORDS.items()))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    router = threading.Thread(target=run_router, args=([endpoint], stop),
+                              kwargs={"like": BusSettings(users_file=str(users), roles=ROLES)}, daemon=True)
+    router.start()
+    time.sleep(0.5)
+    key = tmp_path / "sky1.key"
+    auth.write_key(key, auth.new_key())
+    clients = {}
+    for user, password in PASSWORDS.items():
+        (tmp_path / f"{user}.password").write_text(password + "\n")
+        clients[user] = BusSettings(connect=[endpoint], user=user, password_file=str(tmp_path / f"{user}.password"),
+                                    key_file=str(key))
+    try:
+        yield endpoint, clients
+    finally:
+        stop.set()
+        router.join(5)
+
+
+def command(name: str) -> Command:
+    t = now_ns()
+    return Command(stamp_ns=t, action=Action.HOVER, name=name, publish_ns=t)
+
+
+def test_only_the_commanders_user_may_put_commands_and_a_strangers_never_reach_the_drone(secured):
+    _, clients = secured
+    agent = Bus(clients["agent"], "sky1", Service.DRONE_AGENT, "agent-1", give_up_after_s=5)
+    commander = Bus(clients["commander"], "sky1", Service.COMMANDER, "commander-1", give_up_after_s=5)
+    stranger = Bus(clients["stranger"], "sky1", Service.RECORDER, "stranger", give_up_after_s=5)
+    got: list[Command] = []
+    try:
+        agent.subscribe(Topic.COMMAND, Command, got.append)
+        time.sleep(0.3)
+        stranger.publisher(Topic.COMMAND, QoS.COMMAND).put(command("from-stranger"))  # signed with the right key
+        commander.publisher(Topic.COMMAND, QoS.COMMAND).put(command("from-commander"))
+        assert wait_until(lambda: len(got) == 1, 3.0)
+        time.sleep(0.5)
+        assert [c.name for c in got] == ["from-commander"]
+        assert agent.drops.total == 0  # dropped at the router: it never reached the drone
+    finally:
+        for bus in (agent, commander, stranger):
+            bus.close()
+
+
+def test_a_wrong_password_never_gets_in_and_a_missing_one_is_a_clear_error(secured, tmp_path, monkeypatch):
+    _, clients = secured
+    wrong = tmp_path / "wrong.password"
+    wrong.write_text("guess\n")
+    with pytest.raises((StoppedWhileConnecting, BusError)):
+        Bus(clients["commander"].model_copy(update={"password_file": str(wrong)}), "sky1", Service.COMMANDER,
+            "commander-2", give_up_after_s=2)
+    monkeypatch.delenv("SKYHAND_ZENOH_PASSWORD", raising=False)
+    with pytest.raises(BusError, match="needs a password"):
+        Bus(clients["commander"].model_copy(update={"password_file": None}), "sky1", Service.COMMANDER,
+            "commander-3", give_up_after_s=2)
+
+
+def test_roles_are_checked_when_the_settings_are_read():
+    with pytest.raises(ValidationError, match="unknown role"):
+        BusSettings(roles={"someone": ["pilot"]})
+    with pytest.raises(AccessError, match="the roles are drone-agent, commander"):
+        access_control({"someone": ["pilot"]})
+    rules = access_control(ROLES)
+    assert rules["default_permission"] == "deny"
+    commander_policy = next(p for p in rules["policies"] if p["subjects"] == ["user-commander"])
+    assert "commander-publishes" in commander_policy["rules"]
+    assert "drone-agent-publishes" not in commander_policy["rules"]
