@@ -3,11 +3,12 @@
 #
 #   edge host:   skyhand router --profile deploy/secure-router.yaml
 #   other hosts: SKYHAND_ZENOH_USER=<user> SKYHAND_ZENOH_PASSWORD=<password> \
-#                skyhand run <service> --profile deploy/secure.yaml --connect tcp/EDGE_IP:7447
+#                skyhand run <service> --profile deploy/secure.yaml --connect tls/EDGE_NAME:7447
+# Mutual TLS: every host has a certificate signed by the deployment's CA (docs/safety.md says how to make them).
 drone: sky1
 bus:
   mode: router
-  listen: ["tcp/0.0.0.0:7447"]
+  listen: ["tls/0.0.0.0:7447"]
   multicast_scouting: false
   users_file: ~/.config/skyhand/zenoh/users   # lines of user:password, readable by the router's owner only
   roles:                                      # user -> what it may publish as
@@ -17,3 +18,7 @@ bus:
     edge-1: [vision-worker]
     edge-2: [vision-worker]
     operator: [operator, observer]            # skyhand model push, skyhand status
+  tls:
+    root_ca: ~/.config/skyhand/tls/ca.pem
+    certificate: ~/.config/skyhand/tls/host.pem   # this host's, for the name the others connect to
+    private_key: ~/.config/skyhand/tls/host.key

@@ -4,6 +4,10 @@
 drone: sky1
 bus:
   mode: client
-  connect: []                                  # give the router with --connect tcp/EDGE_IP:7447
+  connect: []                                  # give the router with --connect tls/EDGE_NAME:7447
   multicast_scouting: false
   password_file: ~/.config/skyhand/zenoh/password
+  tls:
+    root_ca: ~/.config/skyhand/tls/ca.pem
+    certificate: ~/.config/skyhand/tls/host.pem
+    private_key: ~/.config/skyhand/tls/host.key

@@ -21,7 +21,7 @@ from shared import keys
 from shared.access import access_control
 from shared.auth import Verifier, find_key, fingerprint
 from shared.codec import DropLog, encode
-from shared.config import BusSettings
+from shared.config import BusSettings, TlsSettings
 from shared.messages import Message
 from shared.port import Latest, QoS, accept
 from shared.stamp import Stamp
@@ -61,7 +61,26 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(users)))
     if settings.roles:
         config.insert_json5("access_control", json.dumps(access_control(settings.roles)))
+    if settings.tls is not None:
+        for name, value in tls_config(settings.tls, settings.mode).items():
+            config.insert_json5(f"transport/link/tls/{name}", json.dumps(value))
     return config
+
+
+def tls_config(tls: TlsSettings, mode: str) -> dict[str, object]:
+    """Zenoh's ``transport/link/tls`` section: the certificate serves to listen (a router) and to connect (a client;
+    a router joined to another does both)."""
+    files = {"root_ca_certificate": tls.root_ca, "certificate": tls.certificate, "private_key": tls.private_key}
+    for what, name in files.items():
+        if not Path(name).expanduser().is_file():
+            raise BusError(f"TLS {what.replace('_', ' ')} {name} not found")
+    out: dict[str, object] = {"root_ca_certificate": str(Path(tls.root_ca).expanduser()),
+                              "enable_mtls": tls.mutual}
+    cert, key = str(Path(tls.certificate).expanduser()), str(Path(tls.private_key).expanduser())
+    sides = ("listen", "connect") if mode == "router" else ("connect",)
+    for side in sides:
+        out[f"{side}_certificate"], out[f"{side}_private_key"] = cert, key
+    return out
 
 
 def zenoh_password(settings: BusSettings) -> str:

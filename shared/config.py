@@ -15,6 +15,19 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
+class TlsSettings(BaseModel):
+    """Zenoh's TLS for ``tls/HOST:PORT`` endpoints: the CA that signed every host's certificate, and this host's
+    certificate and private key (files). ``mutual``: each side proves itself to the other, so a host without a
+    certificate from the CA cannot connect at all."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    root_ca: str
+    certificate: str
+    private_key: str
+    mutual: bool = True
+
+
 class BusSettings(BaseModel):
     """How a process joins Zenoh. Defaults keep everything on loopback with no multicast scouting."""
 
@@ -38,6 +51,7 @@ class BusSettings(BaseModel):
     # roles each may publish as (shared.access): with roles, every other put is dropped at the router.
     users_file: str | None = None
     roles: dict[str, list[str]] = Field(default_factory=dict)
+    tls: TlsSettings | None = None
 
     @field_validator("roles")
     @classmethod

@@ -4,6 +4,8 @@ the drone ignores what is not signed with its key anyway."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -16,7 +18,7 @@ from services.launcher import free_port
 from shared import auth
 from shared.access import AccessError, access_control
 from shared.bus import Bus, BusError, QoS, StoppedWhileConnecting, run_router
-from shared.config import BusSettings
+from shared.config import BusSettings, TlsSettings
 from shared.keys import Service, Topic
 from shared.messages import Action, Command, now_ns
 
@@ -96,3 +98,56 @@ def test_roles_are_checked_when_the_settings_are_read():
     commander_policy = next(p for p in rules["policies"] if p["subjects"] == ["user-commander"])
     assert "commander-publishes" in commander_policy["rules"]
     assert "drone-agent-publishes" not in commander_policy["rules"]
+
+
+def make_certificates(folder, *names: str, ca_name: str = "ca") -> None:
+    """A CA and, signed by it, one certificate per name for localhost, as the docs' openssl commands make them."""
+    def openssl(*args: str) -> None:
+        subprocess.run(["openssl", *args], cwd=folder, check=True, capture_output=True, timeout=30)
+
+    curve = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    openssl("req", "-x509", *curve, "-keyout", f"{ca_name}.key", "-out", f"{ca_name}.pem", "-days", "2",
+            "-subj", f"/CN={ca_name}")
+    (folder / "localhost.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    for name in names:
+        openssl("req", *curve, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}")
+        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca_name}.pem", "-CAkey", f"{ca_name}.key",
+                "-CAcreateserial", "-out", f"{name}.pem", "-days", "2", "-extfile", "localhost.ext")
+
+
+def tls(folder, name: str, ca_name: str = "ca") -> TlsSettings:
+    return TlsSettings(root_ca=str(folder / f"{ca_name}.pem"), certificate=str(folder / f"{name}.pem"),
+                       private_key=str(folder / f"{name}.key"))
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="making test certificates needs the openssl command")
+def test_over_mutual_tls_hosts_with_the_cas_certificates_talk_and_a_host_with_another_cas_cannot_connect(tmp_path):
+    make_certificates(tmp_path, "router", "companion", "edge")
+    make_certificates(tmp_path, "outsider", ca_name="other-ca")
+    endpoint = f"tls/localhost:{free_port()}"
+    stop = threading.Event()
+    router = threading.Thread(target=run_router, args=([endpoint], stop),
+                              kwargs={"like": BusSettings(tls=tls(tmp_path, "router"))}, daemon=True)
+    router.start()
+    time.sleep(0.5)
+    agent = Bus(BusSettings(connect=[endpoint], tls=tls(tmp_path, "companion")), "sky1", Service.DRONE_AGENT,
+                "agent-1", give_up_after_s=5)
+    commander = Bus(BusSettings(connect=[endpoint], tls=tls(tmp_path, "edge")), "sky1", Service.COMMANDER,
+                    "commander-1", give_up_after_s=5)
+    got: list[Command] = []
+    try:
+        agent.subscribe(Topic.COMMAND, Command, got.append)
+        time.sleep(0.3)
+        commander.publisher(Topic.COMMAND, QoS.COMMAND).put(command("over-tls"))
+        assert wait_until(lambda: len(got) == 1, 3.0) and got[0].name == "over-tls"
+        with pytest.raises((StoppedWhileConnecting, BusError)):
+            Bus(BusSettings(connect=[endpoint], tls=tls(tmp_path, "outsider", ca_name="other-ca")), "sky1",
+                Service.COMMANDER, "commander-2", give_up_after_s=2)
+    finally:
+        agent.close()
+        commander.close()
+        stop.set()
+        router.join(5)
+    with pytest.raises(BusError, match="not found"):
+        Bus(BusSettings(connect=[endpoint], tls=tls(tmp_path, "nobody")), "sky1", Service.COMMANDER, "c3",
+            give_up_after_s=1)
