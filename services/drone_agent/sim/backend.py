@@ -10,10 +10,11 @@ from __future__ import annotations
 import logging
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from services.drone_agent.backends import Backend
 from services.drone_agent.sim.camera import SimCamera
+from services.drone_agent.sim.physics import SimVehicleConfig
 from services.drone_agent.sim.world import SimWorld
 from services.drone_agent.vehicle import ActionResult, BodyVelocity, VehicleState
 from shared.messages import ScenarioStatus
@@ -27,6 +28,8 @@ class SimConfig(BaseModel):
     scenario: str = "square"  # a name in services/demo/scenarios/, or a file
     imagery: Literal["auto", "photos", "landmark-templates"] = "auto"
     seed: int = 0
+    # A simulated battery that lasts longer than a Tello's (0.12 %/s in flight): long runs such as bench/soak.py.
+    battery_drain_pct_per_s: float | None = Field(None, ge=0.0)
 
 
 class SimBackend:
@@ -79,8 +82,10 @@ class SimBackend:
 
 
 def create(config: SimConfig, camera_fps: float) -> SimBackend:
+    vehicle = None if config.battery_drain_pct_per_s is None else SimVehicleConfig(
+        battery_drain_flying_pct_per_s=config.battery_drain_pct_per_s)
     return SimBackend(SimWorld.from_scenario(config.scenario, fps=camera_fps, seed=config.seed,
-                                             imagery=config.imagery))
+                                             imagery=config.imagery, vehicle_config=vehicle))
 
 
 BACKEND = Backend(config=SimConfig, create=create)
