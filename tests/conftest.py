@@ -1,13 +1,22 @@
-"""Fixtures shared by the tests that need a Zenoh router."""
+"""Fixtures shared by the tests that need a Zenoh router, and the fuzz tests' hypothesis profile."""
 
+import os
 import threading
 import time
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from services.launcher import free_port
 from shared.bus import run_router
+
+# The fuzz tests (tests/test_fuzz_*.py) run 200 examples each by default, so together they stay within a minute;
+# SKYHAND_FUZZ_EXAMPLES=20000 makes a long run. No deadline: a 2-core machine shared with other work is slow at times.
+settings.register_profile(
+    "skyhand", max_examples=int(os.environ.get("SKYHAND_FUZZ_EXAMPLES", "200")), deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.load_profile("skyhand")
 
 
 @pytest.fixture()
