@@ -26,9 +26,17 @@ def _assign(tree: dict[str, Any], dotted: str, raw: object) -> None:
     """Sets a dotted setting; text (from --set) is read as YAML, so `5`, `null` and `[a, b]` mean what they say."""
     *parents, leaf = dotted.replace("-", "_").split(".")
     node = tree
-    for part in parents:
+    for depth, part in enumerate(parents):
         node = node.setdefault(part, {})
-    node[leaf] = yaml.safe_load(raw) if isinstance(raw, str) else raw
+        if not isinstance(node, dict):  # `--set sim=3 --set sim.scenario=x`: sim is already a value
+            raise ValueError(f"setting {'.'.join(parents[:depth + 1])} is {node!r}, not a group of settings")
+    if isinstance(raw, str):
+        try:
+            node[leaf] = yaml.safe_load(raw)
+        except (yaml.YAMLError, RecursionError) as exc:
+            raise ValueError(f"setting {dotted}: {raw!r} is not a YAML value: {exc}") from exc
+    else:
+        node[leaf] = raw
 
 
 def _add_bus_args(p: argparse.ArgumentParser) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from shared.keys import check_id
 
@@ -45,13 +45,28 @@ class Profile(BaseModel):
         return check_id(value, "drone id")
 
 
+class ProfileError(ValueError):
+    """A deploy profile that cannot be read or used; the message names the file and the field."""
+
+
 def load_profile(path: str | Path | None) -> Profile:
     if path is None:
         return Profile()
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"deploy profile not found: {p}")
-    return Profile.model_validate(yaml.safe_load(p.read_text()) or {})
+    try:
+        raw = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"cannot read deploy profile {p}: {exc}") from exc
+    except (yaml.YAMLError, RecursionError) as exc:  # PyYAML recurses once per level of nesting
+        raise ProfileError(f"deploy profile {p} is not valid YAML: {exc}") from exc
+    try:
+        return Profile.model_validate(raw or {})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        raise ProfileError(f"deploy profile {p}: {where + ': ' if where else ''}{first['msg']}") from exc
 
 
 def data_path() -> Path:

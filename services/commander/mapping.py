@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from shared.frames import DIRECTIONS
 from shared.messages import Action, FlightState
-from shared.vocabulary import NON_COMMANDS
+from shared.vocabulary import COMMAND_GESTURES, GESTURES, NO_HAND, NON_COMMANDS
 
 DEFAULT_MAP = Path(__file__).with_name("gesture_map.yaml")
 
@@ -20,6 +20,9 @@ _ONE_SHOT: dict[str, Action] = {
     "return_home": Action.RETURN_HOME,
 }
 COMMAND_NAMES = frozenset(DIRECTIONS) | frozenset(_ONE_SHOT)
+# What a recogniser can report: its gestures and "no hand". A map that names anything else (a typo, `open-palm`, a
+# gesture of another model such as `wave`) would silently never fire, so it is refused.
+KNOWN_READINGS = frozenset(GESTURES) | {NO_HAND}
 
 
 class MapError(ValueError):
@@ -55,6 +58,10 @@ class GestureMap(BaseModel):
     @classmethod
     def _known_commands(cls, value: dict) -> dict:
         for gesture, target in value.items():
+            if gesture in NON_COMMANDS:
+                raise ValueError(f"{gesture!r} is never a command: list it under rejection")
+            if gesture not in COMMAND_GESTURES:
+                raise ValueError(f"unknown gesture {gesture!r}; known: {', '.join(COMMAND_GESTURES)}")
             names = target.values() if isinstance(target, dict) else [target]
             for name in names:
                 if name not in COMMAND_NAMES:
@@ -62,6 +69,15 @@ class GestureMap(BaseModel):
                         f"gesture {gesture!r} maps to unknown command {name!r}; "
                         f"known: {', '.join(sorted(COMMAND_NAMES))}"
                     )
+        return value
+
+    @field_validator("rejection")
+    @classmethod
+    def _known_rejection(cls, value: list[str]) -> list[str]:
+        for gesture in value:
+            if gesture not in KNOWN_READINGS:
+                known = ", ".join(sorted(KNOWN_READINGS))
+                raise ValueError(f"unknown gesture {gesture!r} in rejection; known: {known}")
         return value
 
     def command_for(self, gesture: str, flight_state: FlightState) -> CommandSpec | None:
@@ -88,10 +104,12 @@ class GestureMap(BaseModel):
 def load_map(path: str | Path | None = None) -> GestureMap:
     p = Path(path) if path else DEFAULT_MAP
     try:
-        raw = yaml.safe_load(p.read_text())
+        raw = yaml.safe_load(p.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise MapError(f"gesture map not found: {p}") from exc
-    except yaml.YAMLError as exc:
+    except (OSError, UnicodeDecodeError) as exc:  # a folder, no permission, a binary file
+        raise MapError(f"cannot read gesture map {p}: {exc}") from exc
+    except (yaml.YAMLError, RecursionError) as exc:  # PyYAML recurses once per level of nesting
         raise MapError(f"gesture map {p} is not valid YAML: {exc}") from exc
     try:
         return GestureMap.model_validate(raw)

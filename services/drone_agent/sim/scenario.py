@@ -154,7 +154,7 @@ def resolve_scenario_path(path_or_name: str | Path, directory: Path = SCENARIO_D
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     try:
         raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, RecursionError) as exc:  # PyYAML recurses once per level of nesting
         raise ScenarioError(f"{source}: not valid YAML: {exc}") from exc
     if not isinstance(raw, dict):
         raise ScenarioError(f"{source}: a scenario is a mapping with name, start and steps")
@@ -166,7 +166,11 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
 
 def load_scenario(path_or_name: str | Path) -> Scenario:
     path = resolve_scenario_path(path_or_name)
-    return parse_scenario(path.read_text(), source=str(path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"cannot read scenario {path}: {exc}") from exc
+    return parse_scenario(text, source=str(path))
 
 
 def planned_waypoints(scenario: Scenario, home: tuple[float, float, float] | None = None,
