@@ -54,7 +54,49 @@ __all__ = ["FrameDecodeError", "HandPipeline", "HandResult", "Recognition"]
 
 
 class FrameDecodeError(ValueError):
-    """The bytes handed to process_jpeg are not a decodable image."""
+    """A frame that cannot be read: bytes that are not a decodable JPEG of a sane size, or landmarks that are not
+    21 finite points. The message names the kind of fault, not this frame's numbers: a service logs each distinct
+    message once (shared.codec.DropLog), so a stream of garbage is one line per kind, not one per frame."""
+
+
+# Far above any camera's frame (4K is 8.3 Mpx), far below what a forged JPEG header can ask imdecode to allocate
+# (65535 x 65535): a header of 16384 x 16384 on a 600-byte file holds a worker for seconds and 800 MB.
+MAX_FRAME_PIXELS = 4096 * 4096
+# MediaPipe's hand landmarker aborts the whole process (an OpenCV assertion in remap, not an exception) on an image
+# with a side of 32767 px or more; 8K video is 7680 px wide.
+MAX_FRAME_SIDE = 8192
+_SIZE_LIMIT = f"{MAX_FRAME_SIDE} px a side or {MAX_FRAME_PIXELS} px in all"
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start of frame; C4/C8/CC are other tables
+
+
+def _sane_size(width: int, height: int) -> bool:
+    return 0 < width <= MAX_FRAME_SIDE and 0 < height <= MAX_FRAME_SIDE and width * height <= MAX_FRAME_PIXELS
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """The (width, height) a JPEG's start-of-frame header declares, or None where ``data`` holds no such header."""
+    if data[:2] != b"\xff\xd8":
+        return None
+    at = 2
+    while at + 4 <= len(data):
+        if data[at] != 0xFF:
+            return None
+        marker = data[at + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            at += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # markers without a length
+            at += 2
+            continue
+        length = int.from_bytes(data[at + 2:at + 4], "big")
+        if marker in _SOF_MARKERS:
+            if at + 9 > len(data):
+                return None
+            return int.from_bytes(data[at + 7:at + 9], "big"), int.from_bytes(data[at + 5:at + 7], "big")
+        if marker == 0xDA or length < 2:  # image data before any frame header, or a broken length
+            return None
+        at += 2 + length
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,11 +222,18 @@ class HandPipeline:
 
     def process_jpeg(self, jpeg: bytes) -> Recognition:
         t0 = time.perf_counter()
+        size = jpeg_size(jpeg)
+        if size is None:
+            raise FrameDecodeError("a frame that does not decode: no JPEG frame header")
+        if not _sane_size(*size):
+            raise FrameDecodeError(f"a JPEG frame declaring an empty image or one over {_SIZE_LIMIT}")
         buf = np.frombuffer(jpeg, dtype=np.uint8)
         # Straight to RGB (what MediaPipe wants) saves a separate colour conversion of the whole frame.
         rgb = cv2.imdecode(buf, cv2.IMREAD_COLOR_RGB) if buf.size else None
         if rgb is None:
-            raise FrameDecodeError(f"could not decode a {len(jpeg)}-byte frame as an image")
+            raise FrameDecodeError("a frame that does not decode as an image")
+        if not _sane_size(rgb.shape[1], rgb.shape[0]):  # a second frame header that the first did not announce
+            raise FrameDecodeError(f"a JPEG frame decoding to an image over {_SIZE_LIMIT}")
         return self._recognise(rgb, _ms(t0, time.perf_counter()))
 
     def process_bgr(self, img: np.ndarray) -> Recognition:
@@ -204,11 +253,18 @@ class HandPipeline:
         None/empty for a frame without a hand.
         """
         width, height = int(image_size[0]), int(image_size[1])
+        if width <= 0 or height <= 0:
+            raise FrameDecodeError("landmarks on an image of no size")
         if points_px is None or len(points_px) == 0:
             return _result([], {"decode": 0.0, "landmarks": 0.0, "classify": 0.0}, roi_used=False)
-        pts = np.asarray(points_px, dtype=np.float64)
+        try:
+            pts = np.asarray(points_px, dtype=np.float64)
+        except (TypeError, ValueError) as exc:  # ragged rows
+            raise FrameDecodeError("landmarks that are not points") from exc
         if pts.shape not in ((N_LANDMARKS, 2), (N_LANDMARKS, 3)):
-            raise ValueError(f"expected 21 (x, y) points, got shape {pts.shape}")
+            raise FrameDecodeError("landmarks that are not 21 (x, y) or (x, y, z) points")
+        if not np.all(np.isfinite(pts)):
+            raise FrameDecodeError("landmarks with NaN or infinite coordinates")
         has_depth = pts.shape[1] == 3
         if not has_depth:
             pts = np.concatenate([pts, np.zeros((N_LANDMARKS, 1))], axis=1)

@@ -40,6 +40,9 @@ class RecognitionWorker:
         if frame.age_s(received_ns) > self.max_frame_age_s:
             self.stale += 1
             return None
+        if frame.width <= 0 or frame.height <= 0:  # the ranging of a found hand divides by the width
+            self._reject("a frame of zero or negative size")
+            return None
         try:
             if frame.landmarks_px is not None:
                 result = self.pipeline.process_landmarks(frame.landmarks_px, (frame.width, frame.height))
