@@ -143,7 +143,7 @@ def test_to_input_layout() -> None:
 
 def test_missing_model_is_refused(tmp_path: Path) -> None:
     (tmp_path / LABELS_FILE).write_text(json.dumps(list(APPEARANCE_LABELS)))
-    with pytest.raises(ModelError, match="cannot read appearance model"):
+    with pytest.raises(ModelError, match="appearance model not found"):
         AppearanceClassifier(tmp_path / MODEL_FILE)
 
 

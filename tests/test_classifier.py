@@ -156,3 +156,22 @@ def test_refuses_a_model_with_the_wrong_signature(tmp_path: Path, width: int, in
     assert onnx is not None
     with pytest.raises(ModelError, match=error):
         GestureClassifier(path)
+
+
+def test_a_missing_classifier_is_reported_by_its_own_name(tmp_path: Path) -> None:
+    # `--set classifier=…` with a mistyped path: neither the model nor its labels beside it exist, and the model is
+    # what was asked for.
+    missing = tmp_path / "mine.onnx"
+    with pytest.raises(ModelError, match=f"gesture model not found: {missing}"):
+        GestureClassifier(missing)
+    (tmp_path / LABELS_FILE).write_text(json.dumps(["fist", "other"]))
+    with pytest.raises(ModelError, match="gesture model not found"):
+        GestureClassifier(missing)
+
+
+def test_the_vision_worker_names_a_missing_classifier_setting(tmp_path: Path) -> None:
+    from services.vision_worker.main import WorkerSettings, build_pipeline
+
+    missing = tmp_path / "typo.onnx"
+    with pytest.raises(ModelError, match=f"gesture model not found: {missing}"):
+        build_pipeline(WorkerSettings(classifier=missing))

@@ -144,6 +144,8 @@ class AppearanceClassifier(OnnxModelFile):
     def __init__(self, model_path: str | Path | None = None, labels_path: str | Path | None = None) -> None:
         self.model_path = Path(model_path) if model_path is not None else default_models_dir() / MODEL_FILE
         self.labels_path = Path(labels_path) if labels_path is not None else self.model_path.with_name(LABELS_FILE)
+        if not self.model_path.is_file():  # named before its labels file, as the gesture model is
+            raise ModelError(f"appearance model not found: {self.model_path}")
         self.labels: list[str] = read_labels(self.labels_path, "appearance labels")
         if OTHER not in self.labels:
             # Rejecting a low-confidence or unreadable hand means mapping it to `other`: it must be a label.

@@ -125,6 +125,9 @@ class GestureClassifier(OnnxModelFile):
         base = default_models_dir()
         self.model_path = Path(model_path) if model_path is not None else base / MODEL_FILE
         self.labels_path = Path(labels_path) if labels_path is not None else self.model_path.with_name(LABELS_FILE)
+        # The model first: a mistyped model path would otherwise be reported as its (equally absent) labels file.
+        if not self.model_path.is_file():
+            raise ModelError(f"gesture model not found: {self.model_path}")
         self.labels: list[str] = read_labels(self.labels_path)
         self._session, self._sha256 = open_session(self.model_path, "gesture model")
         self._check_signature()
