@@ -121,6 +121,12 @@ class NewestFrameDecoder:
         except av.error.FFmpegError as exc:
             self._bad(f"unparsable video datagram ({len(datagram)} bytes): {exc}")
             return False
+        except OverflowError as exc:
+            # PyAV's parse turns a negative size from FFmpeg's parser on some garbage into an OverflowError; the
+            # parser's state is then unknown, so a fresh one waits for the next keyframe.
+            self._bad(f"unparsable video datagram ({len(datagram)} bytes): {exc}")
+            self._codec = av.CodecContext.create("h264", "r")
+            return False
         fresh = False
         for packet in packets:
             arrived, self._first_arrival_ns = self._first_arrival_ns or arrival_ns, arrival_ns

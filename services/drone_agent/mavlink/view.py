@@ -29,6 +29,14 @@ EARTH_RADIUS_M = 6378137.0
 ON_GROUND_BELOW_M = 0.15  # without a landed state: armed this low is still on the ground
 
 
+def _finite(what: str, *values: float) -> tuple[float, ...]:
+    """``values`` if all are finite; a NaN position would pass every geofence check (each comparison is false), so
+    a reading with one is refused whole (MavlinkLink logs it once) and the last good one stands."""
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"non-finite {what} {values}")
+    return values
+
+
 @dataclass
 class VehicleView:
     """The newest of each reading; ``autopilot`` set from the configuration or the first autopilot heartbeat."""
@@ -79,9 +87,10 @@ class VehicleView:
         self.landed_state = int(msg.landed_state)
 
     def _on_local_position_ned(self, msg: Any, now_s: float) -> None:
+        x, y, z = _finite("position", float(msg.x), float(msg.y), float(msg.z))
+        vx, vy, vz = _finite("velocity", float(msg.vx), float(msg.vy), float(msg.vz))
         self._local_seen = True
-        self.ned = (float(msg.x), float(msg.y), float(msg.z))
-        self.ned_velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
+        self.ned, self.ned_velocity = (x, y, z), (vx, vy, vz)
 
     def _on_home_position(self, msg: Any, now_s: float) -> None:
         self._global_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
@@ -99,7 +108,7 @@ class VehicleView:
         self.ned_velocity = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
 
     def _on_attitude(self, msg: Any, now_s: float) -> None:
-        self.heading = float(msg.yaw)
+        self.heading = _finite("yaw", float(msg.yaw))[0]
 
     def _on_battery_status(self, msg: Any, now_s: float) -> None:
         if msg.battery_remaining >= 0:

@@ -176,9 +176,11 @@ class TelloVehicle:
         try:
             state = parse_state(data)
         except GarbledState as exc:
-            kind = str(exc).split(" ", 2)[:2]
-            if " ".join(kind) not in self._garbled:
-                self._garbled.add(" ".join(kind))
+            # The first word names the kind (a field, "missing", "not", "field"): two words would take a field
+            # name from the datagram itself ("field 'x7' has no ':'"), and random garbage would log every datagram.
+            kind = str(exc).split(" ", 1)[0]
+            if kind not in self._garbled:
+                self._garbled.add(kind)
                 log.warning("garbled Tello state ignored (said once for this kind): %s", exc)
             return
         with self._lock:

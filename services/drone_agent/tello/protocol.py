@@ -146,8 +146,12 @@ def action_result(reply: TelloReply, *, battery_low: bool = False) -> ActionResu
     """The typed result of an action's reply. A Tello gives no reason when it refuses to take off on a low battery
     (a bare ``error``, or ``error Motor stop``), so ``battery_low`` (what its state string said) names the cause."""
     match reply.kind:
-        case ReplyKind.OK | ReplyKind.VALUE:
+        case ReplyKind.OK:
             return ActionResult.ACCEPTED
+        case ReplyKind.VALUE:
+            # A Tello answers an action "ok" or "error …"; anything else (a stray read reply, a garbled datagram)
+            # is no yes, and the flight state already reads it so (TelloVehicle._answered takes off only on "ok").
+            return ActionResult.FAILED
         case ReplyKind.TIMEOUT:
             return ActionResult.TIMEOUT
         case ReplyKind.UNKNOWN_COMMAND:
@@ -186,6 +190,6 @@ def parse_rc(command: str) -> tuple[int, int, int, int] | None:
         return None
     try:
         a, b, c, d = (int(float(p)) for p in parts[1:])
-    except ValueError:
+    except (ValueError, OverflowError):  # OverflowError: "inf" is a float but no int
         return None
     return a, b, c, d
