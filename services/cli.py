@@ -17,9 +17,11 @@ from services.vision_worker.pipeline_config import PIPELINES
 from shared.bus import Bus, BusError, StoppedWhileConnecting
 from shared.config import DEFAULT_ENDPOINT, load_profile
 from shared.keys import KeyGrammarError, check_id
+from shared.roles import DuplicateRole
 from shared.service import ServiceContext, setup_logging, stop_on_signals
 
 log = logging.getLogger("skyhand")
+DUPLICATE_EXIT = 3  # `skyhand run`: this role is taken for the drone (shared/roles.py)
 
 
 def _assign(tree: dict[str, Any], dotted: str, raw: object) -> None:
@@ -88,6 +90,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         SERVICES[args.service].runner()(ctx, settings, stop)
     except StoppedWhileConnecting as exc:
         log.info("%s", exc)
+    except DuplicateRole as exc:  # its own code: a second copy is not a bad setting
+        print(f"skyhand run {args.service}: error: {exc}", file=sys.stderr)
+        return DUPLICATE_EXIT
     return 0
 
 
@@ -174,7 +179,8 @@ def cmd_status(args: argparse.Namespace) -> int:
     with bus:
         report = summarise(collect(bus, args.listen))
     if args.json:
-        print(json.dumps({"ready": report.ready, "missing": report.missing, "lines": report.lines}))
+        print(json.dumps({"ready": report.ready, "missing": report.missing, "errors": report.errors,
+                          "lines": report.lines}))
     else:
         print("\n".join(report.lines))
     return 0 if report.ready else 1

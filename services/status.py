@@ -2,7 +2,8 @@
 
 For an operator about to fly, or after swapping an edge machine: which services are alive (their liveliness tokens),
 what the drone reports, the safety monitor's verdict (its fault code and reason), and which vision workers are
-reading frames, with what model and how fast. `collect` listens on the bus for a couple of seconds; `summarise`
+reading frames, with what model and how fast. Two live copies of a role that runs once (shared/roles.py) are an
+error, not a drone ready to fly. `collect` listens on the bus for a couple of seconds; `summarise`
 turns what it heard into the report and says what is missing for a flight (pure, so it is tested without Zenoh).
 """
 
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 from shared.bus import Bus
 from shared.keys import Service, Topic
 from shared.messages import Gesture, Safety, Telemetry
+from shared.roles import Claim, Presence, clashes_among
 
 # What a flight needs, in the order the report lists it.
 NEEDED = (Service.DRONE_AGENT, Service.VISION_WORKER, Service.COMMANDER, Service.SAFETY_MONITOR)
@@ -36,6 +38,7 @@ class Observation:
     drone: str
     listened_s: float
     alive: dict[Service, set[str]] = field(default_factory=lambda: {s: set() for s in NEEDED})
+    claims: set[Claim] = field(default_factory=set)  # every token, so two copies of one instance show as two
     telemetry: Telemetry | None = None
     safety: Safety | None = None
     workers: dict[str, WorkerReadings] = field(default_factory=dict)
@@ -45,18 +48,22 @@ class Observation:
 class StatusReport:
     lines: list[str]
     missing: list[str]
+    errors: list[str] = field(default_factory=list)
 
     @property
     def ready(self) -> bool:
-        return not self.missing
+        return not self.missing and not self.errors
 
 
 def summarise(obs: Observation) -> StatusReport:
     lines = [f"drone {obs.drone} (listened {obs.listened_s:.1f} s)"]
     missing: list[str] = []
+    errors = clashes_among(obs.drone, obs.claims)
     for service in NEEDED:
         instances = sorted(obs.alive.get(service, set()))
-        lines.append(f"  {service.value:15s} {', '.join(instances) if instances else '-- none alive'}")
+        copies = {i: sum(1 for c in obs.claims if c.service is service and c.instance == i) for i in instances}
+        shown = [f"{i} ({copies[i]} copies)" if copies[i] > 1 else i for i in instances]
+        lines.append(f"  {service.value:15s} {', '.join(shown) if shown else '-- none alive'}")
         if not instances:
             missing.append(f"no {service.value} alive")
     t = obs.telemetry
@@ -86,8 +93,9 @@ def summarise(obs: Observation) -> StatusReport:
         rate = w.gestures / obs.listened_s if obs.listened_s > 0 else 0.0
         proc = f", {statistics.median(w.processing_ms):.1f} ms p50 a frame" if w.processing_ms else ""
         lines.append(f"  recognition     {name}: {rate:.1f} frames/s, model {w.model_hash or '?'}{proc}")
-    lines.append("ready to fly" if not missing else "not ready: " + "; ".join(missing))
-    return StatusReport(lines, missing)
+    lines.extend(f"  error           {error}" for error in errors)
+    lines.append("ready to fly" if not missing and not errors else "not ready: " + "; ".join(errors + missing))
+    return StatusReport(lines, missing, errors)
 
 
 def collect(bus: Bus, listen_s: float) -> Observation:
@@ -96,11 +104,17 @@ def collect(bus: Bus, listen_s: float) -> Observation:
     lock = threading.Lock()
     listening = True  # what arrives after the listening time (until the caller closes the bus) is not counted
 
-    def on_alive(service: Service) -> Callable[[str, bool], None]:
-        def change(instance: str, alive: bool) -> None:
+    def on_token(service: Service) -> Callable[[Claim, bool], None]:
+        presence = Presence()
+
+        def change(claim: Claim, alive: bool) -> None:
             with lock:
-                if listening:
-                    (obs.alive[service].add if alive else obs.alive[service].discard)(instance)
+                if not listening:
+                    return
+                (obs.claims.add if alive else obs.claims.discard)(claim)
+                now = presence.change(claim, alive)
+                if now is not None:
+                    (obs.alive[service].add if now else obs.alive[service].discard)(claim.instance)
         return change
 
     def on_telemetry(t: Telemetry) -> None:
@@ -123,7 +137,7 @@ def collect(bus: Bus, listen_s: float) -> Observation:
             w.processing_ms.append((g.publish_ns - g.received_ns) / 1e6)
 
     for service in NEEDED:
-        bus.watch_alive(service, on_alive(service))
+        bus.watch_tokens(service, on_token(service))
     bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
     bus.subscribe(Topic.SAFETY, Safety, on_safety)
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)

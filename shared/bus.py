@@ -15,11 +15,12 @@ from typing import Generic, NoReturn, TypeVar
 
 import zenoh
 
-from shared import keys
+from shared import keys, roles
 from shared.codec import DropLog, encode
 from shared.config import BusSettings
 from shared.messages import Message
 from shared.port import Latest, QoS, accept
+from shared.roles import Claim, DuplicateRole
 from shared.stamp import Stamp
 
 log = logging.getLogger("skyhand.bus")
@@ -161,8 +162,62 @@ class Bus:
         self.session = open_session(settings, stop, give_up_after_s)
         self.drops = DropLog(log)
         self._keep: list[object] = []
-        self._token = self.session.liveliness().declare_token(keys.alive(drone, service, instance))
         self._closed = False
+        self.claim = Claim(service, self.instance, time.time_ns(), str(self.session.zid()))
+        try:
+            self._token = self._declare_one_of_a_kind(settings.role_check_s, stop)
+        except BaseException:
+            self.session.close()
+            raise
+
+    def _declare_one_of_a_kind(self, window_s: float, stop: threading.Event | None) -> zenoh.LivelinessToken:
+        """Declares this service's token unless its role is taken (shared/roles.py has the rule): raises
+        DuplicateRole, with nothing declared that outlives the call, when a copy runs already or wins a race."""
+        liveliness = self.session.liveliness()
+        key = keys.alive(self.drone, self.service, self.instance, self.claim.mark)
+        if not roles.checked(self.service):
+            return liveliness.declare_token(key)
+        pattern = keys.alive_pattern(self.drone, self.service)
+        running = [c for c in (self._claim_of(str(r.ok.key_expr)) for r in liveliness.get(pattern, timeout=2.0)
+                               if r.ok is not None) if c is not None]
+        refused = roles.refusal(self.drone, self.claim, running, declared=False)
+        if refused:
+            raise DuplicateRole(refused)
+        token = liveliness.declare_token(key)
+        seen: list[Claim] = []
+        lock = threading.Lock()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            claim = self._claim_of(str(sample.key_expr))
+            if claim is not None and sample.kind == zenoh.SampleKind.PUT:
+                with lock:
+                    seen.append(claim)
+
+        # A copy started at the same moment passed the query above too; watching for a while after declaring lets
+        # both see each other, and the same rule on both sides stops exactly one.
+        watch = liveliness.declare_subscriber(pattern, on_token, history=True)
+        try:
+            if stop is None:
+                time.sleep(window_s)
+            else:
+                stop.wait(window_s)
+        finally:
+            watch.undeclare()
+        with lock:
+            refused = roles.refusal(self.drone, self.claim, seen, declared=True)
+        if refused:
+            token.undeclare()
+            raise DuplicateRole(refused)
+        return token
+
+    def _claim_of(self, key: str) -> Claim | None:
+        try:
+            parsed = keys.parse(key)
+        except keys.KeyGrammarError:  # a token of another version's grammar is nobody's claim to a role
+            return None
+        if parsed.service is None or parsed.instance is None:
+            return None
+        return Claim.of(parsed.service, parsed.instance, parsed.mark)
 
     def __enter__(self) -> Bus:
         return self
@@ -200,18 +255,33 @@ class Bus:
         self.subscribe(which, expected, latest.set)
         return latest
 
-    def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
-        """``on_change(instance, alive)`` for every instance of ``service``, starting with those alive now."""
+    def watch_tokens(self, service: keys.Service, on_change: Callable[[Claim, bool], None]) -> None:
+        """``on_change(claim, alive)`` for every liveliness token of ``service``, each copy of an instance on its own,
+        starting with those alive now."""
 
         def handle(sample: zenoh.Sample) -> None:
-            parsed = keys.parse(str(sample.key_expr))
-            if parsed.instance is not None:
-                on_change(parsed.instance, sample.kind == zenoh.SampleKind.PUT)
+            claim = self._claim_of(str(sample.key_expr))
+            if claim is not None:
+                on_change(claim, sample.kind == zenoh.SampleKind.PUT)
 
         sub = self.session.liveliness().declare_subscriber(
             keys.alive_pattern(self.drone, service), handle, history=True
         )
         self._keep.append(sub)
+
+    def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
+        """``on_change(instance, alive)`` for every instance of ``service``, starting with those alive now; an
+        instance is alive while any copy of it is."""
+        presence = roles.Presence()
+        lock = threading.Lock()
+
+        def change(claim: Claim, alive: bool) -> None:
+            with lock:
+                now = presence.change(claim, alive)
+                if now is not None:
+                    on_change(claim.instance, now)
+
+        self.watch_tokens(service, change)
 
     def close(self) -> None:
         """Ends the session and its liveliness token; closing twice is harmless."""

@@ -28,6 +28,9 @@ class BusSettings(BaseModel):
     # not the network. Off for hosts that share a machine but not a network link: network namespaces standing
     # for separate hosts in tests and benchmarks.
     shared_memory: bool = True
+    # How long a starting service watches for a copy of its role started at the same moment (shared/roles.py):
+    # far longer than a liveliness token takes to cross the routers, short enough not to slow a start.
+    role_check_s: float = Field(0.5, ge=0.0, le=10.0)
 
 
 class Profile(BaseModel):

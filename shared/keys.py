@@ -9,7 +9,8 @@
     skyhand/v1/<drone>/model              a gesture model offered to the running vision workers
     skyhand/v1/<drone>/model/status       each worker's answer: the model hash it now uses
     skyhand/v1/<drone>/sim/scenario       the simulator's scenario progress (simulated drones only)
-    skyhand/v1/<drone>/alive/<service>/<instance>   liveliness token of every running service
+    skyhand/v1/<drone>/alive/<service>/<instance>/<mark>   liveliness token of every running service; the mark
+                                          (start time and session id, shared/roles.py) tells two copies apart
 """
 
 from __future__ import annotations
@@ -59,12 +60,16 @@ def topic(drone: str, which: Topic) -> str:
     return f"{ROOT}/{check_id(drone, 'drone id')}/{which.value}"
 
 
-def alive(drone: str, service: Service, instance: str) -> str:
-    return f"{ROOT}/{check_id(drone, 'drone id')}/alive/{service.value}/{check_id(instance, 'instance id')}"
+def alive(drone: str, service: Service, instance: str, mark: str | None = None) -> str:
+    """A service's liveliness token. Two sessions declaring one key look like one to everybody else, so a running
+    service adds its ``mark``; a key without one is a process of a version before marks."""
+    key = f"{ROOT}/{check_id(drone, 'drone id')}/alive/{service.value}/{check_id(instance, 'instance id')}"
+    return key if mark is None else f"{key}/{check_id(mark, 'token mark')}"
 
 
 def alive_pattern(drone: str, service: Service | None = None) -> str:
-    tail = f"{service.value}/*" if service else "**"
+    """Every liveliness token of ``service`` (all services: None), with a mark or without."""
+    tail = f"{service.value}/**" if service else "**"
     return f"{ROOT}/{check_id(drone, 'drone id')}/alive/{tail}"
 
 
@@ -74,6 +79,7 @@ class ParsedKey:
     topic: Topic | None
     service: Service | None = None
     instance: str | None = None
+    mark: str | None = None
 
 
 def parse(key: str) -> ParsedKey:
@@ -83,12 +89,13 @@ def parse(key: str) -> ParsedKey:
     drone, _, rest = key[len(prefix) :].partition("/")
     check_id(drone, "drone id")
     parts = rest.split("/")
-    if parts[0] == "alive" and len(parts) == 3:
+    if parts[0] == "alive" and len(parts) in (3, 4):
         try:
             service = Service(parts[1])
         except ValueError as exc:
             raise KeyGrammarError(f"unknown service {parts[1]!r} in {key!r}") from exc
-        return ParsedKey(drone, None, service, check_id(parts[2], "instance id"))
+        mark = check_id(parts[3], "token mark") if len(parts) == 4 else None
+        return ParsedKey(drone, None, service, check_id(parts[2], "instance id"), mark)
     try:
         return ParsedKey(drone, Topic(rest))
     except ValueError as exc:

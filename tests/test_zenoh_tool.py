@@ -68,6 +68,6 @@ def test_liveliness_get_lists_the_services_alive(router):
         out = subprocess.run(tool(router, "liveliness", "get", "-k", "skyhand/v1/sky1/alive/**"),
                              capture_output=True, text=True, timeout=30)
         keys = [json.loads(line)["key"] for line in out.stdout.splitlines() if line.strip()]
-        assert "skyhand/v1/sky1/alive/commander/cmd-1" in keys, out.stdout + out.stderr
+        assert f"skyhand/v1/sky1/alive/commander/cmd-1/{bus.claim.mark}" in keys, out.stdout + out.stderr
     finally:
         bus.close()
