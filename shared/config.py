@@ -52,6 +52,9 @@ class BusSettings(BaseModel):
     users_file: str | None = None
     roles: dict[str, list[str]] = Field(default_factory=dict)
     tls: TlsSettings | None = None
+    # How long a starting service watches for a copy of its role started at the same moment (shared/roles.py):
+    # far longer than a liveliness token takes to cross the routers, short enough not to slow a start.
+    role_check_s: float = Field(0.5, ge=0.0, le=10.0)
 
     @field_validator("roles")
     @classmethod
