@@ -238,6 +238,24 @@ def _add_service_parser(services: argparse._SubParsersAction, entry: ServiceEntr
     p.set_defaults(func=cmd_run)
 
 
+def _add_keys_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("keys", help="the drone's command-channel key: create, install, show (docs/safety.md)")
+    keys_sub = p.add_subparsers(dest="keys_command", required=True)
+    for name, helptext in (("create", "make a new random key for a drone"),
+                           ("install", "install a key file copied from another host"),
+                           ("show", "where this host finds the drone's key, and its fingerprint")):
+        q = keys_sub.add_parser(name, help=helptext)
+        q.add_argument("--drone", default="sky1", help="drone id (default sky1)")
+        q.add_argument("--log-level", default="WARNING")
+        if name == "install":
+            q.add_argument("file", help="the key file to install")
+        if name != "show":
+            q.add_argument("--out", help="where to write it (default: the keys folder, ~/.config/skyhand/keys "
+                                         "or $SKYHAND_KEYS_DIR, as DRONE.key)")
+            q.add_argument("--force", action="store_true", help="replace a key already there")
+        q.set_defaults(func=cmd_keys)
+
+
 def parser() -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="skyhand", description="Fly a drone with your hands, over Zenoh.")
     sub = top.add_subparsers(dest="command", required=True)
@@ -305,21 +323,7 @@ def parser() -> argparse.ArgumentParser:
     _add_bus_args(p)
     p.set_defaults(func=cmd_status)
 
-    p = sub.add_parser("keys", help="the drone's command-channel key: create, install, show (docs/safety.md)")
-    keys_sub = p.add_subparsers(dest="keys_command", required=True)
-    for name, helptext in (("create", "make a new random key for a drone"),
-                           ("install", "install a key file copied from another host"),
-                           ("show", "where this host finds the drone's key, and its fingerprint")):
-        q = keys_sub.add_parser(name, help=helptext)
-        q.add_argument("--drone", default="sky1", help="drone id (default sky1)")
-        q.add_argument("--log-level", default="WARNING")
-        if name == "install":
-            q.add_argument("file", help="the key file to install")
-        if name != "show":
-            q.add_argument("--out", help="where to write it (default: the keys folder, ~/.config/skyhand/keys "
-                                         "or $SKYHAND_KEYS_DIR, as DRONE.key)")
-            q.add_argument("--force", action="store_true", help="replace a key already there")
-        q.set_defaults(func=cmd_keys)
+    _add_keys_parser(sub)
 
     p = sub.add_parser("model", help="manage the gesture model of running vision workers")
     model_sub = p.add_subparsers(dest="model_command", required=True)

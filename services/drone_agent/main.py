@@ -17,7 +17,7 @@ from services.drone_agent.vehicle import ActionResult, FlightState, StreamingCam
 from shared.bus import Bus
 from shared.keys import Service, Topic
 from shared.messages import Command, Safety, now_ns
-from shared.port import MessageBus, QoS
+from shared.port import MessageBus, PublisherPort, QoS
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.drone_agent")
@@ -66,6 +66,35 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
     bus.subscribe(Topic.COMMAND, Command, on_command)
     bus.subscribe(Topic.SAFETY, Safety, on_safety)
 
+    camera = _camera_thread(agent, lock, frames, stop, fps)
+    camera.start()
+
+    def publish_tick() -> FlightState:
+        with lock:
+            readings = agent.tick(now_ns())
+        telemetry.put(readings.telemetry)
+        if readings.scenario is not None:
+            scenario.put(readings.scenario)
+        for ack in readings.late_acks:
+            log.warning("%s refused by the vehicle after it was accepted: %s", ack.name, ack.reason)
+            acks.put(ack)
+        return readings.telemetry.flight_state
+
+    try:
+        while not stop.wait(1.0 / telemetry_hz):
+            publish_tick()
+    finally:
+        stop.set()
+        camera.join(timeout=2.0)
+    _land_before_leaving(agent, lock, publish_tick, getattr(stop, "again", threading.Event()), land_on_stop_s,
+                         1.0 / telemetry_hz)
+
+
+def _camera_thread(agent: DroneAgent, lock: threading.Lock, frames: PublisherPort, stop: threading.Event,
+                   fps: float) -> threading.Thread:
+    """The camera loop: a sampled camera (the simulator's) read at fps; a streamed one (StreamingCamera) published
+    as each image arrives."""
+
     def camera_loop() -> None:
         period = 1.0 / fps
         next_at = time.monotonic()
@@ -100,28 +129,9 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
             due = max(due + period, time.monotonic() + 0.8 * period)
 
     stream = agent.vehicle.camera if isinstance(agent.vehicle.camera, StreamingCamera) else None
-    camera = threading.Thread(target=camera_loop if stream is None else streaming_loop,
-                              args=() if stream is None else (stream,), name="camera", daemon=True)
-    camera.start()
-    def publish_tick() -> FlightState:
-        with lock:
-            readings = agent.tick(now_ns())
-        telemetry.put(readings.telemetry)
-        if readings.scenario is not None:
-            scenario.put(readings.scenario)
-        for ack in readings.late_acks:
-            log.warning("%s refused by the vehicle after it was accepted: %s", ack.name, ack.reason)
-            acks.put(ack)
-        return readings.telemetry.flight_state
-
-    try:
-        while not stop.wait(1.0 / telemetry_hz):
-            publish_tick()
-    finally:
-        stop.set()
-        camera.join(timeout=2.0)
-    _land_before_leaving(agent, lock, publish_tick, getattr(stop, "again", threading.Event()), land_on_stop_s,
-                         1.0 / telemetry_hz)
+    if stream is None:
+        return threading.Thread(target=camera_loop, name="camera", daemon=True)
+    return threading.Thread(target=streaming_loop, args=(stream,), name="camera", daemon=True)
 
 
 def _land_before_leaving(agent: DroneAgent, lock: threading.Lock, publish_tick: Callable[[], FlightState],
