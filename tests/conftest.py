@@ -21,3 +21,12 @@ def router() -> Iterator[str]:
     yield endpoint
     stop.set()
     thread.join(5)
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """The fault-injection suite's table (tests/test_faults.py), when it ran."""
+    from tests.fault_rig import ROWS, table
+
+    if ROWS:
+        terminalreporter.write_sep("=", "fault injection: fault, time to detect, action, result")
+        terminalreporter.write_line(table(ROWS))

@@ -1,8 +1,9 @@
 """The simulator as a vehicle backend: a :class:`~services.drone_agent.sim.world.SimWorld` behind the Vehicle interface.
 
 Settings, under ``sim:`` in the drone agent's (``skyhand run drone-agent --scenario square --imagery auto``):
-which scenario the simulated operator flies, what their hand looks like, and the seed of photos and wind. Its
-clock starts at ``connect()``, once the bus is up: waiting for a router must not drain the battery.
+which scenario the simulated operator flies, what their hand looks like, the seed of photos and wind, and the
+battery's charge and drain. Its clock starts at ``connect()``, once the bus is up: waiting for a router must not
+drain the battery.
 """
 
 from __future__ import annotations
@@ -10,10 +11,11 @@ from __future__ import annotations
 import logging
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from services.drone_agent.backends import Backend
 from services.drone_agent.sim.camera import SimCamera
+from services.drone_agent.sim.physics import SimVehicleConfig
 from services.drone_agent.sim.world import SimWorld
 from services.drone_agent.vehicle import ActionResult, BodyVelocity, VehicleState
 from shared.messages import ScenarioStatus
@@ -27,6 +29,10 @@ class SimConfig(BaseModel):
     scenario: str = "square"  # a name in services/demo/scenarios/, or a file
     imagery: Literal["auto", "photos", "landmark-templates"] = "auto"
     seed: int = 0
+    # The battery, to fly into the low-battery failsafe in a few seconds (`--set sim.battery_start_pct=22 --set
+    # sim.battery_drain_pct_per_s=1`) rather than the 13 minutes of a full charge.
+    battery_start_pct: float = Field(100.0, ge=0.0, le=100.0)
+    battery_drain_pct_per_s: float = Field(0.12, ge=0.0, description="in the air")
 
 
 class SimBackend:
@@ -79,8 +85,10 @@ class SimBackend:
 
 
 def create(config: SimConfig, camera_fps: float) -> SimBackend:
+    battery = SimVehicleConfig(battery_start_pct=config.battery_start_pct,
+                               battery_drain_flying_pct_per_s=config.battery_drain_pct_per_s)
     return SimBackend(SimWorld.from_scenario(config.scenario, fps=camera_fps, seed=config.seed,
-                                             imagery=config.imagery))
+                                             imagery=config.imagery, vehicle_config=battery))
 
 
 BACKEND = Backend(config=SimConfig, create=create)
