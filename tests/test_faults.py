@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import random
 import signal
 import subprocess
 import time
@@ -26,9 +27,10 @@ from shared import auth
 from shared.codec import encode
 from shared.config import models_dir
 from shared.keys import Service, Topic
-from shared.messages import Action, FlightState
+from shared.messages import Action, FlightState, Frame
 from shared.safety import Fault, SafetyLevel
 from tests.fault_rig import ROWS, Row, Stack, flood, forged_land, intruder_bus, put_raw
+from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.faults, pytest.mark.skipif(
     not (models_dir() / "hand_landmarker.task").is_file(), reason="run `make models` first")]
@@ -160,6 +162,60 @@ def test_forged_and_replayed_commands_are_never_executed(flight: Stack, tmp_path
                     "none acknowledged, no motion"))
 
 
+def test_a_genuine_command_delayed_past_its_ttl_is_refused(flight: Stack):
+    """Signed with the drone's own key, so only its age can stop it: as a command held back on the way would be."""
+    rec = flight.recorder
+    key = auth.read_key_file(flight.key_file)
+    intruder = intruder_bus(flight.endpoint, flight.out / "delay.key")
+    ttl_ms = 500
+    try:
+        late = forged_land("delayed-commander", 1)
+        held = time.time_ns() - 2 * ttl_ms * 1_000_000
+        late = late.model_copy(update={"stamp_ns": held, "publish_ns": held, "ttl_ms": ttl_ms})
+        t0 = time.monotonic()
+        put_raw(intruder, Topic.COMMAND, encode(auth.sign(late, key, time.time_ns())))
+        ack = rec.first("ack", t0, lambda a: a.command_sender == "delayed-commander", 5.0)
+        time.sleep(0.5)
+    finally:
+        intruder.close()
+    assert ack is not None, "the agent did not answer a signed command"
+    assert ack.message.result.value == "expired", ack.message
+    assert all(s.message.flight_state is FlightState.FLYING for s in rec.since("telemetry", t0))
+    ROWS.append(Row(f"a signed land delayed {2 * ttl_ms} ms (ttl {ttl_ms} ms)", ack.t - t0, "refused (expired)",
+                    "not executed: the drone flew on"))
+
+
+def test_frames_corrupted_delayed_and_duplicated_move_nothing(flight: Stack):
+    rec = flight.recorder
+    intruder = intruder_bus(flight.endpoint, flight.out / "frames.key")
+    genuine: list[Frame] = []
+    intruder.subscribe(Topic.CAMERA, Frame, genuine.append)
+    t0 = time.monotonic()
+    rng = random.Random(1)
+    sent = 0
+    try:
+        assert wait_until(lambda: len(genuine) >= 20, 10.0), "no frames seen"
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            frame = genuine[-1]
+            broken = frame.model_copy(update={"jpeg": b"\xff\xd8" + rng.randbytes(200), "landmarks_px": None})
+            for bad in (frame, frame, broken, genuine[-15]):  # twice again, unreadable, a second late
+                put_raw(intruder, Topic.CAMERA, encode(bad))
+                sent += 1
+            time.sleep(1 / 15)
+    finally:
+        intruder.close()
+    t_end = time.monotonic()
+    resumed = rec.accepted_after(t_end, 20.0)
+    assert resumed is not None, "the flight did not go on after the bad frames"
+    obeyed = {s.message.name for s in rec.since("ack", t0) if s.message.accepted}
+    assert obeyed <= {"forward", "back", "hover", "hold"}, obeyed  # what the scenario shows, or a stop
+    assert all(flight.running(["router", "safety-monitor", "commander", "vision-worker-b", "drone-agent"]).values())
+    assert "could not decode" in flight.log("vision-worker-b"), "the unreadable frames were not said"
+    ROWS.append(Row(f"frames duplicated, corrupted and delayed ({sent} in 3 s)", None, "unreadable and late ones "
+                    "dropped", f"no other command; the flight went on {resumed.t - t_end:.1f} s after"))
+
+
 def test_a_flood_of_malformed_messages_on_every_key_stops_nothing(flight: Stack, tmp_path: Path):
     rec = flight.recorder
     intruder = intruder_bus(flight.endpoint, tmp_path / "flood.key")
@@ -207,6 +263,9 @@ def test_commander_killed_hovers_then_lands_after_its_delay(flight: Stack):
     down = rec.first("telemetry", land.t, lambda t: t.flight_state is FlightState.LANDED, 20.0)
     assert down is not None, "the drone did not land"
     assert all(flight.running(["router", "safety-monitor", "vision-worker-b", "drone-agent"]).values())
+    executed = [s.message for s in rec.since("ack", 0.0) if s.message.accepted]
+    too_old = [a for a in executed if a.received_ns - a.command_publish_ns > 500_000_000]
+    assert executed and too_old == [], f"executed past their ttl: {too_old}"
     ROWS.append(Row("commander killed (SIGKILL)", hover.t - t0, "hover (no_commander), land after "
                     f"{land.t - gone:.1f} s", f"landed {down.t - t0:.1f} s after the kill"))
 
@@ -266,3 +325,38 @@ def test_safety_monitor_killed_returns_home(tmp_path: Path):
     finally:
         stack.close()
 
+
+
+def test_router_killed_and_restarted_the_drone_comes_home_and_every_service_reconnects(tmp_path: Path):
+    scenario = _scenario(tmp_path / "router.yaml", [
+        "{gesture: thumbs_up, command: takeoff, timeout_s: 60}",
+        "{gesture: victory, command: forward, distance_m: 0.8, timeout_s: 60}",
+        "{gesture: open_palm, command: hover, hold_s: 60}", "{gesture: fist, command: land}"])
+    stack = Stack(tmp_path, scenario)
+    try:
+        rec = stack.recorder
+        moved = rec.first("ack", 0.0, lambda a: a.accepted and a.name == "forward", 60.0)
+        assert moved is not None, stack.log("drone-agent")[-3000:]
+        time.sleep(2.0)
+        t0 = stack.signal("router", signal.SIGKILL)
+        time.sleep(1.0)
+        stack.launcher.start("router-b", ["router", "--listen", stack.endpoint, "--log-level", "WARNING"])
+        back = rec.first("telemetry", t0 + 0.5, lambda t: True, 15.0)
+        assert back is not None, "no telemetry after the router came back"
+        verdict = rec.first("safety", t0 + 0.5, lambda s: True, 5.0)
+        assert verdict is not None, "the safety monitor's verdicts did not come back"
+        home = rec.first("telemetry", t0, lambda t: t.failsafe is Fault.LINK_LOST, 2.0)
+        if home is not None:  # cut off for longer than link_loss_s: the agent's failsafe
+            down = rec.first("telemetry", home.t, lambda t: t.flight_state is FlightState.LANDED, 20.0)
+            assert down is not None, "the drone did not come home and land"
+            off = math.dist(down.message.position_m[:2], down.message.home_m[:2])
+            assert off < 0.5
+            action, result = "return home (link_lost)", f"landed {off:.2f} m from home"
+        else:  # back within link_loss_s: the flight simply goes on
+            assert rec.last_telemetry() is not None and rec.last_telemetry().flight_state is FlightState.FLYING
+            action, result = "none needed", "reconnected within the link-loss time; flying on"
+        assert all(stack.running(["safety-monitor", "commander", "vision-worker", "drone-agent", "router-b"]).values())
+        ROWS.append(Row("router killed (SIGKILL), restarted 1 s later", home.t - t0 if home else None, action,
+                        f"{result}; every service reconnected ({back.t - t0:.1f} s after the kill)"))
+    finally:
+        stack.close()
