@@ -1,8 +1,10 @@
 """Fixtures shared by the tests that need a Zenoh router."""
 
+import os
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -25,8 +27,10 @@ def router() -> Iterator[str]:
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     """The fault-injection suite's table (tests/test_faults.py), when it ran."""
-    from tests.fault_rig import ROWS, table
+    from tests.fault_rig import ROWS, save, table
 
     if ROWS:
         terminalreporter.write_sep("=", "fault injection: fault, time to detect, action, result")
         terminalreporter.write_line(table(ROWS))
+        if os.environ.get("SKYHAND_FAULTS_JSON"):  # bench/faults.py reads them there
+            save(ROWS, Path(os.environ["SKYHAND_FAULTS_JSON"]))

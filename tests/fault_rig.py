@@ -6,13 +6,14 @@ Every wait here is bounded; every process is started by the rig and ended by its
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,7 @@ class Row:
     detect_s: float | None
     action: str
     result: str
+    key: str = ""  # names the time to detect on bench/faults.py's key=value line
 
     def cells(self) -> tuple[str, str, str, str]:
         return (self.fault, "—" if self.detect_s is None else f"{self.detect_s * 1000:.0f} ms", self.action,
@@ -59,6 +61,11 @@ class Row:
 
 
 ROWS: list[Row] = []
+
+
+def save(rows: Sequence[Row], path: Path) -> None:
+    """The rows as JSON, for bench/faults.py."""
+    path.write_text(json.dumps([asdict(r) for r in rows], indent=1))
 
 
 def table(rows: Sequence[Row]) -> str:

@@ -99,7 +99,8 @@ def test_vision_worker_killed_hovers_at_once_and_resumes_after_restart(flight: S
     resumed = rec.accepted_after(t_restart, 30.0)
     assert resumed is not None, flight.log("vision-worker-b")[-3000:]
     ROWS.append(Row("vision worker killed (SIGKILL)", hover.t - t0, "hover (no_vision_worker)",
-                    f"hovered; a new worker: flying again {resumed.t - t_restart:.1f} s after its start"))
+                    f"hovered; a new worker: flying again {resumed.t - t_restart:.1f} s after its start",
+                    key="worker_killed"))
 
 
 def test_vision_worker_hung_hovers_when_gestures_go_stale_and_resumes(flight: Stack):
@@ -119,7 +120,7 @@ def test_vision_worker_hung_hovers_when_gestures_go_stale_and_resumes(flight: St
     resumed = rec.accepted_after(t_cont, 20.0)
     assert resumed is not None
     ROWS.append(Row("vision worker hung (SIGSTOP), resumed (SIGCONT)", hover.t - t0, "hover (gestures_stale)",
-                    f"hovered; flying again {resumed.t - t_cont:.1f} s after SIGCONT"))
+                    f"hovered; flying again {resumed.t - t_cont:.1f} s after SIGCONT", key="worker_hung"))
 
 
 def test_forged_and_replayed_commands_are_never_executed(flight: Stack, tmp_path: Path):
@@ -182,7 +183,7 @@ def test_a_genuine_command_delayed_past_its_ttl_is_refused(flight: Stack):
     assert ack.message.result.value == "expired", ack.message
     assert all(s.message.flight_state is FlightState.FLYING for s in rec.since("telemetry", t0))
     ROWS.append(Row(f"a signed land delayed {2 * ttl_ms} ms (ttl {ttl_ms} ms)", ack.t - t0, "refused (expired)",
-                    "not executed: the drone flew on"))
+                    "not executed: the drone flew on", key="late_command"))
 
 
 def test_frames_corrupted_delayed_and_duplicated_move_nothing(flight: Stack):
@@ -267,7 +268,7 @@ def test_commander_killed_hovers_then_lands_after_its_delay(flight: Stack):
     too_old = [a for a in executed if a.received_ns - a.command_publish_ns > 500_000_000]
     assert executed and too_old == [], f"executed past their ttl: {too_old}"
     ROWS.append(Row("commander killed (SIGKILL)", hover.t - t0, "hover (no_commander), land after "
-                    f"{land.t - gone:.1f} s", f"landed {down.t - t0:.1f} s after the kill"))
+                    f"{land.t - gone:.1f} s", f"landed {down.t - t0:.1f} s after the kill", key="commander_killed"))
 
 
 def test_battery_drained_to_the_threshold_lands(tmp_path: Path):
@@ -291,7 +292,7 @@ def test_battery_drained_to_the_threshold_lands(tmp_path: Path):
         assert down is not None, "the drone did not land on a low battery"
         assert all(with_stack.running(STACK).values())
         ROWS.append(Row(f"battery drained to the threshold ({threshold:g} %)", failsafe.t - low.t,
-                        "land (battery_low)", f"landed {down.t - failsafe.t:.1f} s later"))
+                        "land (battery_low)", f"landed {down.t - failsafe.t:.1f} s later", key="battery_low"))
     finally:
         with_stack.close()
 
@@ -321,7 +322,7 @@ def test_safety_monitor_killed_returns_home(tmp_path: Path):
         assert all(stack.running(["router", "commander", "vision-worker", "drone-agent"]).values())
         ROWS.append(Row("safety monitor killed (SIGKILL)", home.t - t0, "return home (link_lost)",
                         f"landed {math.dist(where.position_m[:2], where.home_m[:2]):.2f} m from home, "
-                        f"{down.t - t0:.1f} s after the kill"))
+                        f"{down.t - t0:.1f} s after the kill", key="monitor_killed"))
     finally:
         stack.close()
 
@@ -357,6 +358,7 @@ def test_router_killed_and_restarted_the_drone_comes_home_and_every_service_reco
             action, result = "none needed", "reconnected within the link-loss time; flying on"
         assert all(stack.running(["safety-monitor", "commander", "vision-worker", "drone-agent", "router-b"]).values())
         ROWS.append(Row("router killed (SIGKILL), restarted 1 s later", home.t - t0 if home else None, action,
-                        f"{result}; every service reconnected ({back.t - t0:.1f} s after the kill)"))
+                        f"{result}; every service reconnected ({back.t - t0:.1f} s after the kill)",
+                        key="router_killed"))
     finally:
         stack.close()
