@@ -234,6 +234,8 @@ def test_a_flood_of_malformed_messages_on_every_key_stops_nothing(flight: Stack,
                     "every service kept running; the flight went on"))
 
 
+@pytest.mark.xfail(strict=False, reason="a second commander for an already served drone is not refused at start yet "
+                                        "(the one-of-each-role check of issue 32)")
 def test_a_second_commander_for_the_same_drone_is_refused(flight: Stack):
     second = flight.service("commander-2", "commander", "commander-2")
     with contextlib.suppress(subprocess.TimeoutExpired):
@@ -241,12 +243,13 @@ def test_a_second_commander_for_the_same_drone_is_refused(flight: Stack):
     code = second.process.poll()
     if code is None:
         flight.launcher.stop(second)
+    refused = code is not None and code != 0
+    ROWS.append(Row("a second commander for the same drone", None,
+                    f"refused at start (exit {code})" if refused else "none: it started",
+                    "the first one flew on" if refused else "not refused yet"))
+    # The first commander's flight must go on either way (the next test kills it and needs it alive).
     assert all(flight.running(["safety-monitor", "commander", "vision-worker-b", "drone-agent"]).values())
-    if code is None or code == 0:
-        ROWS.append(Row("a second commander for the same drone", None, "none: it started", "not refused yet"))
-        pytest.xfail("a second commander for an already served drone is not refused at start yet")
-    ROWS.append(Row("a second commander for the same drone", None, f"refused at start (exit {code})",
-                    "the first one kept flying"))
+    assert refused, f"a second commander for the same drone ran on (exit {code})"
 
 
 def test_commander_killed_hovers_then_lands_after_its_delay(flight: Stack):
@@ -309,9 +312,10 @@ def test_safety_monitor_killed_returns_home(tmp_path: Path):
         assert moved is not None, stack.log("drone-agent")[-3000:]
         time.sleep(2.5)
         t0 = stack.signal("safety-monitor", signal.SIGKILL)
-        last_verdict = max((s.t for s in rec.since("safety", 0.0)), default=t0)
         home = rec.first("telemetry", t0, lambda t: t.failsafe is Fault.LINK_LOST, EXECUTOR.link_loss_s + 5.0)
         assert home is not None, stack.log("drone-agent")[-3000:]
+        # The last verdict may have been on its way at the kill: the link is lost from its arrival on.
+        last_verdict = max((s.t for s in rec.since("safety", 0.0) if s.t <= home.t), default=t0)
         detectable = last_verdict + EXECUTOR.link_loss_s
         assert home.t - detectable <= REACTION_S, f"{home.t - detectable:.3f} s after the link was lost"
         assert home.message.flight_state in (FlightState.RETURNING, FlightState.LANDING)
