@@ -186,7 +186,7 @@ def test_a_genuine_command_delayed_past_its_ttl_is_refused(flight: Stack):
                     "not executed: the drone flew on", key="late_command"))
 
 
-def test_frames_corrupted_delayed_and_duplicated_move_nothing(flight: Stack):
+def test_frames_corrupted_reordered_delayed_and_duplicated_move_nothing(flight: Stack):
     rec = flight.recorder
     intruder = intruder_bus(flight.endpoint, flight.out / "frames.key")
     genuine: list[Frame] = []
@@ -200,7 +200,8 @@ def test_frames_corrupted_delayed_and_duplicated_move_nothing(flight: Stack):
         while time.monotonic() < deadline:
             frame = genuine[-1]
             broken = frame.model_copy(update={"jpeg": b"\xff\xd8" + rng.randbytes(200), "landmarks_px": None})
-            for bad in (frame, frame, broken, genuine[-15]):  # twice again, unreadable, a second late
+            # Twice again, unreadable, out of order (three frames back) and a second late.
+            for bad in (frame, frame, broken, genuine[-4], genuine[-15]):
                 put_raw(intruder, Topic.CAMERA, encode(bad))
                 sent += 1
             time.sleep(1 / 15)
@@ -213,8 +214,9 @@ def test_frames_corrupted_delayed_and_duplicated_move_nothing(flight: Stack):
     assert obeyed <= {"forward", "back", "hover", "hold"}, obeyed  # what the scenario shows, or a stop
     assert all(flight.running(["router", "safety-monitor", "commander", "vision-worker-b", "drone-agent"]).values())
     assert "could not decode" in flight.log("vision-worker-b"), "the unreadable frames were not said"
-    ROWS.append(Row(f"frames duplicated, corrupted and delayed ({sent} in 3 s)", None, "unreadable and late ones "
-                    "dropped", f"no other command; the flight went on {resumed.t - t_end:.1f} s after"))
+    ROWS.append(Row(f"frames duplicated, corrupted, reordered and delayed ({sent} in 3 s)", None,
+                    "unreadable and late ones dropped",
+                    f"no other command; the flight went on {resumed.t - t_end:.1f} s after"))
 
 
 def test_a_flood_of_malformed_messages_on_every_key_stops_nothing(flight: Stack, tmp_path: Path):
@@ -361,8 +363,8 @@ def test_router_killed_and_restarted_the_drone_comes_home_and_every_service_reco
             assert rec.last_telemetry() is not None and rec.last_telemetry().flight_state is FlightState.FLYING
             action, result = "none needed", "reconnected within the link-loss time; flying on"
         assert all(stack.running(["safety-monitor", "commander", "vision-worker", "drone-agent", "router-b"]).values())
-        ROWS.append(Row("router killed (SIGKILL), restarted 1 s later", home.t - t0 if home else None, action,
-                        f"{result}; every service reconnected ({back.t - t0:.1f} s after the kill)",
-                        key="router_killed"))
+        # While the router is down nobody hears the agent: its response shows only once the recorder is back.
+        ROWS.append(Row("router killed (SIGKILL), restarted 1 s later", None, action,
+                        f"{result}; every service back {back.t - t0:.1f} s after the kill", key="router_killed"))
     finally:
         stack.close()
