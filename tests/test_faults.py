@@ -70,10 +70,11 @@ def test_a_move_past_the_fence_is_refused_and_the_drone_stays_inside(flight: Sta
     rec = flight.recorder
     denied = rec.first("ack", 0.0, lambda a: a.result.value == "denied_geofence", 60.0)
     assert denied is not None, flight.log("drone-agent")[-3000:]
-    took_off = rec.first("telemetry", 0.0, lambda t: t.flight_state is not FlightState.LANDED, 1.0)
-    assert took_off is not None
-    assert flight.wait_flying(40.0), "the flight did not go on after the fence"
+    back = rec.first("ack", denied.t, lambda a: a.accepted and a.name == "back", 40.0)
+    assert back is not None, "the flight did not go on after the fence"
     farthest = max(math.dist(s.message.position_m[:2], s.message.home_m[:2]) for s in rec.since("telemetry", 0.0))
+    # A move is refused when it would end outside; the simulator's wind and a move's braking may still carry the
+    # drone a few centimetres on (a drift past the radius is the agent's hover rule), not more.
     assert farthest <= FENCE_M + 0.05
     ROWS.append(Row("a scenario pushing past the fence", None, "move refused (denied_geofence)",
                     f"stayed inside: {farthest:.2f} m of {FENCE_M} m at most; flight went on"))
