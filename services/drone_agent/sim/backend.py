@@ -1,8 +1,9 @@
 """The simulator as a vehicle backend: a :class:`~services.drone_agent.sim.world.SimWorld` behind the Vehicle interface.
 
 Settings, under ``sim:`` in the drone agent's (``skyhand run drone-agent --scenario square --imagery auto``):
-which scenario the simulated operator flies, what their hand looks like, and the seed of photos and wind. Its
-clock starts at ``connect()``, once the bus is up: waiting for a router must not drain the battery.
+which scenario the simulated operator flies, what their hand looks like, the seed of photos and wind, and the
+battery's charge and drain. Its clock starts at ``connect()``, once the bus is up: waiting for a router must not
+drain the battery.
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ class SimConfig(BaseModel):
     scenario: str = "square"  # a name in services/demo/scenarios/, or a file
     imagery: Literal["auto", "photos", "landmark-templates"] = "auto"
     seed: int = 0
-    # A simulated battery that lasts longer than a Tello's (0.12 %/s in flight): long runs such as bench/soak.py.
-    battery_drain_pct_per_s: float | None = Field(None, ge=0.0)
+    # The battery, to fly into the low-battery failsafe in a few seconds (`--set sim.battery_start_pct=22 --set
+    # sim.battery_drain_pct_per_s=1`) rather than the 13 minutes of a full charge.
+    battery_start_pct: float = Field(100.0, ge=0.0, le=100.0)
+    battery_drain_pct_per_s: float = Field(0.12, ge=0.0, description="in the air")
 
 
 class SimBackend:
@@ -82,10 +85,10 @@ class SimBackend:
 
 
 def create(config: SimConfig, camera_fps: float) -> SimBackend:
-    vehicle = None if config.battery_drain_pct_per_s is None else SimVehicleConfig(
-        battery_drain_flying_pct_per_s=config.battery_drain_pct_per_s)
+    battery = SimVehicleConfig(battery_start_pct=config.battery_start_pct,
+                               battery_drain_flying_pct_per_s=config.battery_drain_pct_per_s)
     return SimBackend(SimWorld.from_scenario(config.scenario, fps=camera_fps, seed=config.seed,
-                                             imagery=config.imagery, vehicle_config=vehicle))
+                                             imagery=config.imagery, vehicle_config=battery))
 
 
 BACKEND = Backend(config=SimConfig, create=create)
