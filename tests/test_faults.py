@@ -214,7 +214,7 @@ def test_frames_corrupted_reordered_delayed_and_duplicated_move_nothing(flight: 
     obeyed = {s.message.name for s in rec.since("ack", t0) if s.message.accepted}
     assert obeyed <= {"forward", "back", "hover", "hold"}, obeyed  # what the scenario shows, or a stop
     assert all(flight.running(["router", "safety-monitor", "commander", "vision-worker-b", "drone-agent"]).values())
-    assert "could not decode" in flight.log("vision-worker-b"), "the unreadable frames were not said"
+    assert "does not decode" in flight.log("vision-worker-b"), "the unreadable frames were not said"
     ROWS.append(Row(f"frames duplicated, corrupted, reordered and delayed ({sent} in 3 s)", None,
                     "unreadable and late ones dropped",
                     f"no other command; the flight went on {resumed.t - t_end:.1f} s after"))
