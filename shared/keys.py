@@ -5,7 +5,7 @@
     skyhand/v1/<drone>/gesture            recognised gestures, one per processed frame
     skyhand/v1/<drone>/cmd                flight commands (reliable, real-time priority)
     skyhand/v1/<drone>/cmd/ack            what the drone agent did with each command
-    skyhand/v1/<drone>/safety             the safety monitor's verdict, 5 Hz
+    skyhand/v1/<drone>/safety             the safety monitor's verdict, 5 Hz and on change
     skyhand/v1/<drone>/model              a gesture model offered to the running vision workers
     skyhand/v1/<drone>/model/status       each worker's answer: the model hash it now uses
     skyhand/v1/<drone>/sim/scenario       the simulator's scenario progress (simulated drones only)

@@ -42,7 +42,6 @@ from shared.safety import Fault, SafetyLevel
 from tests.waiting import wait_until
 
 DRONE = "sky1"
-MONITOR_HZ = 10.0
 
 
 @dataclass
@@ -203,10 +202,7 @@ class Stack:
             if not wait_for_port("127.0.0.1", port, 30.0):
                 raise RuntimeError(f"the router did not listen on {self.endpoint} within 30 s")
             self.recorder = Recorder(self.endpoint, self.key_file)
-            # At its default 5 Hz the monitor's next verdict can come up to 200 ms after it saw a fault, which alone
-            # would spend the whole hover budget; at 10 Hz the budget measures the rest of the chain.
-            self.service("safety-monitor", "safety-monitor", "safety-1", "--set", f"rate_hz={MONITOR_HZ}",
-                         *self.monitor_sets)
+            self.service("safety-monitor", "safety-monitor", "safety-1", *self.monitor_sets)
             self.service("commander", "commander", "commander-1")
             self.service("vision-worker", "vision-worker", "worker-1")
             # Stopped at the end with its drone maybe in the air: the suite does not wait for it to land.

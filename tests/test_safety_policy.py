@@ -135,3 +135,39 @@ def test_serve_over_a_bus_reports_a_worker_gone_as_its_fault():
         stop.set()
         thread.join(5)
     assert not thread.is_alive()
+
+
+def test_a_change_of_verdict_is_published_at_once_not_at_the_next_heartbeat():
+    """A heartbeat of 2 s: a worker's token going must still reach the bus within a few checks."""
+    hub = MemoryHub()
+    rules = SafetyRules(startup_grace_s=0.0, gesture_stale_s=30.0)
+    policy = SafetyPolicy(rules, started_s=time.monotonic(), started_ns=now_ns())
+    monitor = hub.bus("sky1", Service.SAFETY_MONITOR, "safety-1")
+    worker = hub.bus("sky1", WORKER, "worker-1")
+    hub.bus("sky1", COMMANDER, "commander-1")
+    stop = threading.Event()
+    thread = threading.Thread(target=serve, args=(monitor, policy, stop, 2.0, 0.02), daemon=True)
+    thread.start()
+    try:
+        worker.publisher(Topic.GESTURE, QoS.STATE).put(Gesture(
+            stamp_ns=now_ns(), frame_seq=0, gesture="open_palm", score=0.9, frame_publish_ns=1, received_ns=1,
+            publish_ns=1, worker="worker-1"))
+        deadline = time.monotonic() + 5.0
+        while not hub.messages(Safety) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert hub.messages(Safety) and hub.messages(Safety)[0].level is SafetyLevel.NOMINAL
+        t0 = time.monotonic()
+        worker.close()
+        while time.monotonic() < deadline and not any(s.fault is Fault.NO_VISION_WORKER for s in hub.messages(Safety)):
+            time.sleep(0.005)
+        took = time.monotonic() - t0
+        assert any(s.fault is Fault.NO_VISION_WORKER for s in hub.messages(Safety)), hub.messages(Safety)[-3:]
+        assert took < 0.5, f"the change waited {took:.2f} s for the heartbeat"
+        # Nothing changes after: no verdict until the heartbeat, not one per check.
+        count = len(hub.messages(Safety))
+        time.sleep(0.3)
+        assert len(hub.messages(Safety)) == count
+    finally:
+        stop.set()
+        thread.join(5)
+    assert not thread.is_alive()
