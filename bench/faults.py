@@ -1,4 +1,5 @@
-"""The fault-injection suite (tests/test_faults.py) as a benchmark: runs it, prints its table (fault, time to detect,
+"""The fault-injection suite (tests/test_faults.py, and the link cut of tests/test_multi_host.py, which needs root
+for its network namespaces) as a benchmark: runs it, prints its table (fault, time to detect,
 action, result) and, as its last line, key=value pairs: the tests' counts, the suite's wall time and each timed
 fault's time to detect in milliseconds.
 
@@ -38,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         rows_path = Path(tmp) / "rows.json"
-        cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_faults.py"]
+        cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "faults", "tests/test_faults.py",
+               "tests/test_multi_host.py"]
         if args.keyword:
             cmd += ["-k", args.keyword]
         env = {**os.environ, "SKYHAND_FAULTS_JSON": str(rows_path),

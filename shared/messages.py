@@ -80,6 +80,7 @@ class Telemetry(Message):
     failsafe: Fault | None = None
     failsafe_reason: str = ""
     vehicle: str = ""  # the backend: sim, tello, mavlink, …
+    state_age_s: float = 0.0  # how old the vehicle's own report behind this is (services/drone_agent/vehicle.py)
 
 
 class Hand(BaseModel):

@@ -33,6 +33,7 @@ class Fault(StrEnum):
     NO_SAFETY_MONITOR = "no_safety_monitor"
     RANGE_LIMIT = "range_limit"
     OUT_OF_REACH = "out_of_reach"
+    TELEMETRY_LOST = "telemetry_lost"
 
 
 class SafetyLevel(StrEnum):

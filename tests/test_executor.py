@@ -20,6 +20,7 @@ class FakeVehicle:
     calls: list = field(default_factory=list)
     is_connected: bool = True
     answer: ActionResult = ActionResult.ACCEPTED  # what every action answers
+    state_age_s: float = 0.0  # how old the vehicle's latest report is
 
     def takeoff(self):
         self.calls.append("takeoff")
@@ -46,7 +47,8 @@ class FakeVehicle:
 
     def state(self):
         return VehicleState(flight_state=self.flight_state, position_m=self.position, velocity_mps=(0, 0, 0),
-                            yaw_rad=math.pi, battery_pct=self.battery, home_m=(2.0, 0.0, 0.0), time_s=0.0)
+                            yaw_rad=math.pi, battery_pct=self.battery, home_m=(2.0, 0.0, 0.0), time_s=0.0,
+                            state_age_s=self.state_age_s)
 
 
 def cmd(action, name=None, t=0, velocity=(0.0, 0.0, 0.0), duration=0.0, ttl_ms=500, seq=0):
@@ -309,4 +311,35 @@ def test_the_agent_names_the_faults_it_detects():
 
     assert {rule.fault for rule in CommandExecutor(FakeVehicle()).rules} <= DETECTED
     assert {Fault.BATTERY_LOW, Fault.LINK_LOST, Fault.GEOFENCE, Fault.STALE_COMMAND,
-                        Fault.COMMAND_FLOOD, Fault.NO_SAFETY_MONITOR} == DETECTED
+                        Fault.COMMAND_FLOOD, Fault.NO_SAFETY_MONITOR, Fault.TELEMETRY_LOST} == DETECTED
+
+
+def test_vehicle_telemetry_lost_stops_a_move_allows_only_hover_and_land_and_ends_with_the_reports():
+    v, ex = flying(ExecutorSettings(telemetry_lost_s=1.0, telemetry_lost_land_s=10.0))
+    assert ex.on_command(cmd(Action.MOVE, "forward", S, (0.5, 0, 0), 3.0), S).accepted
+    ex.on_safety(SafetyLevel.NOMINAL, "", S)
+    v.state_age_s = 0.9
+    ex.tick(int(1.5 * S))
+    assert v.calls[-1] != "hover" and ex.failsafe is None
+    v.state_age_s = 1.1
+    ex.tick(2 * S)
+    assert v.calls[-1] == "hover" and ex.failsafe is Fault.TELEMETRY_LOST
+    assert "telemetry lost" in ex.failsafe_reason
+    refused = ex.on_command(cmd(Action.MOVE, "back", 2 * S, (-0.5, 0, 0), 1.0, seq=1), 2 * S)
+    assert refused.result is ActionResult.DENIED_FAILSAFE and refused.fault is Fault.TELEMETRY_LOST
+    assert ex.on_command(cmd(Action.HOVER, t=2 * S, seq=2), 2 * S).accepted
+    v.state_age_s = 0.0  # the reports are back: the flight goes on
+    ex.tick(3 * S)
+    assert ex.failsafe is None
+    assert ex.on_command(cmd(Action.MOVE, "back", 3 * S, (-0.5, 0, 0), 1.0, seq=3), 3 * S).accepted
+
+
+def test_vehicle_telemetry_lost_for_long_lands_and_is_ignored_on_the_ground():
+    v, ex = flying(ExecutorSettings(telemetry_lost_s=1.0, telemetry_lost_land_s=10.0))
+    ex.on_safety(SafetyLevel.NOMINAL, "", S)
+    v.state_age_s = 10.5
+    ex.tick(S)
+    assert v.calls[-1] == "land" and ex.failsafe is Fault.TELEMETRY_LOST
+    v.flight_state, v.calls[:] = FlightState.LANDED, []
+    ex.tick(2 * S)
+    assert ex.failsafe is None and v.calls == []

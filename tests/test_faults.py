@@ -29,7 +29,7 @@ from shared.config import models_dir
 from shared.keys import Service, Topic
 from shared.messages import Action, FlightState, Frame
 from shared.safety import Fault, SafetyLevel
-from tests.fault_rig import ROWS, Row, Stack, flood, forged_land, intruder_bus, put_raw
+from tests.fault_rig import ROWS, Row, Seen, Stack, flood, forged_land, intruder_bus, put_raw
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.faults, pytest.mark.skipif(
@@ -301,16 +301,57 @@ def test_battery_drained_to_the_threshold_lands(tmp_path: Path):
         with_stack.close()
 
 
-def test_safety_monitor_killed_returns_home(tmp_path: Path):
-    scenario = _scenario(tmp_path / "link.yaml", [
+def _out_and_hold(tmp_path: Path, name: str, forward: str = "distance_m: 0.8") -> tuple[Stack, Seen]:
+    """A stack flying take-off, forward (``forward``: the step's options), then a long hover; returns it once the
+    forward move was accepted, with that acknowledgement."""
+    scenario = _scenario(tmp_path / f"{name}.yaml", [
         "{gesture: thumbs_up, command: takeoff, timeout_s: 60}",
-        "{gesture: victory, command: forward, distance_m: 0.8, timeout_s: 60}",
+        "{gesture: victory, command: forward, timeout_s: 60, " + forward + "}",
         "{gesture: open_palm, command: hover, hold_s: 60}", "{gesture: fist, command: land}"])
     stack = Stack(tmp_path, scenario)
     try:
-        rec = stack.recorder
-        moved = rec.first("ack", 0.0, lambda a: a.accepted and a.name == "forward", 60.0)
+        moved = stack.recorder.first("ack", 0.0, lambda a: a.accepted and a.name == "forward", 60.0)
         assert moved is not None, stack.log("drone-agent")[-3000:]
+    except BaseException:
+        stack.close()
+        raise
+    return stack, moved
+
+
+def test_vehicle_telemetry_lost_hovers_refuses_moves_and_flies_on_once_back(tmp_path: Path):
+    """The simulated vehicle's reports stop 1.5 s into a 1.6 m forward step, for 2.5 s, while the operator goes on
+    showing forward: the drone stops, the commander's further moves are refused, and the move goes on after."""
+    lost_for_s = 2.5
+    stack, moved = _out_and_hold(tmp_path, "telemetry",
+                                 f"distance_m: 1.6, telemetry_lost: {{after_s: 1.5, for_s: {lost_for_s}}}")
+    try:
+        rec = stack.recorder
+        stale = rec.first("telemetry", moved.t, lambda t: t.state_age_s > 0.0, 10.0)
+        assert stale is not None, "the vehicle's reports never stopped"
+        began = stale.t - stale.message.state_age_s  # as the agent's ticks saw it
+        lost = rec.first("telemetry", stale.t, lambda t: t.failsafe is Fault.TELEMETRY_LOST, 5.0)
+        assert lost is not None, stack.log("drone-agent")[-3000:]
+        detectable = began + EXECUTOR.telemetry_lost_s
+        assert lost.t - detectable <= REACTION_S, f"hover {lost.t - detectable:.3f} s after the loss was detectable"
+        back = rec.first("telemetry", lost.t, lambda t: t.state_age_s == 0.0 and t.failsafe is None, lost_for_s + 3)
+        assert back is not None, "the failsafe did not end with the reports back"
+        during = [s.message for s in rec.since("ack", lost.t) if s.t < back.t]
+        assert not [a for a in during if a.accepted and a.name not in ("hover", "hold", "land")], during
+        refused = [a for a in during if a.fault is Fault.TELEMETRY_LOST]
+        resumed = rec.first("ack", back.t, lambda a: a.accepted and a.name == "forward", 20.0)
+        assert resumed is not None, "the flight did not go on after the reports came back"
+        assert all(stack.running(STACK).values())
+        ROWS.append(Row(f"vehicle telemetry lost for {lost_for_s:g} s mid-move", lost.t - began,
+                        "hover (telemetry_lost)", f"moves refused while blind: {len(refused)}; flying again "
+                        f"{resumed.t - back.t:.1f} s after the reports came back", key="telemetry_lost"))
+    finally:
+        stack.close()
+
+
+def test_safety_monitor_killed_returns_home(tmp_path: Path):
+    stack, _ = _out_and_hold(tmp_path, "link")
+    try:
+        rec = stack.recorder
         time.sleep(2.5)
         t0 = stack.signal("safety-monitor", signal.SIGKILL)
         home = rec.first("telemetry", t0, lambda t: t.failsafe is Fault.LINK_LOST, EXECUTOR.link_loss_s + 5.0)
@@ -334,15 +375,9 @@ def test_safety_monitor_killed_returns_home(tmp_path: Path):
 
 
 def test_router_killed_and_restarted_the_drone_comes_home_and_every_service_reconnects(tmp_path: Path):
-    scenario = _scenario(tmp_path / "router.yaml", [
-        "{gesture: thumbs_up, command: takeoff, timeout_s: 60}",
-        "{gesture: victory, command: forward, distance_m: 0.8, timeout_s: 60}",
-        "{gesture: open_palm, command: hover, hold_s: 60}", "{gesture: fist, command: land}"])
-    stack = Stack(tmp_path, scenario)
+    stack, _ = _out_and_hold(tmp_path, "router")
     try:
         rec = stack.recorder
-        moved = rec.first("ack", 0.0, lambda a: a.accepted and a.name == "forward", 60.0)
-        assert moved is not None, stack.log("drone-agent")[-3000:]
         time.sleep(2.0)
         t0 = stack.signal("router", signal.SIGKILL)
         time.sleep(1.0)

@@ -180,9 +180,9 @@ class Flight:
 
 
 def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, router_on_drone: bool = False,
-        mid_flight: Callable[[Fleet, Callable[[], str]], None] | None = None) -> Flight:
+        mid_flight: Callable[[Fleet, Callable[[], str]], None] | None = None, scenario: str = "short-hop") -> Flight:
     """Router, safety monitor and commander on `edge`, one vision worker per `worker_hosts`, the drone agent on
-    `drone`; `short-hop` on landmark templates. With `router_on_drone` the drone's host runs a router of its own,
+    `drone`; `scenario` on landmark templates. With `router_on_drone` the drone's host runs a router of its own,
     joined to the edge's, and its processes (the agent, a worker there) talk to that one."""
     names = list(dict.fromkeys(("edge", *worker_hosts, "drone")))
     addresses = network.build(*names)
@@ -216,7 +216,7 @@ def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, rout
         assert watcher.stdout.readline().strip() == "watching", watcher.stderr.read()[-2000:] if watcher.stderr else ""
         sent_before, started = network.sent_bytes("drone"), time.monotonic()
         fleet.start("drone", "drone-agent", *common, "drone-agent", *bus("drone"), "--instance", "companion",
-                    "--scenario", "short-hop", "--imagery", "landmark-templates")
+                    "--scenario", scenario, "--imagery", "landmark-templates")
         early: list[str] = []
         if mid_flight is not None:
             watcher_out = watcher.stdout
@@ -319,28 +319,52 @@ def test_recognition_moves_onboard_when_the_edge_worker_leaves(network, tmp_path
     assert flight.drone_sent_bps(since=marks["onboard"]) < FRAMES_STAY_BPS
 
 
-def test_an_edge_hosts_link_cut_mid_flight_loses_no_frames_for_long(network, tmp_path):
+@pytest.mark.faults
+def test_an_edge_hosts_link_cut_mid_flight_loses_no_frames_for_long_and_it_rejoins_when_restored(network, tmp_path):
     """A cut link leaves the worker's liveliness token up for the Zenoh lease (about 12 s); the other worker sees
-    its gestures stop and takes its share within peer_stall_s (0.3 s), so the gesture stream keeps its rate."""
+    its gestures stop and takes its share within peer_stall_s (0.3 s), so the gesture stream keeps its rate. The link
+    back within the lease, the cut host's worker reads its share again."""
+    from tests.fault_rig import ROWS, Row
+
     marks: dict[str, float] = {}
+    # short-hop with a hover long enough for the cut, the restore and the rejoin to happen in the air.
+    scenario = tmp_path / "cut.yaml"
+    scenario.write_text("name: cut\nstart: {distance_m: 1.5}\nsteps:\n"
+                        "  - {gesture: thumbs_up, command: takeoff}\n"
+                        "  - {gesture: victory, command: forward, distance_m: 0.8}\n"
+                        "  - {gesture: open_palm, command: hover, hold_s: 8}\n"
+                        "  - {gesture: fist, command: land}\n")
+    device = f"skyhand-edge-a-{network.tag}"
 
     def cut_first_edge(fleet: Fleet, next_line: Callable[[], str]) -> None:
         assert next_line() == "two workers", fleet.logs()
         time.sleep(2.0)
         marks["cut"] = time.time()
-        ip("-n", f"skyhand-edge-a-{fleet.tag}", "link", "set", "dev", network.devices["edge-a"], "down")
+        ip("-n", device, "link", "set", "dev", network.devices["edge-a"], "down")
+        time.sleep(3.0)
+        ip("-n", device, "link", "set", "dev", network.devices["edge-a"], "up")
+        marks["restored"] = time.time()
 
-    flight = fly(network, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=cut_first_edge)
+    flight = fly(network, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=cut_first_edge,
+                 scenario=str(scenario))
     seen = flight.seen
     assert seen.get("done") and not seen.get("failed"), f"{seen}\n{flight.fleet.logs()}"
-    cut = marks["cut"]
+    assert seen.get("state") == "landed"
+    cut, restored = marks["cut"], marks["restored"]
     stamps = [t for t, _ in seen["gestures"]]
     before = [t for t in stamps if cut - 2.0 <= t < cut]
     after = [t for t in stamps if cut + 1.0 <= t < cut + 3.0]
-    around = [t for t in stamps if cut - 0.5 <= t <= cut + 3.0]
+    around = [t for t in stamps if cut - 0.5 <= t <= restored + 3.0]
     largest_gap = max(b - a for a, b in itertools.pairwise(around))
     assert largest_gap < 0.5, largest_gap
     assert len(after) >= 0.8 * len(before), (len(before), len(after))  # the frames the cut host had are read
-    assert {w for t, w in seen["gestures"] if t > cut + 0.5} == {"worker-edge-b"}
+    assert {w for t, w in seen["gestures"] if cut + 0.5 < t < restored} == {"worker-edge-b"}
+    rejoined = [t for t, w in seen["gestures"] if w == "worker-edge-a" and t > restored]
+    assert rejoined, f"the cut host's worker did not come back: {flight.fleet.logs()}"
     print(f"link cut: largest gesture gap {largest_gap * 1000:.0f} ms; gestures/s {len(before) / 2:.1f} before, "
-          f"{len(after) / 2:.1f} after")
+          f"{len(after) / 2:.1f} after; back {rejoined[0] - restored:.1f} s after the restore")
+    ROWS.append(Row("an edge host's link cut (one of two workers), restored 3 s later", None,
+                    "its share of the frames to the other worker (peer stall)",
+                    f"largest gesture gap {largest_gap * 1000:.0f} ms; gestures/s {len(before) / 2:.0f} before, "
+                    f"{len(after) / 2:.0f} during; its worker back {rejoined[0] - restored:.1f} s after the restore; "
+                    "landed as planned", key="link_cut"))

@@ -1,6 +1,7 @@
 """The drone agent's rules are the same for every backend: the same DroneAgent core, flying the Tello emulator and
 the MAVLink emulator (PX4 and ArduPilot) through their wire protocols, lands on a low battery at the configured
-level, refuses a move out of the geofence, a stale command and more than the command rate allows."""
+level, refuses a move out of the geofence, a stale command and more than the command rate allows, and hovers while
+the vehicle's own reports are lost."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -19,8 +21,8 @@ from services.drone_agent.executor import ExecutorSettings
 from services.drone_agent.geofence import Geofence
 from services.drone_agent.vehicle import ActionResult, FlightState, Vehicle
 from services.emulators.world import EmulatedWorld, WorldSettings
-from shared.messages import Action, Command, Safety, now_ns
-from shared.safety import SafetyLevel
+from shared.messages import Action, Command, Safety, Telemetry, now_ns
+from shared.safety import Fault, SafetyLevel
 
 LAND_AT_PCT = 20.0  # not the 15 % default: the level is a setting
 START_PCT = 36.0  # take-off needs the landing level + 5 %
@@ -33,8 +35,20 @@ def free_udp() -> int:
         return int(s.getsockname()[1])
 
 
-def emulated_world(battery_pct: float) -> EmulatedWorld:
-    return EmulatedWorld(WorldSettings(scenario="short-hop", imagery="landmark-templates", fps=2.0,
+TELEMETRY_LOST_S = 2.5
+# The simulated operator's script: the take-off, then a hover during which the vehicle's reports stop for a while
+# (what the emulator then sends: no Tello state string, no MAVLink attitude or position).
+TELEMETRY_LOST_SCENARIO = f"""name: telemetry-lost
+start: {{distance_m: 2.0}}
+steps:
+  - {{gesture: thumbs_up, command: takeoff}}
+  - {{gesture: open_palm, command: hover, hold_s: 20, telemetry_lost: {{for_s: {TELEMETRY_LOST_S}}}}}
+  - {{gesture: fist, command: land}}
+"""
+
+
+def emulated_world(battery_pct: float, scenario: str = "short-hop") -> EmulatedWorld:
+    return EmulatedWorld(WorldSettings(scenario=scenario, imagery="landmark-templates", fps=2.0,
                                        battery_start_pct=battery_pct),
                          face_operator=False, setpoint_timeout_s=None,
                          battery_drain_flying_pct_per_s=DRAIN_PCT_PER_S)
@@ -55,11 +69,11 @@ def running(world: EmulatedWorld, emulator: Any, vehicle: Vehicle) -> Iterator[N
 
 
 @contextmanager
-def tello(battery_pct: float) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
+def tello(battery_pct: float, scenario: str) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
     from services.drone_agent.tello.backend import TelloConfig, TelloVehicle
     from services.emulators.tello import TelloEmulator, TelloEmulatorSettings
 
-    world = emulated_world(battery_pct)
+    world = emulated_world(battery_pct, scenario)
     state_port, video_port = free_udp(), free_udp()
     emulator = TelloEmulator(world, TelloEmulatorSettings(command_port=0, state_port=state_port,
                                                           video_port=video_port))
@@ -70,15 +84,15 @@ def tello(battery_pct: float) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
         yield world, vehicle
 
 
-def mavlink(kind: str) -> Callable[[float], AbstractContextManager[tuple[EmulatedWorld, Vehicle]]]:
+def mavlink(kind: str) -> Callable[[float, str], AbstractContextManager[tuple[EmulatedWorld, Vehicle]]]:
     @contextmanager
-    def rig(battery_pct: float) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
+    def rig(battery_pct: float, scenario: str) -> Iterator[tuple[EmulatedWorld, Vehicle]]:
         from services.drone_agent.mavlink.backend import MavlinkConfig, create
         from services.drone_agent.mavlink.modes import Autopilot
         from services.emulators.mavlink import EmulatorConfig, MavlinkEmulator
         from services.emulators.mavlink_autopilot import AutopilotConfig
 
-        world = emulated_world(battery_pct)
+        world = emulated_world(battery_pct, scenario)
         port = free_udp()
         emulator = MavlinkEmulator(world, EmulatorConfig(
             autopilot=AutopilotConfig(autopilot=Autopilot(kind), ready_after_s=0.0), udp_ports=[port]))
@@ -109,9 +123,12 @@ class Flight:
         return ack.result
 
     def step(self) -> FlightState:
+        return self.telemetry().flight_state
+
+    def telemetry(self) -> Telemetry:
         self.agent.poll(time.monotonic())
         self.agent.on_safety(Safety(stamp_ns=now_ns(), level=SafetyLevel.NOMINAL), now_ns())
-        return self.agent.tick(now_ns()).telemetry.flight_state
+        return self.agent.tick(now_ns()).telemetry
 
     def truth(self) -> FlightState:
         return self.world.vehicle.state().flight_state
@@ -124,10 +141,14 @@ class Flight:
 
 
 @pytest.fixture(params=sorted(BACKENDS))
-def flight(request) -> Iterator[Flight]:
+def flight(request, tmp_path) -> Iterator[Flight]:
     settings = ExecutorSettings(land_battery_pct=LAND_AT_PCT, geofence=Geofence(radius_m=3.0))
     low = request.node.get_closest_marker("low_battery") is not None
-    with BACKENDS[request.param](START_PCT if low else 100.0) as (world, vehicle):
+    scenario = "short-hop"
+    if request.node.get_closest_marker("telemetry_lost") is not None:
+        scenario = str(tmp_path / "telemetry-lost.yaml")
+        Path(scenario).write_text(TELEMETRY_LOST_SCENARIO)
+    with BACKENDS[request.param](START_PCT if low else 100.0, scenario) as (world, vehicle):
         agent = DroneAgent(vehicle, settings, vehicle_name=request.param)
         agent.on_safety(Safety(stamp_ns=now_ns(), level=SafetyLevel.NOMINAL), now_ns())
         yield Flight(world, vehicle, agent)
@@ -158,6 +179,31 @@ def test_geofence_age_and_rate_are_checked_before_the_vehicle_hears_of_it(flight
         flight.step()
     assert abs(flight.world.vehicle.state().position_m[0] - x0) < 0.3  # no refused move was flown
     time.sleep(1.1)  # the rate window passes
+    assert flight.command(Action.LAND, "land") is ActionResult.ACCEPTED
+    assert wait_until(lambda: flight.step() is FlightState.LANDED and flight.truth() is FlightState.LANDED,
+                      15.0, step_s=0.05)
+
+
+@pytest.mark.telemetry_lost
+def test_lost_vehicle_reports_stop_a_move_and_the_flight_goes_on_once_they_are_back(flight):
+    flight.take_off()
+    # A long, slow move to the operator's left, still running when the reports stop (the scenario's next step).
+    assert flight.command(Action.MOVE, "left", (0.0, 0.2, 0.0), 9.0) is ActionResult.ACCEPTED
+    lost: list[Telemetry] = []
+    assert wait_until(lambda: bool(lost.append(flight.telemetry()) or lost[-1].failsafe is Fault.TELEMETRY_LOST),
+                      15.0, step_s=0.05), lost[-1]
+    assert lost[-1].state_age_s > ExecutorSettings().telemetry_lost_s
+    # The agent's failsafe shows at most one tick after the threshold (the ticks here come every 50 ms or so).
+    assert lost[-1].state_age_s < ExecutorSettings().telemetry_lost_s + 0.3
+    assert flight.command(Action.MOVE, "back", (-0.2, 0.0, 0.0), 1.0) is ActionResult.DENIED_FAILSAFE
+    time.sleep(0.5)  # braking
+    y0 = flight.world.vehicle.state().position_m[1]
+    for _ in range(6):
+        flight.telemetry()
+        time.sleep(0.05)
+    assert abs(flight.world.vehicle.state().position_m[1] - y0) < 0.05, "the vehicle flew on blind"
+    assert wait_until(lambda: flight.telemetry().failsafe is None, TELEMETRY_LOST_S + 3.0, step_s=0.05)
+    assert flight.telemetry().state_age_s < 0.5
     assert flight.command(Action.LAND, "land") is ActionResult.ACCEPTED
     assert wait_until(lambda: flight.step() is FlightState.LANDED and flight.truth() is FlightState.LANDED,
                       15.0, step_s=0.05)

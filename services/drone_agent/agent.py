@@ -74,6 +74,7 @@ class DroneAgent:
             safety_override=ex.safety_level if overridden else None,
             safety_fault=ex.safety_fault if overridden else None,
             failsafe=ex.failsafe, failsafe_reason=ex.failsafe_reason, vehicle=self.vehicle_name,
+            state_age_s=state.state_age_s,
         )
         scenario = self._scenario.scenario_status(now_ns) if self._scenario is not None else None
         late = self._late.outcomes() if self._late is not None else []

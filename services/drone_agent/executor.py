@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.drone_agent.failsafes import LATCHING, AgentView, agent_rules, link_lost
+from services.drone_agent.failsafes import HOLDING, LATCHING, AgentView, agent_rules, link_lost
 from services.drone_agent.geofence import FenceViolation, Geofence
 from services.drone_agent.vehicle import BodyVelocity, Vehicle, VehicleState, world_to_body
 from shared.messages import Action, ActionResult, Command, FlightState
@@ -33,6 +33,8 @@ class ExecutorSettings(BaseModel):
     link_loss_s: float = Field(3.0, gt=0, description="no word from the safety monitor: return home")
     max_commands_per_s: int = Field(10, ge=1)
     require_safety_monitor: bool = True
+    telemetry_lost_s: float = Field(1.0, gt=0, description="no report from the vehicle for this long: hover")
+    telemetry_lost_land_s: float = Field(10.0, gt=0, description="no report from the vehicle for this long: land")
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,8 @@ class CommandExecutor:
         self.safety_fault: Fault | None = None
         self.active_action = "idle"
         self._link_loss_s = self.settings.link_loss_s if self.settings.require_safety_monitor else None
-        self.rules = agent_rules(self.settings.geofence, self.settings.land_battery_pct, self._link_loss_s)
+        self.rules = agent_rules(self.settings.geofence, self.settings.land_battery_pct, self._link_loss_s,
+                                 self.settings.telemetry_lost_s, self.settings.telemetry_lost_land_s)
         self._failsafe: Proposal | None = None  # the onboard failsafe in force, as it was raised
         self._acting_on: Proposal | None = None  # the last decision acted on, so each is acted on once
         self._move_until_ns: int | None = None
@@ -83,12 +86,20 @@ class CommandExecutor:
         self._rate = RateLimiter(self.settings.max_commands_per_s)
 
     @property
+    def _in_force(self) -> Proposal | None:
+        """The onboard failsafe the vehicle is under: a latching one raised, or a holding one while it lasts."""
+        if self._failsafe is not None:
+            return self._failsafe
+        acting = self._acting_on
+        return acting if acting is not None and acting.fault in HOLDING else None
+
+    @property
     def failsafe(self) -> Fault | None:
-        return self._failsafe.fault if self._failsafe is not None else None
+        return self._in_force.fault if self._in_force is not None else None
 
     @property
     def failsafe_reason(self) -> str:
-        return self._failsafe.reason if self._failsafe is not None else ""
+        return self._in_force.reason if self._in_force is not None else ""
 
     # -- inputs -------------------------------------------------------------------------------------
 
@@ -180,6 +191,9 @@ class CommandExecutor:
         if self._failsafe is not None:
             return Verdict(ActionResult.DENIED_FAILSAFE, f"failsafe active: {self._failsafe.reason}",
                            self._failsafe.fault)
+        holding = self._in_force
+        if holding is not None and command.action not in (Action.HOVER, Action.LAND):
+            return Verdict(ActionResult.DENIED_FAILSAFE, f"failsafe active: {holding.reason}", holding.fault)
         if self.safety_level is not SafetyLevel.NOMINAL:
             return Verdict(ActionResult.DENIED_SAFETY,
                            f"safety override: {self.safety_level.value} ({self.safety_reason})", self.safety_fault)

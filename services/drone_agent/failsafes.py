@@ -1,4 +1,4 @@
-"""The drone agent's failsafes (docs/safety.md rows 1–3) and the safety monitor's verdict, as rules.
+"""The drone agent's failsafes (docs/safety.md rows 1–3 and 15) and the safety monitor's verdict, as rules.
 
 Each rule is small and pure: it looks at an :class:`AgentView` at ``now_s`` (seconds, the clock the executor's time
 comes in on) and proposes a response or nothing, whatever the flight state; the executor gathers the proposals and
@@ -19,9 +19,12 @@ from shared.safety import Fault, Proposal, Response, Rule, SafetyLevel
 # Every fault the drone agent itself detects: its failsafes here, and its command checks (rows 10–12, the take-off
 # battery and the geofence of a move) in services/drone_agent/executor.py.
 DETECTED = frozenset({Fault.BATTERY_LOW, Fault.LINK_LOST, Fault.GEOFENCE, Fault.STALE_COMMAND, Fault.COMMAND_FLOOD,
-                      Fault.NO_SAFETY_MONITOR})
+                      Fault.NO_SAFETY_MONITOR, Fault.TELEMETRY_LOST})
 # Raised in the air, these hold until the drone has landed and their cause has ended (a low battery never does).
 LATCHING = frozenset({Fault.BATTERY_LOW, Fault.LINK_LOST})
+# Raised in the air, these hold while their cause lasts: meanwhile only hover and land are obeyed (blind, the agent
+# cannot check a move against the fence), and the telemetry reports them as failsafes in force.
+HOLDING = frozenset({Fault.TELEMETRY_LOST})
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +101,25 @@ class GeofenceDrift:
         return Proposal(self.fault, Response.HOVER, f"geofence: {breach}")
 
 
+class VehicleTelemetryLost:
+    """Row 15: the vehicle's own reports of where it is stopped coming (a Tello's state datagrams, an autopilot's
+    position messages): hover, since neither the fence nor the battery can be watched; land once they have been lost
+    for ``land_after_s``. A drone on the ground is left alone."""
+
+    fault = Fault.TELEMETRY_LOST
+
+    def __init__(self, lost_s: float, land_after_s: float) -> None:
+        self.lost_s, self.land_after_s = lost_s, land_after_s
+
+    def check(self, view: AgentView, now_s: float) -> Proposal | None:
+        age = view.state.state_age_s
+        if not view.airborne or age <= self.lost_s:
+            return None
+        if age >= self.land_after_s:
+            return Proposal(self.fault, Response.LAND, f"vehicle telemetry lost for {age:.1f} s")
+        return Proposal(self.fault, Response.HOVER, f"vehicle telemetry lost ({age:.1f} s)")
+
+
 class MonitorVerdict:
     """The safety monitor's verdict (rows 4–7, detected there) as one more proposal, under the fault it names.
 
@@ -117,6 +139,8 @@ class MonitorVerdict:
         return Proposal(view.safety_fault or self.fault, Response(view.safety_level.value), view.safety_reason)
 
 
-def agent_rules(geofence: Geofence, land_battery_pct: float, link_loss_s: float | None) -> tuple[Rule[AgentView], ...]:
+def agent_rules(geofence: Geofence, land_battery_pct: float, link_loss_s: float | None,
+                telemetry_lost_s: float = 1.0, telemetry_lost_land_s: float = 10.0) -> tuple[Rule[AgentView], ...]:
     """The drone agent's rules by priority: the onboard failsafes, most severe first, then the monitor's verdict."""
-    return (BatteryLow(land_battery_pct), LinkLost(link_loss_s), GeofenceDrift(geofence), MonitorVerdict(link_loss_s))
+    return (BatteryLow(land_battery_pct), LinkLost(link_loss_s), VehicleTelemetryLost(telemetry_lost_s,
+            telemetry_lost_land_s), GeofenceDrift(geofence), MonitorVerdict(link_loss_s))

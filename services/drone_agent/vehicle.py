@@ -65,6 +65,9 @@ class VehicleState(BaseModel):
     battery_pct: float = Field(ge=0.0, le=100.0)
     home_m: tuple[float, float, float]
     time_s: float
+    # How old the vehicle's latest report of where it is was at ``time_s``: 0 while reports flow (and for a backend
+    # that always knows, or has heard none yet); growing while they are lost, when position_m is the last one known.
+    state_age_s: float = Field(0.0, ge=0.0)
 
 
 class CameraImage(BaseModel):

@@ -97,7 +97,7 @@ class MavlinkEmulator:
         self.udp_ports = config.udp_ports or DEFAULT_UDP[kind]
         self.tcp_port = config.tcp_port if config.udp_ports or config.tcp_port is not None else DEFAULT_TCP[kind]
         self.autopilot = EmulatedAutopilot(world.vehicle, config.autopilot)
-        self.wire = AutopilotWire(self.autopilot)
+        self.wire = AutopilotWire(self.autopilot, lambda: world.telemetry_lost)
         self._links: list[Link] = []
         self._links_lock = threading.Lock()
         self._stop = threading.Event()

@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -50,8 +51,9 @@ PROTOCOL_VERSION_ID = 300  # in the dialect as a message, without its id constan
 class AutopilotWire:
     """Encodes the autopilot's messages and answers the ones it receives; one per emulator, shared by its links."""
 
-    def __init__(self, autopilot: EmulatedAutopilot) -> None:
+    def __init__(self, autopilot: EmulatedAutopilot, position_lost: Callable[[], bool] = lambda: False) -> None:
         self.ap = autopilot
+        self._position_lost = position_lost  # a scenario's injected telemetry loss: no attitude or position then
         self.kind = autopilot.autopilot
         self.params = dict(PARAMS[self.kind])
         self.lat0, self.lon0, self.alt0 = GEODETIC_HOME[self.kind]
@@ -61,7 +63,8 @@ class AutopilotWire:
     def telemetry(self, tick: int, rate_hz: int) -> list[Any]:
         """What goes out at ``tick`` of a loop at ``rate_hz``: positions each tick, status at 2 Hz, 1 Hz the rest."""
         ap, state = self.ap, self.ap.state()
-        out: list[Any] = [self.attitude(state), self.local_position(state), self.global_position(state)]
+        out: list[Any] = [] if self._position_lost() else [self.attitude(state), self.local_position(state),
+                                                        self.global_position(state)]
         if tick % max(1, rate_hz // 2) == 0:
             out += [self.sys_status(state), self.enc.extended_sys_state_encode(0, ap.landed_state(state)),
                     self.gps_raw(state)]

@@ -273,7 +273,7 @@ class TelloEmulator:
                 log.warning("no command for %.0f s: landing, as a Tello does", self.settings.auto_land_s)
                 self._last_command = now
                 self.world.vehicle.land()
-            if self.client is None:
+            if self.client is None or self.world.telemetry_lost:
                 continue
             data = format_state(tello_state(self.world, self._power_on_yaw, self._motor_s))
             try:

@@ -65,6 +65,11 @@ class EmulatedWorld:
     def camera(self) -> SimCamera:
         return self.world.camera
 
+    @property
+    def telemetry_lost(self) -> bool:
+        """Whether a scenario step's injected telemetry loss runs: the emulator then sends no state of the vehicle."""
+        return self.world.reported_state().state_age_s > 0.0
+
     def start(self) -> None:
         if self._thread is not None:
             return

@@ -52,6 +52,7 @@ class VehicleView:
     ned_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     heading: float | None = None
     battery_pct: float | None = None
+    position_s: float | None = None  # when the latest position came (the link's monotonic clock)
     statustexts: list[tuple[float, str]] = field(default_factory=list)
     _global_origin: tuple[float, float, float] | None = None
     _local_seen: bool = False
@@ -90,7 +91,7 @@ class VehicleView:
         x, y, z = _finite("position", float(msg.x), float(msg.y), float(msg.z))
         vx, vy, vz = _finite("velocity", float(msg.vx), float(msg.vy), float(msg.vz))
         self._local_seen = True
-        self.ned, self.ned_velocity = (x, y, z), (vx, vy, vz)
+        self.ned, self.ned_velocity, self.position_s = (x, y, z), (vx, vy, vz), now_s
 
     def _on_home_position(self, msg: Any, now_s: float) -> None:
         self._global_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
@@ -106,6 +107,7 @@ class VehicleView:
         east = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
         self.ned = (north, east, -msg.relative_alt / 1000.0)
         self.ned_velocity = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
+        self.position_s = now_s
 
     def _on_attitude(self, msg: Any, now_s: float) -> None:
         self.heading = _finite("yaw", float(msg.yaw))[0]
@@ -143,4 +145,5 @@ class VehicleView:
                             velocity_mps=frames.ned_to_world_vector(*self.ned_velocity),
                             yaw_rad=frames.world_yaw(heading),
                             battery_pct=self.battery_pct if self.battery_pct is not None else 100.0,
-                            home_m=frames.home_m, time_s=now_s)
+                            home_m=frames.home_m, time_s=now_s,
+                            state_age_s=max(0.0, now_s - self.position_s) if self.position_s is not None else 0.0)

@@ -75,7 +75,7 @@ class SimBackend:
         return self.world.vehicle.set_body_velocity(setpoint)
 
     def state(self) -> VehicleState:
-        return self.world.vehicle.state()
+        return self.world.reported_state()
 
     def scenario_status(self, stamp_ns: int) -> ScenarioStatus:
         progress = self.world.progress

@@ -13,9 +13,11 @@ steps:
 
 Commands are in the operator's frame (see :mod:`services.drone_agent.vehicle`): forward = +x (away from the
 operator), back = -x, left = +y, right = -y, up/down = ±z, each ``distance_m``; takeoff; land; hover for
-``hold_s``. A step may set ``timeout_s``, a hover step ``max_drift_m``; ``gesture`` is what the operator
-shows for it (any gesture of :data:`shared.vocabulary.GESTURES`, so a hover step showing ``other`` with
-``max_drift_m`` checks that a non-command moves nothing).
+``hold_s``. A step may set ``timeout_s``, a hover step ``max_drift_m``; any step
+``telemetry_lost: {after_s: 1, for_s: 2}``, a fault to inject: ``after_s`` into the step the vehicle's reports of
+its state stop for ``for_s``, while the simulated drone itself flies on. ``gesture`` is what the operator shows for
+it (any gesture of :data:`shared.vocabulary.GESTURES`, so a hover step showing ``other`` with ``max_drift_m``
+checks that a non-command moves nothing).
 """
 
 from __future__ import annotations
@@ -48,6 +50,15 @@ class Start(BaseModel):
     flying: bool = False
 
 
+class TelemetryLoss(BaseModel):
+    """The vehicle's reports stop ``after_s`` into a step, for ``for_s`` (the drone flies on unseen)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    after_s: float = Field(0.0, ge=0.0, le=600.0)
+    for_s: float = Field(gt=0.0, le=600.0)
+
+
 class Step(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -59,6 +70,7 @@ class Step(BaseModel):
     # Hover only: the step fails if the drone strays farther than this from where the step began, so a
     # scenario can check that a gesture (``other``, say) moves nothing.
     max_drift_m: float | None = Field(None, gt=0.0)
+    telemetry_lost: TelemetryLoss | None = None
 
     @field_validator("gesture")
     @classmethod

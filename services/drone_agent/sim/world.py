@@ -26,6 +26,7 @@ from services.drone_agent.sim.imagery import (
 from services.drone_agent.sim.operator import OperatorConfig, ScenarioOperator, ScenarioProgress
 from services.drone_agent.sim.scenario import Scenario, load_scenario
 from services.drone_agent.sim.vehicle import SimVehicle, SimVehicleConfig
+from services.drone_agent.vehicle import VehicleState
 
 
 class SimWorld:
@@ -35,6 +36,10 @@ class SimWorld:
         self.vehicle = vehicle
         self.camera = camera
         self.operator = operator
+        self._step_seen: int | None = None
+        # A step's injected telemetry loss (physics time): when it begins and ends, and the last state reported.
+        self._loss: tuple[float, float] | None = None
+        self._frozen: VehicleState | None = None
 
     @property
     def imagery(self) -> ImageryMode:
@@ -87,9 +92,31 @@ class SimWorld:
 
     def tick(self, now: float) -> Display:
         """Let the operator react to the drone's true state at time ``now`` (seconds, any monotonic base)."""
-        display = self.operator.update(now, self.vehicle.state())
+        truth = self.vehicle.state()
+        display = self.operator.update(now, truth)
         self.camera.set_display(display)
+        if display.step_index is not None and display.step_index != self._step_seen:
+            self._step_seen = display.step_index
+            loss = self.scenario.steps[display.step_index].telemetry_lost
+            if loss is not None:
+                begin = truth.time_s + loss.after_s
+                self._loss = (begin, begin + loss.for_s)
         return display
+
+    def reported_state(self) -> VehicleState:
+        """The state as the vehicle reports it: the truth, except during a step's injected telemetry loss, when it
+        is the last report before the loss, aged."""
+        truth = self.vehicle.state()
+        loss = self._loss
+        if loss is None or truth.time_s < loss[0]:
+            return truth
+        if truth.time_s >= loss[1]:
+            self._loss = self._frozen = None
+            return truth
+        frozen = self._frozen
+        if frozen is None:
+            self._frozen = frozen = truth
+        return frozen.model_copy(update={"time_s": truth.time_s, "state_age_s": truth.time_s - frozen.time_s})
 
     def step(self, dt: float) -> Display:
         """Deterministic mode: advance the physics by ``dt``, then tick on simulated time."""

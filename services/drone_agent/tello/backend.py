@@ -123,7 +123,8 @@ class TelloTracker:
         vx, vy = self.world_velocity(s) if s else (0.0, 0.0)
         return VehicleState(flight_state=flight, position_m=(self.x, self.y, home[2] + (s.h / 100 if s else 0.0)),
                             velocity_mps=(vx, vy, -(s.vgz / 10) if s else 0.0), yaw_rad=self.yaw,
-                            battery_pct=float(min(100, max(0, s.bat))) if s else 0.0, home_m=home, time_s=now_s)
+                            battery_pct=float(min(100, max(0, s.bat))) if s else 0.0, home_m=home, time_s=now_s,
+                            state_age_s=max(0.0, now_s - self.received_ns / 1e9) if self.received_ns else 0.0)
 
 
 class TelloVehicle:
