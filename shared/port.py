@@ -6,14 +6,14 @@ A service's ``serve`` takes a :class:`MessageBus`, so the same wiring runs over 
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from enum import StrEnum
-from typing import Generic, Protocol, TypeVar
+from typing import Protocol, TypeVar
 
 from shared import keys
 from shared.auth import Verifier
 from shared.codec import DecodeError, DropLog, decode
+from shared.latest import Latest
 from shared.messages import Message, now_ns
 
 M = TypeVar("M", bound=Message)
@@ -25,29 +25,6 @@ class QoS(StrEnum):
     FRAME = "frame"
     COMMAND = "command"
     STATE = "state"
-
-
-class Latest(Generic[M]):
-    """A one-slot mailbox: ``set`` overwrites, ``take`` waits for something newer than last taken."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._value: M | None = None
-        self.overwritten = 0
-
-    def set(self, value: M) -> None:
-        with self._cond:
-            if self._value is not None:
-                self.overwritten += 1
-            self._value = value
-            self._cond.notify()
-
-    def take(self, timeout_s: float) -> M | None:
-        with self._cond:
-            if self._value is None:
-                self._cond.wait(timeout_s)
-            value, self._value = self._value, None
-            return value
 
 
 def accept(payload: bytes, expected: type[M], drone: str, key: str, drops: DropLog,

@@ -22,6 +22,7 @@ import av
 import numpy as np
 
 from services.drone_agent.vehicle import CameraImage
+from shared.latest import Latest
 
 log = logging.getLogger("skyhand.h264")
 
@@ -97,15 +98,14 @@ def parse_h264_udp(source: str) -> tuple[str, int] | None:
 
 
 class NewestFrameDecoder:
-    """Datagrams in, the newest decoded frame out; not thread-safe on its own (:class:`H264UdpCamera` locks)."""
+    """Datagrams in, the newest decoded frame out: ``feed`` from one thread, while another may ``take`` (or wait
+    for) the newest frame."""
 
     def __init__(self, logger: logging.Logger | None = None) -> None:
         self._codec = av.CodecContext.create("h264", "r")
         self._log = logger or log
-        self.frame: av.VideoFrame | None = None
-        self.capture_ns = 0
+        self.newest = Latest[tuple[av.VideoFrame, int]]()  # a frame and its capture time
         self.decoded = 0
-        self.dropped = 0  # decoded frames replaced before anyone read them
         self.errors = 0
         self._first_arrival_ns: int | None = None
         self._warned = False
@@ -137,19 +137,19 @@ class NewestFrameDecoder:
                 self._bad(f"undecodable video packet ({packet.size} bytes): {exc}")
                 continue
             for frame in frames:
-                if self.frame is not None:
-                    self.dropped += 1
-                self.frame, self.capture_ns = frame, stamped if stamped is not None else arrived
+                self.newest.set((frame, stamped if stamped is not None else arrived))
                 self.decoded += 1
                 fresh = True
         return fresh
 
+    @property
+    def dropped(self) -> int:
+        """Decoded frames replaced before anyone read them."""
+        return self.newest.overwritten
+
     def take(self) -> tuple[av.VideoFrame, int] | None:
         """The newest frame and its capture time, once."""
-        if self.frame is None:
-            return None
-        frame, self.frame = self.frame, None
-        return frame, self.capture_ns
+        return self.newest.take(0.0)
 
     def _bad(self, what: str) -> None:
         self.errors += 1
@@ -165,8 +165,6 @@ class H264UdpCamera:
         self.bind, self.port = bind, port
         self._hfov = hfov_deg
         self._decoder = NewestFrameDecoder(logger)
-        self._lock = threading.Lock()
-        self._fresh = threading.Event()  # a decoded frame not yet read
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
@@ -203,12 +201,11 @@ class H264UdpCamera:
             self._sock = None
 
     def wait_new(self, timeout_s: float) -> bool:
-        return self._fresh.wait(timeout_s)
+        return self._decoder.newest.wait_new(timeout_s)
 
     def read(self) -> CameraImage | None:
-        with self._lock:
-            newest = self._decoder.take()
-            self._fresh.clear()
+        # Converted here, not as decoded: a frame dropped unread never costs a conversion.
+        newest = self._decoder.take()
         if newest is None:
             return None
         frame, capture_ns = newest
@@ -225,7 +222,4 @@ class H264UdpCamera:
                 continue
             except OSError:
                 return
-            arrival = time.time_ns()
-            with self._lock:
-                if self._decoder.feed(datagram, arrival):
-                    self._fresh.set()
+            self._decoder.feed(datagram, time.time_ns())

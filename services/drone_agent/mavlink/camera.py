@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 
 from services.drone_agent.vehicle import CameraImage
+from shared.latest import Latest
 
 log = logging.getLogger("skyhand.mavlink.camera")
 
@@ -42,10 +43,7 @@ class LocalCamera:
         self.fps = fps
         self.loop = loop
         self._hfov = hfov_deg
-        self._newest: CameraImage | None = None
-        self._given: CameraImage | None = None
-        self._lock = threading.Lock()
-        self._fresh = threading.Event()  # an image not yet read
+        self._newest = Latest[CameraImage]()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ended = threading.Event()  # a file played to its end without loop
@@ -70,15 +68,10 @@ class LocalCamera:
             self._thread = None
 
     def wait_new(self, timeout_s: float) -> bool:
-        return self._fresh.wait(timeout_s)
+        return self._newest.wait_new(timeout_s)
 
     def read(self) -> CameraImage | None:
-        with self._lock:
-            self._fresh.clear()
-            if self._newest is None or self._newest is self._given:
-                return None
-            self._given = self._newest
-            return self._newest
+        return self._newest.take(0.0)
 
     def _open(self) -> cv2.VideoCapture | None:
         if isinstance(self.source, int):
@@ -124,10 +117,7 @@ class LocalCamera:
                     return True
                 log.warning("camera %r stopped giving images; opening it again", self.source)
                 return False
-            image = CameraImage(bgr=bgr, capture_ns=time.time_ns())
-            with self._lock:
-                self._newest = image
-                self._fresh.set()
+            self._newest.set(CameraImage(bgr=bgr, capture_ns=time.time_ns()))
             if period:
                 due += period
                 self._stop.wait(max(0.0, due - time.monotonic()))
