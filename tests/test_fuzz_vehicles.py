@@ -9,17 +9,16 @@ from __future__ import annotations
 import logging
 import math
 import struct
-from fractions import Fraction
 from typing import Any
 
-import av
 import numpy as np
 import pytest
+from h264_units import encoded
 from hypothesis import example, given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from services.drone_agent.h264_udp import DATAGRAM_BYTES, NewestFrameDecoder, insert_capture_sei
+from services.drone_agent.h264_udp import DATAGRAM_BYTES, NewestFrameDecoder
 from services.drone_agent.mavlink.link import MavlinkLink
 from services.drone_agent.mavlink.sequences import Frames
 from services.drone_agent.mavlink.view import VehicleView
@@ -225,23 +224,7 @@ def test_a_stream_of_random_mavlink_bytes_is_logged_once_per_kind(caplog: pytest
 
 
 # ------------------------------------------------------------------ H.264 datagrams
-def encoded(n: int, size: tuple[int, int] = (48, 64)) -> list[bytes]:
-    encoder = av.CodecContext.create("libx264", "w")
-    encoder.width, encoder.height, encoder.pix_fmt = size[1], size[0], "yuv420p"
-    encoder.time_base, encoder.framerate, encoder.gop_size = Fraction(1, 10), Fraction(10), 3
-    encoder.options = {"preset": "ultrafast", "tune": "zerolatency"}
-    encoder.open()
-    rng = np.random.default_rng(0)
-    units = []
-    for i in range(n):
-        image = rng.integers(0, 255, (*size, 3), dtype=np.uint8)
-        frame = av.VideoFrame.from_ndarray(image, format="bgr24").reformat(format="yuv420p")
-        frame.pts = i
-        units += [insert_capture_sei(bytes(p), 1_000_000 + i) for p in encoder.encode(frame)]
-    return units
-
-
-UNITS = encoded(4)
+UNITS = encoded(4, (48, 64), gop=3)
 
 
 @pytest.fixture(scope="module")

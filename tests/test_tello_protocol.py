@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import logging
 import math
-from fractions import Fraction
 
-import av
-import numpy as np
 import pytest
+from h264_units import datagrams, encoded
 
 from services.drone_agent.tello.backend import TelloConfig, TelloVehicle, return_velocity
 from services.drone_agent.tello.protocol import (
@@ -109,37 +107,21 @@ def _free_udp() -> int:
         return s.getsockname()[1]
 
 
-def _encoded(n: int, size=(96, 128)) -> list[bytes]:
-    encoder = av.CodecContext.create("libx264", "w")
-    encoder.width, encoder.height, encoder.pix_fmt = size[1], size[0], "yuv420p"
-    encoder.time_base, encoder.framerate, encoder.gop_size = Fraction(1, 10), Fraction(10), 5
-    encoder.options = {"preset": "ultrafast", "tune": "zerolatency"}
-    encoder.open()
-    rng = np.random.default_rng(0)
-    units = []
-    for i in range(n):
-        image = rng.integers(0, 255, (*size, 3), dtype=np.uint8)
-        frame = av.VideoFrame.from_ndarray(image, format="bgr24").reformat(format="yuv420p")
-        frame.pts = i
-        units += [insert_capture_sei(bytes(p), 1_000_000 + i) for p in encoder.encode(frame)]
-    return units
-
-
-def _datagrams(unit: bytes) -> list[bytes]:
-    return [unit[k:k + DATAGRAM_BYTES] for k in range(0, len(unit), DATAGRAM_BYTES)]
+def _encoded(n: int) -> list[bytes]:
+    return encoded(n, (96, 128), gop=5)  # keyframes at 0, 5 and 10: the resync test counts on the one at 5
 
 
 def test_real_h264_decodes_with_the_capture_time_from_the_sei_and_only_the_newest_frame_is_kept():
     units = _encoded(4)
     assert [read_capture_ns(u) for u in units] == [1_000_000, 1_000_001, 1_000_002, 1_000_003]
     decoder = NewestFrameDecoder()
-    fresh = [decoder.feed(d, arrival_ns=5) for d in _datagrams(units[0])]
+    fresh = [decoder.feed(d, arrival_ns=5) for d in datagrams(units[0])]
     assert fresh[-1] and not any(fresh[:-1])  # the frame comes out with its last datagram, not one frame later
     frame, capture_ns = decoder.take()  # type: ignore[misc]
     assert (frame.width, frame.height, capture_ns) == (128, 96, 1_000_000)
     assert decoder.take() is None  # once
     for unit in units[1:]:
-        for d in _datagrams(unit):
+        for d in datagrams(unit):
             decoder.feed(d, arrival_ns=7)
     assert decoder.take()[1] == 1_000_003 and decoder.dropped == 2  # type: ignore[index]
 
@@ -150,7 +132,7 @@ def test_without_an_sei_the_capture_time_is_the_arrival_of_the_frames_first_data
     plain = unit[:at] + unit[at + len(insert_capture_sei(b"", 1_000_000)) - 0:]
     assert read_capture_ns(plain) is None
     decoder = NewestFrameDecoder()
-    for i, d in enumerate(_datagrams(plain)):
+    for i, d in enumerate(datagrams(plain)):
         decoder.feed(d, arrival_ns=100 + i)
     assert decoder.take()[1] == 100  # type: ignore[index]
 
@@ -159,14 +141,14 @@ def test_a_truncated_packet_is_logged_once_and_the_decoder_resyncs_at_the_next_k
     units = _encoded(12)
     decoder = NewestFrameDecoder()
     with caplog.at_level(logging.WARNING, "skyhand.tello.video"):
-        for d in _datagrams(units[0]):
+        for d in datagrams(units[0]):
             decoder.feed(d, 1)
         decoder.take()
         for unit in units[1:3]:  # cut in half: garbage for the decoder
             decoder.feed(unit[:len(unit) // 2][:DATAGRAM_BYTES - 1], 1)
         decoder.feed(b"\x00\x00\x00\x01\x65" + bytes(range(256)) * 3, 1)
         for unit in units[5:]:  # from the keyframe at frame 5 on
-            for d in _datagrams(unit):
+            for d in datagrams(unit):
                 decoder.feed(d, 1)
     got = decoder.take()
     assert got is not None and got[1] == 1_000_011
