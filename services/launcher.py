@@ -31,6 +31,19 @@ def wait_for_port(host: str, port: int, timeout_s: float) -> bool:
         time.sleep(0.05)
 
 
+def end_process(process: subprocess.Popen, timeout_s: float) -> int | None:
+    """Asks ``process`` to end (SIGTERM) and gives it ``timeout_s``; then kills it and waits as long again. Its exit
+    status."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout_s)
+    return process.returncode
+
+
 @dataclass
 class Child:
     name: str
@@ -71,13 +84,7 @@ class Launcher:
         return next((c for c in reversed(self.children) if c.name == name), None)
 
     def stop(self, child: Child, timeout_s: float = 5.0) -> int | None:
-        if child.process.poll() is None:
-            child.process.send_signal(signal.SIGTERM)
-            try:
-                child.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                child.process.kill()
-                child.process.wait(timeout_s)
+        end_process(child.process, timeout_s)
         if child.log_file:
             child.log_file.close()
         return child.process.returncode

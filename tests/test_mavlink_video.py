@@ -24,6 +24,7 @@ from services.drone_agent.mavlink.backend import MavlinkConfig, MavlinkVehicle, 
 from services.drone_agent.mavlink.camera import LocalCamera
 from services.drone_agent.mavlink.modes import Autopilot
 from services.drone_agent.vehicle import CameraImage, FlightState
+from services.launcher import end_process
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -126,12 +127,7 @@ def test_the_demos_flags_and_settings_fly_the_emulator_as_a_command(autopilot):
             first_image(vehicle, 10.0)
         assert process.poll() is None, "".join(output)
     finally:
-        process.terminate()
-        try:
-            process.wait(5.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(5.0)
+        end_process(process, 5.0)
         reader.join(2.0)
     assert "tcp off" in "".join(output)  # a named udp port turns ArduPilot's default tcp 5760 off
 

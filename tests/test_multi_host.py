@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from services.launcher import end_process
+
 ROOT = Path(__file__).resolve().parent.parent
 IP = shutil.which("ip") or "ip"  # the tests are skipped where there is none
 # Bytes a second the drone's host sends onto the LAN, with frames going to an edge worker and without (measured
@@ -147,13 +149,7 @@ class Fleet:
         return child
 
     def stop(self, name: str) -> None:
-        child = self.children[name]
-        child.terminate()
-        try:
-            child.wait(10)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait(5)
+        end_process(self.children[name], 10.0)
 
     def stop_all(self) -> None:
         for name in reversed(list(self.children)):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from services.launcher import end_process
+
 ROOT = Path(__file__).resolve().parent.parent
 IP = shutil.which("ip") or "/usr/sbin/ip"
 
@@ -120,11 +122,7 @@ def test_djitellopy_connects_streams_reads_state_flies_and_lands_against_the_emu
         run = subprocess.run([IP, "netns", "exec", client, sys.executable, "-c", CLIENT, address], cwd=ROOT, env=env,
                              capture_output=True, text=True, timeout=90)
     finally:
-        emulator.terminate()
-        try:
-            emulator.wait(10)
-        except subprocess.TimeoutExpired:
-            emulator.kill()
+        end_process(emulator, 10.0)
         log.close()
     lines = [line for line in run.stdout.splitlines() if line.startswith("RESULT ")]
     assert lines, f"djitellopy failed:\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}\n" \
