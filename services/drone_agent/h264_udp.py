@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import logging
 import socket
-import threading
 import time
 from urllib.parse import urlsplit
 
 import av
 import numpy as np
 
+from services.drone_agent.camera_thread import ThreadedCamera
 from services.drone_agent.vehicle import CameraImage
 from shared.latest import Latest
 
@@ -158,20 +158,14 @@ class NewestFrameDecoder:
             self._log.warning("%s; the decoder resyncs at the next keyframe (said once)", what)
 
 
-class H264UdpCamera:
+class H264UdpCamera(ThreadedCamera[tuple[av.VideoFrame, int]]):
     """A Camera fed by H.264 datagrams on ``bind:port``: a receiver thread; ``read()`` gives the newest frame once."""
 
     def __init__(self, bind: str, port: int, hfov_deg: float, logger: logging.Logger | None = None) -> None:
         self.bind, self.port = bind, port
-        self._hfov = hfov_deg
         self._decoder = NewestFrameDecoder(logger)
-        self._stop = threading.Event()
+        super().__init__(hfov_deg, self._decoder.newest)
         self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-
-    @property
-    def hfov_deg(self) -> float:
-        return self._hfov
 
     @property
     def decoder(self) -> NewestFrameDecoder:
@@ -188,27 +182,16 @@ class H264UdpCamera:
         sock.settimeout(0.2)
         self._sock = sock
         self._stop.clear()
-        self._thread = threading.Thread(target=self._receive, name=f"h264-udp-{self.port}", daemon=True)
-        self._thread.start()
+        self._start_thread(self._receive, f"h264-udp-{self.port}")
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        super().close()
         if self._sock is not None:
             self._sock.close()
             self._sock = None
 
-    def wait_new(self, timeout_s: float) -> bool:
-        return self._decoder.newest.wait_new(timeout_s)
-
-    def read(self) -> CameraImage | None:
-        # Converted here, not as decoded: a frame dropped unread never costs a conversion.
-        newest = self._decoder.take()
-        if newest is None:
-            return None
-        frame, capture_ns = newest
+    def _image(self, item: tuple[av.VideoFrame, int]) -> CameraImage:
+        frame, capture_ns = item
         bgr: np.ndarray = frame.to_ndarray(format="bgr24")
         return CameraImage(bgr=bgr, capture_ns=capture_ns)
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import cv2
 
+from services.drone_agent.camera_thread import ThreadedCamera
 from services.drone_agent.vehicle import CameraImage
 from shared.latest import Latest
 
@@ -37,20 +38,13 @@ class NoCamera:
         return None
 
 
-class LocalCamera:
+class LocalCamera(ThreadedCamera[CameraImage]):
     def __init__(self, source: int | str, fps: float, hfov_deg: float, loop: bool = True) -> None:
+        super().__init__(hfov_deg, Latest[CameraImage]())
         self.source = int(source) if isinstance(source, str) and source.strip().isdigit() else source
         self.fps = fps
         self.loop = loop
-        self._hfov = hfov_deg
-        self._newest = Latest[CameraImage]()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.ended = threading.Event()  # a file played to its end without loop
-
-    @property
-    def hfov_deg(self) -> float:
-        return self._hfov
 
     @property
     def is_file(self) -> bool:
@@ -58,20 +52,10 @@ class LocalCamera:
 
     def start(self) -> None:
         if self._thread is None:
-            self._thread = threading.Thread(target=self._capture, name="mavlink-camera", daemon=True)
-            self._thread.start()
+            self._start_thread(self._capture, "mavlink-camera")
 
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-
-    def wait_new(self, timeout_s: float) -> bool:
-        return self._newest.wait_new(timeout_s)
-
-    def read(self) -> CameraImage | None:
-        return self._newest.take(0.0)
+    def _image(self, item: CameraImage) -> CameraImage:
+        return item
 
     def _open(self) -> cv2.VideoCapture | None:
         if isinstance(self.source, int):
