@@ -17,7 +17,9 @@ from pathlib import Path
 
 import cv2
 
+from services.drone_agent.camera_thread import ThreadedCamera
 from services.drone_agent.vehicle import CameraImage
+from shared.latest import Latest
 
 log = logging.getLogger("skyhand.mavlink.camera")
 
@@ -36,23 +38,13 @@ class NoCamera:
         return None
 
 
-class LocalCamera:
+class LocalCamera(ThreadedCamera[CameraImage]):
     def __init__(self, source: int | str, fps: float, hfov_deg: float, loop: bool = True) -> None:
+        super().__init__(hfov_deg, Latest[CameraImage]())
         self.source = int(source) if isinstance(source, str) and source.strip().isdigit() else source
         self.fps = fps
         self.loop = loop
-        self._hfov = hfov_deg
-        self._newest: CameraImage | None = None
-        self._given: CameraImage | None = None
-        self._lock = threading.Lock()
-        self._fresh = threading.Event()  # an image not yet read
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.ended = threading.Event()  # a file played to its end without loop
-
-    @property
-    def hfov_deg(self) -> float:
-        return self._hfov
 
     @property
     def is_file(self) -> bool:
@@ -60,25 +52,10 @@ class LocalCamera:
 
     def start(self) -> None:
         if self._thread is None:
-            self._thread = threading.Thread(target=self._capture, name="mavlink-camera", daemon=True)
-            self._thread.start()
+            self._start_thread(self._capture, "mavlink-camera")
 
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-
-    def wait_new(self, timeout_s: float) -> bool:
-        return self._fresh.wait(timeout_s)
-
-    def read(self) -> CameraImage | None:
-        with self._lock:
-            self._fresh.clear()
-            if self._newest is None or self._newest is self._given:
-                return None
-            self._given = self._newest
-            return self._newest
+    def _image(self, item: CameraImage) -> CameraImage:
+        return item
 
     def _open(self) -> cv2.VideoCapture | None:
         if isinstance(self.source, int):
@@ -124,10 +101,7 @@ class LocalCamera:
                     return True
                 log.warning("camera %r stopped giving images; opening it again", self.source)
                 return False
-            image = CameraImage(bgr=bgr, capture_ns=time.time_ns())
-            with self._lock:
-                self._newest = image
-                self._fresh.set()
+            self._newest.set(CameraImage(bgr=bgr, capture_ns=time.time_ns()))
             if period:
                 due += period
                 self._stop.wait(max(0.0, due - time.monotonic()))
