@@ -44,14 +44,6 @@ def test_scenario_commands_are_executed_in_order(tmp_path):
     assert (tmp_path / "trajectory.png").stat().st_size > 10_000
 
 
-def test_landmark_templates_without_photos(tmp_path):
-    code, report, output = fly(tmp_path, "--imagery", "landmark-templates")
-    assert code == 0, output[-4000:]
-    assert report["imagery"] == "landmark-templates"
-    assert report["commands_executed"] == report["commands_intended"]
-    assert "landmark templates" in output
-
-
 def test_worker_restart_mid_flight_hovers_then_resumes(tmp_path):
     code, report, output = fly(tmp_path, "--restart-worker-at", "6", "--restart-gap", "3")
     assert code == 0, output[-4000:]
@@ -70,6 +62,7 @@ def test_a_drone_adrift_out_of_range_is_flown_back_within_reach(tmp_path):
     code, report, output = fly(tmp_path, "--scenario", str(scenario), "--imagery", "landmark-templates",
                                "--recover-after", "1", "--log-level", "INFO")
     assert code == 0, output[-4000:]
+    assert report["imagery"] == "landmark-templates" and "landmark templates" in output  # flown without photos
     assert report["completed"] and report["false_actions"] == []
     assert report["approach_moves"] >= 5, output[-4000:]
     log = (tmp_path / "logs" / "commander.log").read_text()

@@ -235,16 +235,6 @@ def fly(network: Network, tmp_path: Path, worker_hosts: tuple[str, ...], *, rout
         fleet.stop_all()
 
 
-def test_a_scenario_flies_with_the_drone_agent_on_another_host(network, tmp_path):
-    flight = fly(network, tmp_path, worker_hosts=("edge",))
-    seen, fleet = flight.seen, flight.fleet
-    assert seen.get("sender") == "companion", fleet.logs()  # telemetry crossed from the drone's host
-    assert seen.get("done") and not seen.get("failed"), f"{seen}\n{fleet.logs()}"
-    assert seen.get("state") == "landed", f"{seen}\n{fleet.logs()}"
-    # The frames went to the edge's worker: the measure the onboard test relies on sees them.
-    assert flight.drone_sent_bps() > FRAMES_CROSS_BPS, flight.drone_sent_bps()
-
-
 def test_recognition_onboard_keeps_the_frames_on_the_drone(network, tmp_path):
     """A vision worker on the companion, behind a router of its own joined to the edge's: the flight is commanded
     from the edge as before, but only gestures, telemetry and acks cross the link, not the frames."""
@@ -281,8 +271,11 @@ def test_an_edge_machine_leaves_mid_flight_and_the_other_takes_over(network, tmp
 
     flight = fly(network, tmp_path, worker_hosts=("edge-a", "edge-b"), mid_flight=stop_first_edge)
     seen = flight.seen
+    assert seen.get("sender") == "companion", flight.fleet.logs()  # telemetry crossed from the drone's host
     assert seen.get("done") and not seen.get("failed"), f"{seen}\n{flight.fleet.logs()}"
     assert seen.get("state") == "landed"
+    # The frames went to the edge's workers: the measure the onboard tests rely on sees them.
+    assert flight.drone_sent_bps() > FRAMES_CROSS_BPS, flight.drone_sent_bps()
     before = {w for t, w in seen["gestures"] if t < stopped_at[0]}
     after = {w for t, w in seen["gestures"] if t > stopped_at[0] + 1.0}
     assert before == {"worker-edge-a", "worker-edge-b"}, before  # the two split the frames
