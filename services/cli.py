@@ -215,7 +215,7 @@ def cmd_status(args: argparse.Namespace) -> int:
         report = summarise(collect(bus, args.listen))
     if args.json:
         print(json.dumps({"ready": report.ready, "missing": report.missing, "errors": report.errors,
-                          "lines": report.lines}))
+                          "warnings": report.warnings, "lines": report.lines}))
     else:
         print("\n".join(report.lines))
     return 0 if report.ready else 1

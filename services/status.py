@@ -3,8 +3,11 @@
 For an operator about to fly, or after swapping an edge machine: which services are alive (their liveliness tokens),
 what the drone reports, the safety monitor's verdict (its fault code and reason), and which vision workers are
 reading frames, with what model and how fast. Two live copies of a role that runs once (shared/roles.py) are an
-error, not a drone ready to fly. `collect` listens on the bus for a couple of seconds; `summarise`
-turns what it heard into the report and says what is missing for a flight (pure, so it is tested without Zenoh).
+error, not a drone ready to fly. Each service's dropped messages (its Health) are listed where there are any; a
+forged, unsigned or replayed command at the drone agent or a worker is a warning (someone is sending on the command
+channel without the drone's key, or resending what they caught), not a reason to stay on the ground. `collect`
+listens on the bus for a couple of seconds; `summarise` turns what it heard into the report and says what is missing
+for a flight (pure, so it is tested without Zenoh).
 """
 
 from __future__ import annotations
@@ -17,11 +20,14 @@ from dataclasses import dataclass, field
 
 from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import Gesture, Safety, Telemetry
+from shared.messages import DropCategory, Gesture, Health, Safety, Telemetry
 from shared.roles import Claim, Presence, clashes_among
 
 # What a flight needs, in the order the report lists it.
 NEEDED = (Service.DRONE_AGENT, Service.VISION_WORKER, Service.COMMANDER, Service.SAFETY_MONITOR)
+# The services that obey the signed kinds, and the drops there that say someone is trying the command channel.
+GUARDED = (Service.DRONE_AGENT, Service.VISION_WORKER)
+ATTACKS = (DropCategory.FORGED, DropCategory.UNSIGNED, DropCategory.REPLAYED)
 
 
 @dataclass
@@ -42,6 +48,7 @@ class Observation:
     telemetry: Telemetry | None = None
     safety: Safety | None = None
     workers: dict[str, WorkerReadings] = field(default_factory=dict)
+    health: dict[tuple[str, str], Health] = field(default_factory=dict)  # (service, instance) -> the newest
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,7 @@ class StatusReport:
     lines: list[str]
     missing: list[str]
     errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def ready(self) -> bool:
@@ -93,9 +101,19 @@ def summarise(obs: Observation) -> StatusReport:
         rate = w.gestures / obs.listened_s if obs.listened_s > 0 else 0.0
         proc = f", {statistics.median(w.processing_ms):.1f} ms p50 a frame" if w.processing_ms else ""
         lines.append(f"  recognition     {name}: {rate:.1f} frames/s, model {w.model_hash or '?'}{proc}")
+    warnings: list[str] = []
+    for (name, instance), h in sorted(obs.health.items()):
+        if h.drops_total == 0:
+            continue
+        counts = ", ".join(f"{c.value} {h.drops.of(c)}" for c in DropCategory if h.drops.of(c))
+        lines.append(f"  drops           {name} {instance}: {counts}")
+        if name in {g.value for g in GUARDED}:
+            warnings.extend(f"{n} {c.value} command{'s' if n > 1 else ''} dropped by {name} {instance}"
+                            for c in ATTACKS if (n := h.drops.of(c)))
+    lines.extend(f"  warning         {warning}" for warning in warnings)
     lines.extend(f"  error           {error}" for error in errors)
     lines.append("ready to fly" if not missing and not errors else "not ready: " + "; ".join(errors + missing))
-    return StatusReport(lines, missing, errors)
+    return StatusReport(lines, missing, errors, warnings)
 
 
 def collect(bus: Bus, listen_s: float) -> Observation:
@@ -136,8 +154,14 @@ def collect(bus: Bus, listen_s: float) -> Observation:
             w.model_hash = g.model_hash
             w.processing_ms.append((g.publish_ns - g.received_ns) / 1e6)
 
+    def on_health(h: Health) -> None:
+        with lock:
+            if listening:
+                obs.health[(h.service, h.instance)] = h
+
     for service in NEEDED:
         bus.watch_tokens(service, on_token(service))
+    bus.subscribe_health(on_health)
     bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
     bus.subscribe(Topic.SAFETY, Safety, on_safety)
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)

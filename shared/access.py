@@ -9,7 +9,7 @@ Zenoh configuration.
 
 from __future__ import annotations
 
-from shared.keys import ROOT, Topic
+from shared.keys import ROOT, Service, Topic
 
 # The keys each role publishes on, for every drone.
 ROLE_TOPICS: dict[str, tuple[Topic, ...]] = {
@@ -21,12 +21,26 @@ ROLE_TOPICS: dict[str, tuple[Topic, ...]] = {
     "emulator": (Topic.SCENARIO,),  # a vehicle emulator's ground truth
     "observer": (),  # skyhand status, a recorder, the zenoh tool: read only
 }
+_SERVICES = {service.value for service in Service}
 EVERYONE_MESSAGES = ["declare_subscriber", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
                      "query", "reply", "declare_queryable"]
 
 
 class AccessError(ValueError):
     pass
+
+
+def role_keys(role: str) -> list[str]:
+    """The key expressions ``role`` may put on, for every drone: its topics, and the Health of its own service's
+    instances where the role is a service (operators and observers run one-off commands that send no Health)."""
+    keys = [f"{ROOT}/*/{topic.value}" for topic in ROLE_TOPICS[role]]
+    if role in _SERVICES:
+        keys.append(f"{ROOT}/*/health/{role}/*")
+    return keys
+
+
+def _publishes(role: str) -> bool:
+    return bool(role_keys(role))
 
 
 def access_control(roles: dict[str, list[str]]) -> dict:
@@ -42,14 +56,14 @@ def access_control(roles: dict[str, list[str]]) -> dict:
         {"id": "everyone-receives", "messages": ["put", "delete"], "flows": ["egress"], "permission": "allow",
          "key_exprs": [everything]},
     ]
-    for role, topics in ROLE_TOPICS.items():
-        if topics:
+    for role in ROLE_TOPICS:
+        if _publishes(role):
             rules.append({"id": f"{role}-publishes", "messages": ["put", "delete"], "flows": ["ingress"],
-                          "permission": "allow", "key_exprs": [f"{ROOT}/*/{topic.value}" for topic in topics]})
+                          "permission": "allow", "key_exprs": role_keys(role)})
     subjects = [{"id": f"user-{user}", "usernames": [user]} for user in sorted(roles)]
     policies = [{"id": f"user-{user}", "subjects": [f"user-{user}"],
                  "rules": ["everyone-reads", "everyone-receives",
-                           *(f"{role}-publishes" for role in granted if ROLE_TOPICS[role])]}
+                           *(f"{role}-publishes" for role in granted if _publishes(role))]}
                 for user, granted in sorted(roles.items())]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

@@ -22,8 +22,8 @@ from shared.access import access_control
 from shared.auth import Verifier, find_key, fingerprint
 from shared.codec import DropLog, encode
 from shared.config import BusSettings, TlsSettings
-from shared.messages import Message
-from shared.port import Latest, QoS, accept
+from shared.messages import Health, Message
+from shared.port import HEALTH_SERVICES, Latest, QoS, accept, health_of
 from shared.roles import Claim, DuplicateRole
 from shared.stamp import Stamp
 
@@ -227,12 +227,33 @@ class Bus:
                         self.drone, self.drone)
         self._keep: list[object] = []
         self._closed = False
+        self._started = time.monotonic()
         self.claim = Claim(service, self.instance, time.time_ns(), str(self.session.zid()))
         try:
             self._token = self._declare_one_of_a_kind(settings.role_check_s, stop)
         except BaseException:
             self.session.close()
             raise
+        self._health_stop = threading.Event()
+        self._health_thread: threading.Thread | None = None
+        if service in HEALTH_SERVICES and settings.health_period_s > 0:
+            self._health_thread = threading.Thread(target=self._send_health, args=(settings.health_period_s,),
+                                                   name=f"health-{service.value}", daemon=True)
+            self._health_thread.start()
+
+    def health(self) -> Health:
+        """This service's Health now, as it is published every ``health_period_s``."""
+        return health_of(self.service, self.instance, time.monotonic() - self._started, self.drops)
+
+    def _send_health(self, period_s: float) -> None:
+        key = keys.health(self.drone, self.service, self.instance)
+        publisher: Publisher[Health] = Publisher(self.session, key, QoS.STATE,
+                                                 Stamp(self.drone, self.instance, self.channel_key))
+        while not self._health_stop.wait(period_s):  # ends when close() sets it
+            try:
+                publisher.put(self.health())
+            except zenoh.ZError as exc:  # a session closing under it: the next round, if any, tries again
+                log.debug("health not sent: %s", exc)
 
     def _declare_one_of_a_kind(self, window_s: float, stop: threading.Event | None) -> zenoh.LivelinessToken:
         """Declares this service's token unless its role is taken (shared/roles.py has the rule): raises
@@ -319,6 +340,12 @@ class Bus:
         self.subscribe(which, expected, latest.set)
         return latest
 
+    def subscribe_health(self, on_health: Callable[[Health], None]) -> None:
+        """``on_health`` for every service's Health on this drone, each checked as any other message is."""
+        key = keys.health_pattern(self.drone)
+        sub = self.session.declare_subscriber(key, self._decoder(Health, on_health))
+        self._keep.append(sub)
+
     def watch_tokens(self, service: keys.Service, on_change: Callable[[Claim, bool], None]) -> None:
         """``on_change(claim, alive)`` for every liveliness token of ``service``, each copy of an instance on its own,
         starting with those alive now."""
@@ -352,6 +379,9 @@ class Bus:
         if self._closed:
             return
         self._closed = True
+        self._health_stop.set()
+        if self._health_thread is not None:
+            self._health_thread.join(5.0)
         try:
             self._token.undeclare()
         finally:

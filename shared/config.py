@@ -55,6 +55,8 @@ class BusSettings(BaseModel):
     # How long a starting service watches for a copy of its role started at the same moment (shared/roles.py):
     # far longer than a liveliness token takes to cross the routers, short enough not to slow a start.
     role_check_s: float = Field(0.5, ge=0.0, le=10.0)
+    # How often a service publishes its Health (uptime and dropped messages, shared/messages.py); 0: never.
+    health_period_s: float = Field(1.0, ge=0.0, le=60.0)
 
     @field_validator("roles")
     @classmethod

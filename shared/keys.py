@@ -9,6 +9,8 @@
     skyhand/v1/<drone>/model              a gesture model offered to the running vision workers
     skyhand/v1/<drone>/model/status       each worker's answer: the model hash it now uses
     skyhand/v1/<drone>/sim/scenario       the simulator's scenario progress (simulated drones only)
+    skyhand/v1/<drone>/health/<service>/<instance>         each service's Health about once a second: uptime
+                                          and its dropped messages by category (forged, replayed, …)
     skyhand/v1/<drone>/alive/<service>/<instance>/<mark>   liveliness token of every running service; the mark
                                           (start time and session id, shared/roles.py) tells two copies apart
 """
@@ -73,6 +75,16 @@ def alive_pattern(drone: str, service: Service | None = None) -> str:
     return f"{ROOT}/{check_id(drone, 'drone id')}/alive/{tail}"
 
 
+def health(drone: str, service: Service, instance: str) -> str:
+    """Where one service instance publishes its Health."""
+    return f"{ROOT}/{check_id(drone, 'drone id')}/health/{service.value}/{check_id(instance, 'instance id')}"
+
+
+def health_pattern(drone: str) -> str:
+    """Every service's Health for ``drone``."""
+    return f"{ROOT}/{check_id(drone, 'drone id')}/health/**"
+
+
 @dataclass(frozen=True)
 class ParsedKey:
     drone: str
@@ -80,6 +92,7 @@ class ParsedKey:
     service: Service | None = None
     instance: str | None = None
     mark: str | None = None
+    health: bool = False  # a health key: service and instance say whose
 
 
 def parse(key: str) -> ParsedKey:
@@ -96,6 +109,12 @@ def parse(key: str) -> ParsedKey:
             raise KeyGrammarError(f"unknown service {parts[1]!r} in {key!r}") from exc
         mark = check_id(parts[3], "token mark") if len(parts) == 4 else None
         return ParsedKey(drone, None, service, check_id(parts[2], "instance id"), mark)
+    if parts[0] == "health" and len(parts) == 3:
+        try:
+            service = Service(parts[1])
+        except ValueError as exc:
+            raise KeyGrammarError(f"unknown service {parts[1]!r} in {key!r}") from exc
+        return ParsedKey(drone, None, service, check_id(parts[2], "instance id"), health=True)
     try:
         return ParsedKey(drone, Topic(rest))
     except ValueError as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from typing import Generic, TypeVar
@@ -16,8 +17,8 @@ from typing import Generic, TypeVar
 from shared import keys
 from shared.auth import Verifier
 from shared.codec import DropLog, encode
-from shared.messages import Message
-from shared.port import Latest, QoS, accept
+from shared.messages import Health, Message
+from shared.port import HEALTH_SERVICES, Latest, QoS, accept, health_of
 from shared.stamp import Stamp
 
 log = logging.getLogger("skyhand.memory_bus")
@@ -108,6 +109,8 @@ class MemoryBus:
         self.service = service
         self.instance = keys.check_id(instance, "instance id")
         self.drops = DropLog(log)
+        self._started = time.monotonic()
+        self._health_stamp = Stamp(self.drone, self.instance, channel_key)
         self._handlers: list[Callable[[bytes], None]] = []
         self._closed = False
         hub.set_alive(drone, service, instance, True)
@@ -142,6 +145,18 @@ class MemoryBus:
 
     def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
         self.hub.watch_alive(self.drone, service, on_change)
+
+    def health(self) -> Health:
+        return health_of(self.service, self.instance, time.monotonic() - self._started, self.drops)
+
+    def publish_health(self) -> Health | None:
+        """Sends this service's Health on its key now, as the Zenoh bus does every ``health_period_s`` (here only
+        when asked, so a test's messages stay in the order it chose); None for a one-off command's bus."""
+        if self.service not in HEALTH_SERVICES:
+            return None
+        health = self._health_stamp(self.health())
+        self.hub.put(keys.health(self.drone, self.service, self.instance), health)
+        return health
 
     def close(self) -> None:
         if self._closed:

@@ -12,7 +12,7 @@ import time
 from enum import StrEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared.safety import Fault, SafetyLevel
 
@@ -227,6 +227,58 @@ class ScenarioStatus(Message):
     true_position_m: tuple[float, float, float] | None = None  # the simulated drone's true position (world frame)
 
 
+class DropCategory(StrEnum):
+    """Why a service dropped a message, in a few stable words (shared.codec.drop_category reads them off a reason)."""
+
+    FORGED = "forged"  # a signature that does not match the drone's key: forged, or altered on the way
+    UNSIGNED = "unsigned"  # a kind that must be signed, without a signature, on a drone with a key
+    REPLAYED = "replayed"  # not newer than the last one accepted from its sender
+    EXPIRED = "expired"  # signed outside the time window around now: an old one replayed, or a clock off
+    MALFORMED = "malformed"  # bytes that are not a valid message (or a frame that cannot be read)
+    WRONG_DRONE = "wrong_drone"  # a message for another drone on this drone's key
+    OTHER = "other"
+
+
+class DropCounts(BaseModel):
+    """A service's dropped messages since it started, one count per :class:`DropCategory`."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    forged: Annotated[int, Field(ge=0)] = 0
+    unsigned: Annotated[int, Field(ge=0)] = 0
+    replayed: Annotated[int, Field(ge=0)] = 0
+    expired: Annotated[int, Field(ge=0)] = 0
+    malformed: Annotated[int, Field(ge=0)] = 0
+    wrong_drone: Annotated[int, Field(ge=0)] = 0
+    other: Annotated[int, Field(ge=0)] = 0
+
+    def of(self, category: DropCategory) -> int:
+        return int(getattr(self, category.value))
+
+    @property
+    def total(self) -> int:
+        return sum(self.of(c) for c in DropCategory)
+
+
+class Health(Message):
+    """What a running service says of itself about once a second (``health/<service>/<instance>``): how long it
+    has run and what it dropped, so forged or replayed commands are seen on the bus, not only in its log."""
+
+    kind: Literal["health"] = "health"
+    service: str
+    instance: str
+    uptime_s: float = Field(ge=0.0)
+    drops: DropCounts = Field(default_factory=DropCounts)
+    drops_total: Annotated[int, Field(ge=0)] = 0
+
+    @model_validator(mode="after")
+    def _total_is_the_sum(self) -> Health:
+        # A reader may trust either; a sender that disagrees with itself is malformed.
+        if self.drops_total != self.drops.total:
+            raise ValueError(f"drops_total {self.drops_total} is not the sum of the categories ({self.drops.total})")
+        return self
+
+
 KINDS: dict[str, type[Message]] = {
     "frame": Frame,
     "telemetry": Telemetry,
@@ -237,4 +289,5 @@ KINDS: dict[str, type[Message]] = {
     "model_update": ModelUpdate,
     "model_status": ModelStatus,
     "scenario_status": ScenarioStatus,
+    "health": Health,
 }

@@ -14,7 +14,7 @@ from typing import Generic, Protocol, TypeVar
 from shared import keys
 from shared.auth import Verifier
 from shared.codec import DecodeError, DropLog, decode
-from shared.messages import Message, now_ns
+from shared.messages import Health, Message, now_ns
 
 M = TypeVar("M", bound=Message)
 
@@ -70,6 +70,18 @@ def accept(payload: bytes, expected: type[M], drone: str, key: str, drops: DropL
     return message
 
 
+# One-off commands (skyhand status, model push, the zenoh tool) run as recorders: observers, whose role may not
+# publish, and whose drops end with the command. Every other service sends its Health.
+HEALTH_SERVICES = frozenset(set(keys.Service) - {keys.Service.RECORDER})
+
+
+def health_of(service: keys.Service, instance: str, uptime_s: float, drops: DropLog) -> Health:
+    """A service's Health now: what its bus has dropped so far, by category."""
+    counts = drops.by_category()
+    return Health(stamp_ns=now_ns(), service=service.value, instance=instance, uptime_s=max(0.0, uptime_s),
+                  drops=counts, drops_total=counts.total)
+
+
 class PublisherPort(Protocol[M]):
     key: str
 
@@ -89,4 +101,5 @@ class MessageBus(Protocol):
     def subscribe(self, which: keys.Topic, expected: type[M], on_message: Callable[[M], None]) -> None: ...
     def latest(self, which: keys.Topic, expected: type[M]) -> Latest[M]: ...
     def watch_alive(self, service: keys.Service, on_change: Callable[[str, bool], None]) -> None: ...
+    def health(self) -> Health: ...
     def close(self) -> None: ...

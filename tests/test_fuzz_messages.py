@@ -24,7 +24,9 @@ from shared.messages import (
     CommandAck,
     FlightState,
     Frame,
+    DropCounts,
     Gesture,
+    Health,
     Message,
     ModelStatus,
     ModelUpdate,
@@ -55,6 +57,8 @@ VALID: dict[str, Message] = {
     "model_status": ModelStatus(drone=DRONE, stamp_ns=1, worker="w1", offered_sha256="0" * 64, accepted=True,
                                 model_hash="abc"),
     "scenario_status": ScenarioStatus(drone=DRONE, stamp_ns=1, scenario="demo", step=2),
+    "health": Health(drone=DRONE, stamp_ns=1, service="drone-agent", instance="a1", uptime_s=3.5,
+                     drops=DropCounts(forged=2, malformed=1), drops_total=3),
 }
 assert set(VALID) == set(KINDS), "a message kind without a fuzzed example"
 

@@ -11,7 +11,7 @@ from services.status import NEEDED, Observation, WorkerReadings, summarise
 from shared.bus import Bus, QoS
 from shared.config import BusSettings
 from shared.keys import Service, Topic
-from shared.messages import FlightState, Gesture, Safety, SafetyLevel, Telemetry
+from shared.messages import DropCounts, FlightState, Gesture, Health, Safety, SafetyLevel, Telemetry
 from shared.safety import Fault
 
 
@@ -68,6 +68,39 @@ def test_a_verdict_shows_its_fault_code_beside_its_reason():
     assert "  safety          hover (gestures_stale: gestures stale (1.2 s))" in summarise(obs).lines
 
 
+def health(service: Service, instance: str, **drops: int) -> Health:
+    counts = DropCounts(**drops)
+    return Health(drone="sky1", stamp_ns=1, service=service.value, instance=instance, uptime_s=12.0, drops=counts,
+                  drops_total=counts.total)
+
+
+def test_drops_are_listed_per_instance_and_attacks_on_the_agent_or_a_worker_are_warnings_not_errors():
+    obs = everything_alive()
+    quiet = summarise(obs).lines
+    obs.health = {("drone-agent", "companion"): health(Service.DRONE_AGENT, "companion", forged=12, malformed=2),
+                  ("vision-worker", "edge-a"): health(Service.VISION_WORKER, "edge-a", replayed=1, unsigned=3),
+                  ("vision-worker", "edge-b"): health(Service.VISION_WORKER, "edge-b"),
+                  ("commander", "main"): health(Service.COMMANDER, "main", forged=4, wrong_drone=1)}
+    report = summarise(obs)
+    assert report.ready and report.errors == []
+    assert report.warnings == ["12 forged commands dropped by drone-agent companion",
+                               "3 unsigned commands dropped by vision-worker edge-a",
+                               "1 replayed command dropped by vision-worker edge-a"]
+    added = [line for line in report.lines if line not in quiet]
+    assert added == ["  drops           commander main: forged 4, wrong_drone 1",
+                     "  drops           drone-agent companion: forged 12, malformed 2",
+                     "  drops           vision-worker edge-a: unsigned 3, replayed 1",
+                     *(f"  warning         {w}" for w in report.warnings)]
+    assert report.lines[-1] == "ready to fly"
+
+
+def test_health_with_nothing_dropped_changes_nothing():
+    obs = everything_alive()
+    quiet = summarise(obs).lines
+    obs.health = {("drone-agent", "companion"): health(Service.DRONE_AGENT, "companion")}
+    assert summarise(obs).lines == quiet
+
+
 def test_no_telemetry_or_verdict_is_not_ready():
     obs = everything_alive()
     obs.telemetry, obs.safety, obs.workers = None, None, {}
@@ -104,10 +137,12 @@ def test_status_reads_services_on_a_router_and_fails_when_one_is_missing(router,
         assert "hover (test)" in out
         assert "edge-a: " in out and "model abc123, 3.0 ms p50 a frame" in out
         assert out.strip().endswith("ready to fly")
+        assert "drops " not in out and "warning " not in out  # nothing was dropped
 
         services.pop(Service.COMMANDER).close()
         assert main(["status", "--connect", router, "--listen", "1.0", "--json", "--log-level", "WARNING"]) == 1
-        assert '"missing": ["no commander alive"]' in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert '"missing": ["no commander alive"]' in out and '"warnings": []' in out
     finally:
         stop.set()
         sender.join(5)

@@ -50,10 +50,12 @@ def test_subscribe_with_the_skyhand_decoder_prints_messages_as_json(router):
             publisher.put(Safety(drone="sky1", seq=seq, stamp_ns=1, level=SafetyLevel.LAND, reason="probe"))
             seq += 1
             try:
-                seen = lines.get(timeout=0.2)
+                line = lines.get(timeout=0.2)
             except queue.Empty:
                 continue
-        assert seen is not None, "the zenoh tool printed nothing within 20 s"
+            if json.loads(line).get("kind") == "safety":  # the probe's own Health comes on the same keys
+                seen = line
+        assert seen is not None, "the zenoh tool printed no safety message within 20 s"
         message = json.loads(seen)
         assert message["kind"] == "safety" and message["level"] == "land" and message["reason"] == "probe"
     finally:

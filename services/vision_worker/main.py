@@ -16,7 +16,7 @@ from services.vision_worker.sharding import ShardPlan
 from services.vision_worker.worker import RecognitionWorker
 from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import Frame, Gesture, ModelUpdate, now_ns
+from shared.messages import DropCategory, Frame, Gesture, ModelUpdate, now_ns
 from shared.port import MessageBus, QoS
 from shared.service import ServiceContext
 
@@ -61,7 +61,7 @@ def serve(bus: MessageBus, settings: WorkerSettings, stop: threading.Event, pipe
     worker = RecognitionWorker(pipeline, bus.instance,
                                ShardPlan(bus.instance, settings.shard, stall_s=settings.peer_stall_s),
                                max_frame_age_s=settings.max_frame_age_s, model_cache=settings.model_cache,
-                               reject=lambda reason: bus.drops.drop(camera, reason))
+                               reject=lambda reason: bus.drops.drop(camera, reason, DropCategory.MALFORMED))
     statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
     bus.subscribe(Topic.MODEL, ModelUpdate, lambda update: statuses.put(worker.on_model(update)))
     bus.watch_alive(Service.VISION_WORKER, worker.shards.on_alive)
