@@ -15,12 +15,13 @@ from pydantic import ValidationError
 from waiting import wait_until
 
 from services.launcher import free_port
-from shared import auth
+from shared import auth, keys
 from shared.access import AccessError, access_control
 from shared.bus import Bus, BusError, QoS, StoppedWhileConnecting, run_router
+from shared.codec import encode
 from shared.config import BusSettings, TlsSettings
 from shared.keys import Service, Topic
-from shared.messages import Action, Command, now_ns
+from shared.messages import Action, Command, Health, now_ns
 
 PASSWORDS = {"commander": "c-secret", "agent": "a-secret", "stranger": "s-secret"}
 ROLES = {"commander": ["commander"], "agent": ["drone-agent"], "stranger": ["observer"]}
@@ -86,6 +87,38 @@ def test_a_wrong_password_never_gets_in_and_a_missing_one_is_a_clear_error(secur
     with pytest.raises(BusError, match="needs a password"):
         Bus(clients["commander"].model_copy(update={"password_file": None}), "sky1", Service.COMMANDER,
             "commander-3", give_up_after_s=2)
+
+
+def test_each_role_puts_only_its_own_health_and_an_observer_reads_it(secured):
+    _, clients = secured
+    fast = {user: settings.model_copy(update={"health_period_s": 0.1}) for user, settings in clients.items()}
+    agent = Bus(fast["agent"], "sky1", Service.DRONE_AGENT, "agent-1", give_up_after_s=5)
+    commander = Bus(fast["commander"], "sky1", Service.COMMANDER, "commander-1", give_up_after_s=5)
+    impostor = Bus(fast["stranger"], "sky1", Service.VISION_WORKER, "impostor", give_up_after_s=5)  # an observer
+    observer = Bus(clients["stranger"], "sky1", Service.RECORDER, "observer", give_up_after_s=5)
+    heard: set[tuple[str, str]] = set()
+    lock = threading.Lock()
+
+    def on_health(h: Health) -> None:
+        with lock:
+            heard.add((h.service, h.instance))
+
+    def seen() -> set[tuple[str, str]]:
+        with lock:
+            return set(heard)
+
+    try:
+        observer.subscribe_health(on_health)
+        assert wait_until(lambda: {("drone-agent", "agent-1"), ("commander", "commander-1")} <= seen(), 5.0), seen()
+        # The commander's user putting a Health on the drone agent's key: dropped at the router.
+        forged = agent.health().model_copy(update={"instance": "ghost", "drone": "sky1"})
+        commander.session.put(keys.health("sky1", Service.DRONE_AGENT, "ghost"), encode(forged))
+        time.sleep(0.5)
+        assert ("drone-agent", "ghost") not in seen()
+        assert ("vision-worker", "impostor") not in seen()
+    finally:
+        for bus in (agent, commander, impostor, observer):
+            bus.close()
 
 
 def test_roles_are_checked_when_the_settings_are_read():
