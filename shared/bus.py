@@ -316,11 +316,18 @@ class Bus:
     def publisher(self, which: keys.Topic, qos: QoS) -> Publisher:
         return Publisher(self.session, self.key(which), qos, Stamp(self.drone, self.instance, self.channel_key))
 
-    def _decoder(self, expected: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
+    def _decoder(self, expected: type[M], on_message: Callable[[M], None],
+                 misplaced: Callable[[str, M], str | None] | None = None) -> Callable[[zenoh.Sample], None]:
+        """The subscriber's callback: ``misplaced`` says why a valid message does not belong on its key, if so."""
+
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             message = accept(sample.payload.to_bytes(), expected, self.drone, key, self.drops, self.verifier)
             if message is None:
+                return
+            wrong = misplaced(key, message) if misplaced is not None else None
+            if wrong is not None:
+                self.drops.drop(key, wrong)
                 return
             try:
                 on_message(message)
@@ -341,10 +348,18 @@ class Bus:
         return latest
 
     def subscribe_health(self, on_health: Callable[[Health], None]) -> None:
-        """``on_health`` for every service's Health on this drone, each checked as any other message is."""
-        key = keys.health_pattern(self.drone)
-        sub = self.session.declare_subscriber(key, self._decoder(Health, on_health))
+        """``on_health`` for every service's Health on this drone, each checked as any other message is, and on
+        the key of the service and instance it names: a router's rules let a role put only on its own service's
+        health keys, so a Health that names another service is one to drop."""
+        handle = self._decoder(Health, on_health, self._misplaced_health)
+        sub = self.session.declare_subscriber(keys.health_pattern(self.drone), handle)
         self._keep.append(sub)
+
+    @staticmethod
+    def _misplaced_health(key: str, health: Health) -> str | None:
+        if key == keys.health_key_of(health.drone, health.service, health.instance):
+            return None
+        return f"health of {health.service} {health.instance} on another's key"
 
     def watch_tokens(self, service: keys.Service, on_change: Callable[[Claim, bool], None]) -> None:
         """``on_change(claim, alive)`` for every liveliness token of ``service``, each copy of an instance on its own,

@@ -80,6 +80,14 @@ def health(drone: str, service: Service, instance: str) -> str:
     return f"{ROOT}/{check_id(drone, 'drone id')}/health/{service.value}/{check_id(instance, 'instance id')}"
 
 
+def health_key_of(drone: str, service: str, instance: str) -> str | None:
+    """The key a Health that names ``service`` and ``instance`` belongs on; None if they are no service's."""
+    try:
+        return health(drone, Service(service), instance)
+    except (ValueError, KeyGrammarError):
+        return None
+
+
 def health_pattern(drone: str) -> str:
     """Every service's Health for ``drone``."""
     return f"{ROOT}/{check_id(drone, 'drone id')}/health/**"

@@ -195,6 +195,12 @@ def test_over_zenoh_a_forged_command_to_a_drone_agent_shows_in_its_published_hea
         with lock:
             assert all(h.sender == "agent-1" and h.drone == "sky1" for h in heard)
             assert not any(h.service == "recorder" for h in heard)  # one-off commands send none
+        # A Health that names the agent, put on another service's key: not the agent's, whatever it says.
+        claimed = agent.health().model_copy(update={"drone": "sky1", "instance": "agent-2"})
+        stranger.session.put(keys.health("sky1", Service.VISION_WORKER, "w"), encode(claimed))
+        assert wait_until(lambda: any("on another's key" in k for k in observer.drops.counts), 5.0)
+        with lock:
+            assert not any(h.instance == "agent-2" for h in heard)
         report = summarise(collect(observer, 0.5))
         assert "  drops           drone-agent agent-1: forged 1" in report.lines
         assert report.warnings == ["1 forged command dropped by drone-agent agent-1"]
