@@ -22,8 +22,8 @@ from shared.access import access_control
 from shared.auth import Verifier, find_key, fingerprint
 from shared.codec import DropLog, encode
 from shared.config import BusSettings, TlsSettings
-from shared.messages import Message
-from shared.port import Latest, QoS, accept
+from shared.messages import Health, Message
+from shared.port import HEALTH_SERVICES, Latest, QoS, accept, health_of
 from shared.roles import Claim, DuplicateRole
 from shared.stamp import Stamp
 
@@ -227,12 +227,33 @@ class Bus:
                         self.drone, self.drone)
         self._keep: list[object] = []
         self._closed = False
+        self._started = time.monotonic()
         self.claim = Claim(service, self.instance, time.time_ns(), str(self.session.zid()))
         try:
             self._token = self._declare_one_of_a_kind(settings.role_check_s, stop)
         except BaseException:
             self.session.close()
             raise
+        self._health_stop = threading.Event()
+        self._health_thread: threading.Thread | None = None
+        if service in HEALTH_SERVICES and settings.health_period_s > 0:
+            self._health_thread = threading.Thread(target=self._send_health, args=(settings.health_period_s,),
+                                                   name=f"health-{service.value}", daemon=True)
+            self._health_thread.start()
+
+    def health(self) -> Health:
+        """This service's Health now, as it is published every ``health_period_s``."""
+        return health_of(self.service, self.instance, time.monotonic() - self._started, self.drops)
+
+    def _send_health(self, period_s: float) -> None:
+        key = keys.health(self.drone, self.service, self.instance)
+        publisher: Publisher[Health] = Publisher(self.session, key, QoS.STATE,
+                                                 Stamp(self.drone, self.instance, self.channel_key))
+        while not self._health_stop.wait(period_s):  # ends when close() sets it
+            try:
+                publisher.put(self.health())
+            except zenoh.ZError as exc:  # a session closing under it: the next round, if any, tries again
+                log.debug("health not sent: %s", exc)
 
     def _declare_one_of_a_kind(self, window_s: float, stop: threading.Event | None) -> zenoh.LivelinessToken:
         """Declares this service's token unless its role is taken (shared/roles.py has the rule): raises
@@ -295,11 +316,18 @@ class Bus:
     def publisher(self, which: keys.Topic, qos: QoS) -> Publisher:
         return Publisher(self.session, self.key(which), qos, Stamp(self.drone, self.instance, self.channel_key))
 
-    def _decoder(self, expected: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
+    def _decoder(self, expected: type[M], on_message: Callable[[M], None],
+                 misplaced: Callable[[str, M], str | None] | None = None) -> Callable[[zenoh.Sample], None]:
+        """The subscriber's callback: ``misplaced`` says why a valid message does not belong on its key, if so."""
+
         def handle(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             message = accept(sample.payload.to_bytes(), expected, self.drone, key, self.drops, self.verifier)
             if message is None:
+                return
+            wrong = misplaced(key, message) if misplaced is not None else None
+            if wrong is not None:
+                self.drops.drop(key, wrong)
                 return
             try:
                 on_message(message)
@@ -318,6 +346,20 @@ class Bus:
         latest: Latest[M] = Latest()
         self.subscribe(which, expected, latest.set)
         return latest
+
+    def subscribe_health(self, on_health: Callable[[Health], None]) -> None:
+        """``on_health`` for every service's Health on this drone, each checked as any other message is, and on
+        the key of the service and instance it names: a router's rules let a role put only on its own service's
+        health keys, so a Health that names another service is one to drop."""
+        handle = self._decoder(Health, on_health, self._misplaced_health)
+        sub = self.session.declare_subscriber(keys.health_pattern(self.drone), handle)
+        self._keep.append(sub)
+
+    @staticmethod
+    def _misplaced_health(key: str, health: Health) -> str | None:
+        if key == keys.health_key_of(health.drone, health.service, health.instance):
+            return None
+        return f"health of {health.service} {health.instance} on another's key"
 
     def watch_tokens(self, service: keys.Service, on_change: Callable[[Claim, bool], None]) -> None:
         """``on_change(claim, alive)`` for every liveliness token of ``service``, each copy of an instance on its own,
@@ -352,6 +394,9 @@ class Bus:
         if self._closed:
             return
         self._closed = True
+        self._health_stop.set()
+        if self._health_thread is not None:
+            self._health_thread.join(5.0)
         try:
             self._token.undeclare()
         finally:
