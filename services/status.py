@@ -4,8 +4,8 @@ For an operator about to fly, or after swapping an edge machine: which services 
 what the drone reports, the safety monitor's verdict (its fault code and reason), and which vision workers are
 reading frames, with what model and how fast. Two live copies of a role that runs once (shared/roles.py) are an
 error, not a drone ready to fly. Each service's dropped messages (its Health) are listed where there are any; a
-forged, unsigned or replayed command at the drone agent or a worker is a warning (someone is sending on the command
-channel without the drone's key, or resending what they caught), not a reason to stay on the ground. `collect`
+forged, unsigned or replayed signed message at the drone agent or a worker is a warning (someone is sending on the
+command channel without the drone's key, or resending what they caught), not a reason to stay on the ground. `collect`
 listens on the bus for a couple of seconds; `summarise` turns what it heard into the report and says what is missing
 for a flight (pure, so it is tested without Zenoh).
 """
@@ -108,7 +108,7 @@ def summarise(obs: Observation) -> StatusReport:
         counts = ", ".join(f"{c.value} {h.drops.of(c)}" for c in DropCategory if h.drops.of(c))
         lines.append(f"  drops           {name} {instance}: {counts}")
         if name in {g.value for g in GUARDED}:
-            warnings.extend(f"{n} {c.value} command{'s' if n > 1 else ''} dropped by {name} {instance}"
+            warnings.extend(f"{n} {c.value} message{'s' if n > 1 else ''} dropped by {name} {instance}"
                             for c in ATTACKS if (n := h.drops.of(c)))
     lines.extend(f"  warning         {warning}" for warning in warnings)
     lines.extend(f"  error           {error}" for error in errors)

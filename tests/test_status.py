@@ -83,9 +83,9 @@ def test_drops_are_listed_per_instance_and_attacks_on_the_agent_or_a_worker_are_
                   ("commander", "main"): health(Service.COMMANDER, "main", forged=4, wrong_drone=1)}
     report = summarise(obs)
     assert report.ready and report.errors == []
-    assert report.warnings == ["12 forged commands dropped by drone-agent companion",
-                               "3 unsigned commands dropped by vision-worker edge-a",
-                               "1 replayed command dropped by vision-worker edge-a"]
+    assert report.warnings == ["12 forged messages dropped by drone-agent companion",
+                               "3 unsigned messages dropped by vision-worker edge-a",
+                               "1 replayed message dropped by vision-worker edge-a"]
     added = [line for line in report.lines if line not in quiet]
     assert added == ["  drops           commander main: forged 4, wrong_drone 1",
                      "  drops           drone-agent companion: forged 12, malformed 2",
