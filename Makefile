@@ -32,10 +32,15 @@ models: $(MODELS)
 demo: install models
 	$(VENV)/bin/skyhand demo --json build/demo/report.json
 
+# The tests that start whole stacks of services (marked e2e) run one at a time: their timings are part of what they
+# check. The rest run in TEST_JOBS processes, a test file to each.
+TEST_JOBS ?= 2
+
 test: install models $(TRAIN_STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m "not e2e" -n $(TEST_JOBS) --dist loadfile
+	$(PY) -m pytest -q -m e2e
 
 lint: install
 	$(VENV)/bin/ruff check .

@@ -203,7 +203,7 @@ def test_over_zenoh_a_forged_command_to_a_drone_agent_shows_in_its_published_hea
             assert not any(h.instance == "agent-2" for h in heard)
         report = summarise(collect(observer, 0.5))
         assert "  drops           drone-agent agent-1: forged 1" in report.lines
-        assert report.warnings == ["1 forged command dropped by drone-agent agent-1"]
+        assert report.warnings == ["1 forged message dropped by drone-agent agent-1"]
     finally:
         for bus in (agent, stranger, observer):
             bus.close()

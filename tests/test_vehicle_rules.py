@@ -184,7 +184,9 @@ def test_geofence_age_and_rate_are_checked_before_the_vehicle_hears_of_it(flight
                       15.0, step_s=0.05)
 
 
+# Both MAVLink personalities send the same attitude and position messages: PX4's stands for them.
 @pytest.mark.telemetry_lost
+@pytest.mark.parametrize("flight", ["tello", "px4"], indirect=True)
 def test_lost_vehicle_reports_stop_a_move_and_the_flight_goes_on_once_they_are_back(flight):
     flight.take_off()
     # A long, slow move to the operator's left, still running when the reports stop (the scenario's next step).
