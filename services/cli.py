@@ -45,7 +45,7 @@ def _add_bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT}); repeatable")
     p.add_argument("--profile", type=Path, help="deploy profile YAML (see deploy/)")
-    p.add_argument("--drone", help="drone id (default sky1)")
+    p.add_argument("--drone", help="drone id (default sky1); a vision worker takes several (a,b) or all")
     p.add_argument("--log-level", default="INFO")
 
 
@@ -72,10 +72,29 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
-def service_settings(args: argparse.Namespace, per_service: dict) -> BaseModel:
+def several_drones(args: argparse.Namespace) -> list[str] | str | None:
+    """`--drone a,b` (or `all`, `*`) for a service that serves several drones: the ids, or "all"; takes the first id
+    (none for all) as the service's own drone. None, and nothing changed, for one drone."""
+    raw = getattr(args, "drone", None)
+    if raw is None or not SERVICES[args.service].many_drones:
+        return None
+    if raw.strip() in ("all", "*"):
+        args.drone = None
+        return "all"
+    if "," not in raw:
+        return None
+    drones = [check_id(d.strip(), "drone id") for d in raw.split(",") if d.strip()]
+    args.drone = drones[0] if drones else None
+    return drones
+
+
+def service_settings(args: argparse.Namespace, per_service: dict,
+                     drones: list[str] | str | None = None) -> BaseModel:
     """The settings of `skyhand run SERVICE …`: the profile's, then the service's own flags, then each --set."""
     entry = SERVICES[args.service]
     raw: dict[str, Any] = dict(per_service.get(args.service, {}))
+    if drones is not None:
+        raw["drones"] = drones
     for flag in entry.flags:
         value = getattr(args, flag.dest, None)
         if value is not None:
@@ -89,8 +108,9 @@ def service_settings(args: argparse.Namespace, per_service: dict) -> BaseModel:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    drones = several_drones(args)
     ctx, per_service = _context(args, args.instance)
-    settings = service_settings(args, per_service)
+    settings = service_settings(args, per_service, drones)
     stop = stop_on_signals()
     log.info("starting %s as %s on drone %s via %s", args.service, ctx.instance, ctx.drone,
              ", ".join(ctx.bus.connect) or ctx.bus.mode)

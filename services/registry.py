@@ -42,6 +42,7 @@ class ServiceEntry:
     module: str
     summary: str
     flags: tuple[Flag, ...] = field(default=())
+    many_drones: bool = False  # `--drone a,b` or `--drone all` sets its `drones` setting
 
     @property
     def name(self) -> str:
@@ -80,8 +81,10 @@ SERVICES: dict[str, ServiceEntry] = {entry.name: entry for entry in (
     ServiceEntry(Service.VISION_WORKER, "services.vision_worker.main",
                  "on an edge machine (or onboard): frames in, gestures out; start as many as you like",
                  (Flag("--pipeline", "pipeline", "recognition pipeline", choices=_pipelines),
-                  Flag("--shard", "shard", "split frames between workers (auto) or read every frame (all)",
-                       choices=lambda: ("auto", "all")))),
+                  Flag("--shard", "shard", "split each drone's frames between workers (split), each drone to one "
+                       "worker while it keeps up (sticky), every frame (all); auto: split for one drone, sticky for "
+                       "several", choices=lambda: ("auto", "split", "sticky", "all"))),
+                 many_drones=True),
     ServiceEntry(Service.COMMANDER, "services.commander.main",
                  "gestures in, at most one command per decision slot out",
                  (Flag("--slot-s", "slot_s", "decision slot length in seconds", type=float),

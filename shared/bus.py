@@ -206,17 +206,22 @@ class Publisher(Generic[M]):
 
 
 class Bus:
-    """One Zenoh session with Skyhand's typing and drop policy on top. A context manager: ``with Bus(...) as bus``."""
+    """One Zenoh session with Skyhand's typing and drop policy on top. A context manager: ``with Bus(...) as bus``.
+
+    Given a ``session`` (a :class:`Fleet`'s), the bus is one drone's view of it: its token and subscriptions end with
+    it, the session stays open."""
 
     def __init__(self, settings: BusSettings, drone: str, service: keys.Service, instance: str,
-                 stop: threading.Event | None = None, give_up_after_s: float | None = None) -> None:
+                 stop: threading.Event | None = None, give_up_after_s: float | None = None, *,
+                 session: zenoh.Session | None = None) -> None:
         self.drone = keys.check_id(drone, "drone id")
         self.service = service
         self.instance = keys.check_id(instance, "instance id")
         found = find_key(self.drone, settings.key_file)
         self.channel_key = found[0] if found else None
         self.verifier = Verifier(self.channel_key)
-        self.session = open_session(settings, stop, give_up_after_s)
+        self._owns_session = session is None
+        self.session = open_session(settings, stop, give_up_after_s) if session is None else session
         self.drops = DropLog(log)
         if found:
             log.info("command channel of drone %s signed and checked with key %s (from %s)", self.drone,
@@ -225,14 +230,15 @@ class Bus:
             log.warning("no key for drone %s: commands, safety verdicts and model updates are not authenticated, "
                         "anyone who reaches the router can send them (`skyhand keys create --drone %s`)",
                         self.drone, self.drone)
-        self._keep: list[object] = []
+        self._keep: list[zenoh.Subscriber] = []
         self._closed = False
         self._started = time.monotonic()
         self.claim = Claim(service, self.instance, time.time_ns(), str(self.session.zid()))
         try:
             self._token = self._declare_one_of_a_kind(settings.role_check_s, stop)
         except BaseException:
-            self.session.close()
+            if self._owns_session:
+                self.session.close()
             raise
         self._health_stop = threading.Event()
         self._health_thread: threading.Thread | None = None
@@ -399,9 +405,66 @@ class Bus:
             self._health_thread.join(5.0)
         try:
             self._token.undeclare()
+            if not self._owns_session:  # a shared session keeps delivering to subscribers nobody undeclared
+                for sub in self._keep:
+                    sub.undeclare()
         finally:
             self._keep.clear()
-            self.session.close()
+            if self._owns_session:
+                self.session.close()
+
+
+class Fleet:
+    """One Zenoh session for a service that serves several drones: a :class:`Bus` per drone on it (see
+    :class:`shared.port.FleetBus`), and the drones whose drone agent is alive. A context manager."""
+
+    def __init__(self, settings: BusSettings, service: keys.Service, instance: str,
+                 stop: threading.Event | None = None, give_up_after_s: float | None = None) -> None:
+        self.settings = settings
+        self.service = service
+        self.instance = keys.check_id(instance, "instance id")
+        self._stop = stop
+        self.session = open_session(settings, stop, give_up_after_s)
+        self._keep: list[zenoh.Subscriber] = []
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def drone_bus(self, drone: str) -> Bus:
+        return Bus(self.settings, drone, self.service, self.instance, self._stop, session=self.session)
+
+    def watch_drones(self, on_change: Callable[[str, bool], None]) -> None:
+        """``on_change(drone, alive)`` as drones' drone agents come and go, starting with those alive now; a drone
+        is alive while any of its drone agents' tokens is."""
+        tokens: dict[str, set[str]] = {}
+        lock = threading.Lock()
+
+        def handle(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                drone = keys.parse(key).drone
+            except keys.KeyGrammarError:  # another version's grammar: not a drone this worker can serve
+                return
+            with lock:
+                held = tokens.setdefault(drone, set())
+                before = bool(held)
+                (held.add if sample.kind == zenoh.SampleKind.PUT else held.discard)(key)
+                after = bool(held)
+                if not after:
+                    del tokens[drone]
+            if after != before:
+                on_change(drone, after)
+
+        sub = self.session.liveliness().declare_subscriber(
+            keys.alive_pattern_any_drone(keys.Service.DRONE_AGENT), handle, history=True)
+        self._keep.append(sub)
+
+    def close(self) -> None:
+        self._keep.clear()
+        self.session.close()
 
 
 def run_router(listen: list[str], stop: threading.Event | None = None, *, connect: Sequence[str] = (),

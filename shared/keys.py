@@ -93,6 +93,11 @@ def health_pattern(drone: str) -> str:
     return f"{ROOT}/{check_id(drone, 'drone id')}/health/**"
 
 
+def alive_pattern_any_drone(service: Service) -> str:
+    """Every liveliness token of ``service``, whatever the drone: how a worker serving all drones finds them."""
+    return f"{ROOT}/*/alive/{service.value}/**"
+
+
 @dataclass(frozen=True)
 class ParsedKey:
     drone: str

@@ -10,6 +10,7 @@ import threading
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
+K = TypeVar("K")
 
 
 class Latest(Generic[T]):
@@ -40,3 +41,34 @@ class Latest(Generic[T]):
         one. What a :class:`~services.drone_agent.vehicle.StreamingCamera` that keeps its images here answers."""
         with self._cond:
             return self._cond.wait_for(lambda: self._value is not None, timeout_s)
+
+
+class Slots(Generic[K, T]):
+    """One-slot mailboxes under one lock, one per key (a drone): ``put`` overwrites that key's slot, ``take`` hands
+    out the slot that has waited longest, so one reader serves every key in turn however fast each one fills."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._slots: dict[K, T] = {}  # insertion order is the order the slots filled in
+        self.overwritten: dict[K, int] = {}
+
+    def put(self, key: K, value: T) -> None:
+        with self._cond:
+            if key in self._slots:
+                self.overwritten[key] = self.overwritten.get(key, 0) + 1
+            # An overwritten slot keeps its place in the turn (dict order): it has waited since its first value.
+            self._slots[key] = value
+            self._cond.notify()
+
+    def take(self, timeout_s: float) -> tuple[K, T] | None:
+        with self._cond:
+            if not self._slots:
+                self._cond.wait(timeout_s)
+            if not self._slots:
+                return None
+            key = next(iter(self._slots))
+            return key, self._slots.pop(key)
+
+    def discard(self, key: K) -> None:
+        with self._cond:
+            self._slots.pop(key, None)

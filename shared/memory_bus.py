@@ -33,10 +33,14 @@ class MemoryHub:
         self._subscribers: dict[str, list[Callable[[bytes], None]]] = defaultdict(list)
         self._alive: dict[str, set[tuple[keys.Service, str]]] = defaultdict(set)
         self._watchers: dict[str, list[tuple[keys.Service, Callable[[str, bool], None]]]] = defaultdict(list)
+        self._drone_watchers: list[Callable[[str, bool], None]] = []  # drones coming and going (their agents)
         self.sent: list[tuple[str, Message]] = []  # every message put, in order: what a recorder would see
 
     def bus(self, drone: str, service: keys.Service, instance: str, channel_key: bytes | None = None) -> MemoryBus:
         return MemoryBus(self, drone, service, instance, channel_key)
+
+    def fleet(self, service: keys.Service, instance: str) -> MemoryFleet:
+        return MemoryFleet(self, service, instance)
 
     def put(self, key: str, message: Message) -> None:
         payload = encode(message)
@@ -67,10 +71,24 @@ class MemoryHub:
             members = self._alive[drone]
             if alive == ((service, instance) in members):
                 return
+            agents_before = any(s is keys.Service.DRONE_AGENT for s, _ in members)
             (members.add if alive else members.discard)((service, instance))
+            agents_after = any(s is keys.Service.DRONE_AGENT for s, _ in members)
             watchers = [w for s, w in self._watchers[drone] if s is service]
+            drone_watchers = list(self._drone_watchers) if agents_before != agents_after else []
         for watcher in watchers:
             watcher(instance, alive)
+        for drone_watcher in drone_watchers:
+            drone_watcher(drone, agents_after)
+
+    def watch_drones(self, on_change: Callable[[str, bool], None]) -> None:
+        """``on_change(drone, alive)`` as drones' drone agents come and go, starting with those alive now."""
+        with self._lock:
+            self._drone_watchers.append(on_change)
+            present = sorted(d for d, members in self._alive.items()
+                             if any(s is keys.Service.DRONE_AGENT for s, _ in members))
+        for drone in present:
+            on_change(drone, True)
 
     def watch_alive(self, drone: str, service: keys.Service, on_change: Callable[[str, bool], None]) -> None:
         with self._lock:
@@ -164,3 +182,21 @@ class MemoryBus:
         self._closed = True
         self.hub.unsubscribe(self._handlers)
         self.hub.set_alive(self.drone, self.service, self.instance, False)
+
+
+class MemoryFleet:
+    """A service serving several drones on a :class:`MemoryHub`; see :class:`shared.port.FleetBus`."""
+
+    def __init__(self, hub: MemoryHub, service: keys.Service, instance: str) -> None:
+        self.hub = hub
+        self.service = service
+        self.instance = keys.check_id(instance, "instance id")
+
+    def drone_bus(self, drone: str) -> MemoryBus:
+        return self.hub.bus(drone, self.service, self.instance)
+
+    def watch_drones(self, on_change: Callable[[str, bool], None]) -> None:
+        self.hub.watch_drones(on_change)
+
+    def close(self) -> None:
+        """Each drone's bus is closed on its own."""

@@ -1,27 +1,36 @@
-"""Vision worker: frames in, one gesture message per processed frame out. Run as many as you like."""
+"""Vision worker: frames in, one gesture message per processed frame out. Run as many as you like.
+
+A worker serves one drone (``--drone``) or several (``--drone sky1,sky2``, or ``--drone all``: every drone whose drone
+agent is alive, as they come and go), with a pipeline of its own per drone so each drone's tracking state stays its
+own, and its gestures on that drone's key. One thread reads every drone's newest frame in turn.
+"""
 
 from __future__ import annotations
 
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from services.vision_worker.assignment import StickyPlan
 from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName
-from services.vision_worker.sharding import ShardPlan
+from services.vision_worker.sharding import FramePlan, ShardPlan
 from services.vision_worker.worker import RecognitionWorker
-from shared.bus import Bus
-from shared.keys import Service, Topic
+from shared.bus import Bus, Fleet
+from shared.keys import Service, Topic, check_id
+from shared.latest import Slots
 from shared.messages import DropCategory, Frame, Gesture, ModelUpdate, now_ns
-from shared.port import MessageBus, QoS
+from shared.port import FleetBus, MessageBus, QoS
 from shared.service import ServiceContext
 
 log = logging.getLogger("skyhand.vision_worker")
 REPORT_EVERY_S = 10.0
+ShardMode = Literal["split", "sticky", "all"]
 
 
 class WorkerSettings(BaseModel):
@@ -33,7 +42,19 @@ class WorkerSettings(BaseModel):
     pipeline: PipelineName = Field(
         DEFAULT_PIPELINE, description="recognition pipeline (services/vision_worker/pipeline_config.py)")
     roi_tracking: bool | None = Field(None, description="override the pipeline's ROI tracking (false: whole frame)")
-    shard: Literal["auto", "all"] = "auto"
+    drones: list[str] | Literal["all"] | None = Field(
+        None, description="the drones served: their ids, or all (every drone whose drone agent is alive); "
+                          "default: the one drone of --drone")
+    shard: Literal["auto", "split", "sticky", "all"] = Field(
+        "auto", description="split: a drone's frames split between its workers; sticky: each drone's frames to one "
+                            "worker while it keeps up (assignment.py); all: every frame; auto: split for one drone, "
+                            "sticky for several. Every worker serving a drone should agree.")
+    split_below: float = Field(
+        0.8, gt=0, le=1, description="sticky: a drone whose fresh frames are answered less than this share over "
+                                     "1 s is split between its workers")
+    rejoin_after_s: float = Field(
+        5.0, gt=0, description="sticky: a split drone goes back to one worker after this long (twice as long each "
+                               "time that worker cannot carry it, up to 60 s)")
     peer_stall_s: float | None = Field(
         0.3, gt=0, description="a peer worker with no gesture for this long loses its share of the frames until it "
                                "answers again (null: only when its liveliness token goes)")
@@ -41,7 +62,34 @@ class WorkerSettings(BaseModel):
     model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
 
 
+    @field_validator("drones")
+    @classmethod
+    def _drone_ids(cls, value: list[str] | str | None) -> list[str] | str | None:
+        if isinstance(value, list):
+            if not value:
+                raise ValueError("give at least one drone id, or all")
+            for drone in value:
+                check_id(drone, "drone id")
+            if len(set(value)) != len(value):
+                raise ValueError("a drone id given twice")
+        return value
+
+
 Settings = WorkerSettings
+
+
+def shard_mode(settings: WorkerSettings) -> ShardMode:
+    if settings.shard != "auto":
+        return settings.shard
+    several = settings.drones == "all" or (isinstance(settings.drones, list) and len(settings.drones) > 1)
+    return "sticky" if several else "split"
+
+
+def frame_plan(mode: ShardMode, me: str, drone: str, settings: WorkerSettings) -> FramePlan:
+    if mode == "sticky":
+        return StickyPlan(me, drone, stall_s=settings.peer_stall_s, split_below=settings.split_below,
+                          hold_s=settings.rejoin_after_s)
+    return ShardPlan(me, "all" if mode == "all" else "auto", stall_s=settings.peer_stall_s)
 
 
 def build_pipeline(settings: WorkerSettings) -> HandPipeline:
@@ -52,36 +100,134 @@ def build_pipeline(settings: WorkerSettings) -> HandPipeline:
 
 def run(ctx: ServiceContext, settings: WorkerSettings, stop: threading.Event) -> None:
     pipeline = build_pipeline(settings)  # first: a missing model stops the worker before it waits for a router
-    with pipeline, Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance, stop) as bus:
-        serve(bus, settings, stop, pipeline)
+    if settings.drones is None or settings.drones == [ctx.drone]:
+        with pipeline, Bus(ctx.bus, ctx.drone, Service.VISION_WORKER, ctx.instance, stop) as bus:
+            serve(bus, settings, stop, pipeline)
+        return
+    with Fleet(ctx.bus, Service.VISION_WORKER, ctx.instance, stop) as fleet:
+        spare = [pipeline]  # the one built to check the models serves the first drone
+
+        def make_pipeline() -> HandPipeline:
+            return spare.pop() if spare else build_pipeline(settings)
+
+        serve_fleet(fleet, settings, stop, make_pipeline)
+
+
+class Lane:
+    """One drone served: its bus, a pipeline of its own (its tracking state), its frame plan and its publishers.
+    Its frames go to ``slots`` under its drone id as they arrive, for the worker's one reading thread."""
+
+    def __init__(self, bus: MessageBus, settings: WorkerSettings, pipeline: HandPipeline, mode: ShardMode,
+                 slots: Slots[str, Frame]) -> None:
+        self.bus = bus
+        self.drone = bus.drone
+        self.pipeline = pipeline
+        self.mode = mode
+        self.plan = frame_plan(mode, bus.instance, bus.drone, settings)
+        self._slots = slots
+        self._max_age_s = settings.max_frame_age_s
+        camera = bus.key(Topic.CAMERA)
+        self.worker = RecognitionWorker(pipeline, bus.instance, self.plan, max_frame_age_s=settings.max_frame_age_s,
+                                        model_cache=settings.model_cache,
+                                        reject=lambda reason: bus.drops.drop(camera, reason, DropCategory.MALFORMED))
+        statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
+        bus.subscribe(Topic.MODEL, ModelUpdate, lambda update: statuses.put(self.worker.on_model(update)))
+        bus.watch_alive(Service.VISION_WORKER, self.plan.on_alive)
+        bus.subscribe(Topic.GESTURE, Gesture, lambda gesture: self.plan.on_result(gesture.worker, gesture.frame_seq))
+        self.gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
+        bus.subscribe(Topic.CAMERA, Frame, self._arrived)
+
+    def _arrived(self, frame: Frame) -> None:
+        # Every frame counts for the plan, read or overwritten: the share answered is what tells a worker behind.
+        self.plan.on_frame(frame.seq, frame.age_s(now_ns()) <= self._max_age_s)
+        self._slots.put(self.drone, frame)
+
+    def read(self, frame: Frame) -> None:
+        gesture = self.worker.on_frame(frame, now_ns())
+        if gesture is not None:
+            self.gestures.put(gesture)
+
+    def report(self) -> str:
+        overwritten = self._slots.overwritten.get(self.drone, 0)
+        return (f"drone {self.drone}: {self.worker.processed} frames processed, {overwritten} overwritten before "
+                f"processing, {self.worker.stale} stale, peers {','.join(self.plan.peers)}")
 
 
 def serve(bus: MessageBus, settings: WorkerSettings, stop: threading.Event, pipeline: HandPipeline) -> None:
-    camera = bus.key(Topic.CAMERA)
-    worker = RecognitionWorker(pipeline, bus.instance,
-                               ShardPlan(bus.instance, settings.shard, stall_s=settings.peer_stall_s),
-                               max_frame_age_s=settings.max_frame_age_s, model_cache=settings.model_cache,
-                               reject=lambda reason: bus.drops.drop(camera, reason, DropCategory.MALFORMED))
-    statuses = bus.publisher(Topic.MODEL_STATUS, QoS.COMMAND)
-    bus.subscribe(Topic.MODEL, ModelUpdate, lambda update: statuses.put(worker.on_model(update)))
-    bus.watch_alive(Service.VISION_WORKER, worker.shards.on_alive)
-    bus.subscribe(Topic.GESTURE, Gesture, lambda gesture: worker.shards.on_result(gesture.worker))
-    inbox = bus.latest(Topic.CAMERA, Frame)
-    gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
+    """One drone, on ``bus``, with ``pipeline`` (the caller's to close)."""
+    slots: Slots[str, Frame] = Slots()
+    lane = Lane(bus, settings, pipeline, shard_mode(settings), slots)
     log.info("vision worker %s for drone %s (model %s, shard %s)", bus.instance, bus.drone,
-             pipeline.classifier.model_hash, settings.shard)
-    last_report = time.monotonic()
+             pipeline.classifier.model_hash, lane.mode)
     try:
-        while not stop.is_set():
-            frame = inbox.take(timeout_s=0.2)
-            if frame is None:
-                continue
-            gesture = worker.on_frame(frame, now_ns())
-            if gesture is not None:
-                gestures.put(gesture)
-            if time.monotonic() - last_report > REPORT_EVERY_S:
-                log.info("%d frames processed, %d overwritten before processing, %d stale, peers %s",
-                         worker.processed, inbox.overwritten, worker.stale, ",".join(worker.shards.peers))
-                last_report = time.monotonic()
+        _read(slots, {lane.drone: lane}, stop)
     finally:
-        log.info("vision worker %s stopped after %d frames", bus.instance, worker.processed)
+        log.info("vision worker %s stopped after %d frames (%d stale)", bus.instance, lane.worker.processed,
+                 lane.worker.stale)
+
+
+def serve_fleet(fleet: FleetBus, settings: WorkerSettings, stop: threading.Event,
+                make_pipeline: Callable[[], HandPipeline]) -> None:
+    """The drones of ``settings.drones`` (all: as their drone agents come and go), each on its own bus of
+    ``fleet`` with a pipeline from ``make_pipeline``; closes what it made."""
+    mode = shard_mode(settings)
+    slots: Slots[str, Frame] = Slots()
+    lanes: dict[str, Lane] = {}
+    changes: list[tuple[str, bool]] = []  # drones come and go on the bus's thread; lanes change on this one
+    changes_lock = threading.Lock()
+
+    def change(drone: str, alive: bool) -> None:
+        with changes_lock:
+            changes.append((drone, alive))
+
+    def apply_changes() -> None:
+        with changes_lock:
+            pending = changes[:]
+            changes.clear()
+        for drone, alive in pending:
+            if alive and drone not in lanes:
+                lanes[drone] = Lane(fleet.drone_bus(drone), settings, make_pipeline(), mode, slots)
+                log.info("now serving drone %s (%d drones)", drone, len(lanes))
+            elif not alive and drone in lanes:
+                _close(lanes.pop(drone), slots)
+                log.info("drone %s gone: no longer served (%d drones)", drone, len(lanes))
+
+    if settings.drones == "all":
+        fleet.watch_drones(change)
+    else:
+        for drone in settings.drones or ():
+            change(drone, True)
+    log.info("vision worker %s for drones %s (shard %s)", fleet.instance,
+             "all" if settings.drones == "all" else ",".join(settings.drones or ()), mode)
+    try:
+        _read(slots, lanes, stop, apply_changes)
+    finally:
+        for lane in lanes.values():
+            log.info("vision worker %s stopped: %s", fleet.instance, lane.report())
+            _close(lane, slots)
+
+
+def _close(lane: Lane, slots: Slots[str, Frame]) -> None:
+    try:
+        lane.bus.close()
+    finally:
+        slots.discard(lane.drone)
+        lane.pipeline.close()
+
+
+def _read(slots: Slots[str, Frame], lanes: dict[str, Lane], stop: threading.Event,
+          between: Callable[[], None] | None = None) -> None:
+    """Reads each drone's newest frame, the drone that has waited longest first, until ``stop``."""
+    last_report = time.monotonic()
+    while not stop.is_set():
+        if between is not None:
+            between()
+        taken = slots.take(timeout_s=0.2)
+        if taken is not None:
+            lane = lanes.get(taken[0])
+            if lane is not None:
+                lane.read(taken[1])
+        if time.monotonic() - last_report > REPORT_EVERY_S:
+            for lane in lanes.values():
+                log.info("%s", lane.report())
+            last_report = time.monotonic()

@@ -14,6 +14,20 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from typing import Protocol
+
+
+class FramePlan(Protocol):
+    """Which of a drone's frames this worker reads: :class:`ShardPlan` (frames split between the drone's workers)
+    or services/vision_worker/assignment.py's StickyPlan (each drone to one worker while it keeps up)."""
+
+    def on_alive(self, instance: str, alive: bool) -> None: ...
+    def on_result(self, instance: str, frame_seq: int | None = None) -> None: ...
+    def on_frame(self, seq: int, fresh: bool = True) -> None: ...
+    def mine(self, frame_seq: int) -> bool: ...
+
+    @property
+    def peers(self) -> list[str]: ...
 
 
 class ShardPlan:
@@ -38,10 +52,13 @@ class ShardPlan:
                 self._alive.pop(instance, None)
                 self._answered.pop(instance, None)
 
-    def on_result(self, instance: str) -> None:
+    def on_result(self, instance: str, frame_seq: int | None = None) -> None:
         """A gesture from ``instance`` arrived: it answers."""
         with self._lock:
             self._answered[instance] = self._clock()
+
+    def on_frame(self, seq: int, fresh: bool = True) -> None:
+        """Every frame is split by its number alone: arrivals do not change the plan."""
 
     @property
     def peers(self) -> list[str]:

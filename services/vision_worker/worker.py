@@ -11,18 +11,19 @@ from services.vision_worker import ranging
 from services.vision_worker.classifier import ModelError
 from services.vision_worker.model_swap import load_offered
 from services.vision_worker.pipeline import FrameDecodeError, HandPipeline, Recognition
-from services.vision_worker.sharding import ShardPlan
+from services.vision_worker.sharding import FramePlan
 from shared.messages import Frame, Gesture, Hand, ModelStatus, ModelUpdate, now_ns
 
 log = logging.getLogger("skyhand.vision_worker")
 
 
 class RecognitionWorker:
-    """Frames in, gestures out, for one worker among those serving a drone (services/vision_worker/sharding.py).
+    """Frames in, gestures out, for one worker among those serving a drone (services/vision_worker/sharding.py,
+    assignment.py).
 
     Messages come out without drone, seq and sender: the publisher stamps them."""
 
-    def __init__(self, pipeline: HandPipeline, instance: str, shards: ShardPlan, *, max_frame_age_s: float,
+    def __init__(self, pipeline: HandPipeline, instance: str, shards: FramePlan, *, max_frame_age_s: float,
                  reject: Callable[[str], None], model_cache: Path | None = None) -> None:
         self.pipeline = pipeline
         self.instance = instance
