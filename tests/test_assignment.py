@@ -170,10 +170,24 @@ def test_the_owner_going_moves_only_its_drones_and_a_new_worker_gets_its_grace()
     for d in drones:
         plans[d]["edge-a"].on_alive("edge-b", True)
     assert {d: plans[d]["edge-a"].owner for d in drones} == before  # back where they were
-    clock.t += 0.9  # within its grace, a newcomer that has not answered yet keeps its drones
-    assert {d: plans[d]["edge-a"].owner for d in drones} == before
-    clock.t += 0.2
+    for seq in range(33):  # frames for 1.1 s that the newcomer does not answer
+        clock.t += 1 / FPS
+        for d in drones:
+            plans[d]["edge-a"].on_frame(seq)
+        if seq == 26:  # within its grace it keeps its drones
+            assert {d: plans[d]["edge-a"].owner for d in drones} == before
     assert all(plans[d]["edge-a"].owner == "edge-a" for d in drones)  # never answered: out
+
+
+def test_a_camera_that_pauses_does_not_make_its_owner_look_hung():
+    clock = Clock()
+    plans = plans_for("sky3", ["edge-a", "edge-b"], clock, stall_s=0.3)
+    first = owner("sky3", plans)
+    drone = Drone(clock, plans)
+    drone.run(2.0)
+    clock.t += 1.0  # no frames for a second: nothing to answer
+    readers = drone.run(1.0)
+    assert all(r == {first} for r in readers)  # still its owner's alone, not read twice
 
 
 def test_a_lone_worker_never_splits_and_stall_detection_can_be_off():

@@ -73,9 +73,9 @@ class ServedShare:
             return None
         return sum(seq in self._answered for seq in judged) / len(judged)
 
-    def clear(self) -> None:
-        self._frames.clear()
-        self._answered.clear()
+    def first_since(self, since: float) -> float | None:
+        """When the first frame after ``since`` arrived (None: none has since, within the window)."""
+        return next((arrived for arrived, _ in self._frames if arrived > since), None)
 
     def _forget(self, now: float) -> None:
         horizon = now - self.window_s - self.lag_s
@@ -211,12 +211,15 @@ class StickyPlan:
         return members
 
     def _stalled(self, worker: str, now: float) -> bool:
+        """Silent for ``stall_s`` while there were frames to answer: a drone whose camera pauses (a busy drone
+        agent, a link that stutters) does not make its owner look hung and its frames read twice."""
         if self.stall_s is None:
             return False
         if now - max(self._responsible[worker], self._alive[worker]) <= self.grace_s:
             return False
         last = self._answered.get(worker)
-        return last is None or now - last > self.stall_s
+        waiting = self._served.first_since(last if last is not None else float("-inf"))
+        return waiting is not None and now - waiting > self.stall_s
 
     def _decide_split(self, members: list[str], now: float) -> None:
         if self._split:
