@@ -20,7 +20,8 @@ drone has gestures it listens for --seconds to every drone's frames and gestures
   vision p50       the pipeline's own time per frame (decode + landmarks + classify), as the gestures say
   agents cpu       the drone agents' CPU (rendering and encoding the simulated frames), % of one core
 
-then the last line: key=value pairs, ``d{N}w{M}_...`` for each configuration, and a PNG of processed/s and age p99
+Each configuration's logs, and what was heard of each drone (heard.json), are kept under --out/logs. Then the
+last line: key=value pairs, ``d{N}w{M}_...`` for each configuration, and a PNG of processed/s and age p99
 (matplotlib).
 
 Usage: .venv/bin/python bench/fleet.py [--grid 1x1,2x2] [--seconds 15] [--imagery photos]
@@ -31,6 +32,7 @@ with the router; a 4x4 run wants 4 cores free at least (the 4 drone agents alone
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import statistics
@@ -90,6 +92,7 @@ def measure(drones: int, workers: int, args: argparse.Namespace, logs: Path) -> 
     router = f"tcp/127.0.0.1:{port}"
     ids = [f"fleet{i}" for i in range(drones)]
     heard: dict[str, Heard] = {d: Heard() for d in ids}
+    serving: dict[str, set[str]] = {d: set() for d in ids}  # drone -> the workers whose token is on its key
     lock = threading.Lock()
     run_logs = logs / f"d{drones}w{workers}"
     with Launcher(run_logs) as launcher:
@@ -122,18 +125,25 @@ def measure(drones: int, workers: int, args: argparse.Namespace, logs: Path) -> 
                         heard[drone].from_publish_ms.append((now_ns() - g.frame_publish_ns) / 1e6)
                         heard[drone].with_hand.append(bool(g.hands))
 
+                def on_worker(instance: str, alive: bool, drone: str = drone) -> None:
+                    with lock:
+                        (serving[drone].add if alive else serving[drone].discard)(instance)
+
                 bus.subscribe(Topic.CAMERA, Frame, on_frame)
                 bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
+                bus.watch_alive(Service.VISION_WORKER, on_worker)
             deadline = time.monotonic() + args.startup_s
             while time.monotonic() < deadline:
                 with lock:
-                    if all(h.gestures for h in heard.values()):
+                    # Every worker serving every drone (its token there), and every drone answered: started.
+                    if all(h.gestures for h in heard.values()) and all(len(w) == workers for w in serving.values()):
                         break
                 if launcher.dead():
                     raise SystemExit(f"{[c.name for c in launcher.dead()]} ended; logs in {run_logs}")
                 time.sleep(0.2)
             else:
-                raise SystemExit(f"no gestures from some drone within {args.startup_s:.0f} s; logs in {run_logs}")
+                raise SystemExit(f"not every drone answered and served by every worker within {args.startup_s:.0f} s; "
+                                 f"logs in {run_logs}")
             time.sleep(args.settle_s)  # the assignment settles once every worker is up
             t0 = time.monotonic()
             cpu0 = sum(cpu_s(c.process.pid) for c in edge)
@@ -148,6 +158,8 @@ def measure(drones: int, workers: int, args: argparse.Namespace, logs: Path) -> 
                 bus.close()
             launcher.stop_all()
         stale = sum(stale_of(c) for c in edge)
+    (run_logs / "heard.json").write_text(json.dumps(
+        {d: {"frames": h.frames, "gestures": h.gestures, "window": [t0, t1]} for d, h in heard.items()}))
     frames_in = answered = 0
     ages: list[float] = []
     readers: list[int] = []
@@ -221,8 +233,8 @@ def plot(rows: list[dict[str, float]], out: Path) -> str:
                label="frame→gesture p99")
     right.axhline(50, color="tab:red", lw=0.8, ls=":")
     right.set_ylabel("ms", color="tab:red")
-    handles = left.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
-    left.legend(handles, [h.get_label() for h in handles], loc="upper left", fontsize=8)
+    (h1, l1), (h2, l2) = left.get_legend_handles_labels(), right.get_legend_handles_labels()
+    left.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
     left.set_title("Many drones per edge (this machine)")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -110,10 +110,12 @@ def test_a_drone_whose_worker_falls_behind_is_split_and_goes_back_to_it_when_it_
     other = next(w for w in plans if w != first)
     drone = Drone(clock, plans)
     drone.behind[first] = 2  # answers half the frames: below the 80 % that tell a worker keeping up
-    readers = drone.run(3.0)
+    readers = drone.run(2.0)
+    assert not any(p.split for p in plans.values()) and all(other not in r for r in readers)  # not at once
+    readers += drone.run(3.0)
     assert all(p.split for p in plans.values())
     split_at = next(i for i, r in enumerate(readers) if other in r)
-    assert split_at < 2.0 * FPS  # within a second and a bit of settling
+    assert split_at < 4.5 * FPS  # the second of frames it is judged on, two seconds behind, and settling
     assert {w for r in readers[split_at:] for w in r} == {first, other}  # both read its frames now
 
     del drone.behind[first]  # it can carry the drone again: back to it after the hold
@@ -128,12 +130,28 @@ def test_a_worker_that_cannot_carry_a_drone_is_tried_again_less_and_less_often()
     drone = Drone(clock, plans)
     drone.behind[owner("sky1", plans)] = 3
     holds = []
-    for _ in range(6):
+    for _ in range(20):
         drone.run(2.0)
         holds.append(plans["edge-a"].state.hold_s)
     assert holds[0] == 2.0 and max(holds) == 8.0 and holds == sorted(holds)  # doubles, capped
     split_frames = sum(1 for _ in range(300) if drone.run(1 / FPS) and plans["edge-a"].split)
     assert split_frames > 200  # mostly split once the hold is long
+
+
+def test_a_pause_of_the_owner_under_a_second_does_not_split_its_drone():
+    """A worker busy for a moment (building another drone's pipeline, the machine's other work) is not behind."""
+    clock = Clock()
+    plans = plans_for("sky1", ["edge-a", "edge-b"], clock, stall_s=None)
+    first = owner("sky1", plans)
+    drone = Drone(clock, plans)
+    drone.run(3.0)
+    for _ in range(3):
+        drone.behind[first] = 10**6  # answers nothing for 0.6 s, then keeps up for 2 s
+        drone.run(0.6)
+        del drone.behind[first]
+        drone.run(2.0)
+    assert not any(p.split for p in plans.values())
+    assert drone.read == {first: drone.read[first]}  # nobody else read a frame
 
 
 def test_an_owner_that_stalls_hands_the_drone_on_and_takes_it_back_when_it_answers():

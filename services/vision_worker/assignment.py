@@ -15,7 +15,8 @@ and is back.
 
 A drone is split when its owner falls behind: every worker watches the drone's frames (those fresh on arrival) and
 the gestures answering them, and once fewer than ``split_below`` of the frames that arrived over ``window_s`` were
-answered, the drone's frames are split between all its members by sequence number (as for one drone,
+answered, and that for two windows on end (a pause of a second or so, a worker busy building a pipeline, is no
+reason), the drone's frames are split between all its members by sequence number (as for one drone,
 sharding.py). After ``hold_s`` the drone goes back to its owner; if the owner falls behind again at once, the next
 split holds twice as long (up to ``max_hold_s``), so a drone that one worker cannot carry does not flap. Every
 worker sees the same frames and gestures, so they agree on splitting to within a frame or two; the brief
@@ -27,12 +28,14 @@ Pure: the tokens, the frames and gestures seen, and the clock are given.
 from __future__ import annotations
 
 import hashlib
+import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+log = logging.getLogger("skyhand.vision_worker")
 
 def weight(drone: str, worker: str) -> int:
     """The rendezvous weight of ``worker`` for ``drone``: a stable hash, the same on every host and Python."""
@@ -124,6 +127,8 @@ class StickyPlan:
         self._owner: str = me
         self._owner_since = now  # the current owner and mode since then: the served share is its own after settle
         self._rejoined_at: float | None = None
+        self._behind_since: float | None = None  # the served share is under split_below since then
+        self._behind_for_s = 2 * window_s
         self._hold_s = hold_s
         self._lock = threading.Lock()
 
@@ -226,16 +231,27 @@ class StickyPlan:
             if now - self._split_since >= self._hold_s:
                 self._split = False
                 self._owner_since = self._rejoined_at = now
+                self._behind_since = None
                 self._responsible.clear()  # the owner is responsible again from now: its grace starts again
+                log.info("drone %s back to one worker, %s", self.drone, self._owner)
             return
         if len(members) < 2 or now - self._owner_since < self._settle_s:
+            self._behind_since = None
             return
         share = self._served.share(now)
         if share is None or share >= self.split_below:
+            self._behind_since = None
             if self._rejoined_at is not None and now - self._rejoined_at > 2 * self._hold_s:
                 self._hold_s, self._rejoined_at = self.base_hold_s, None  # it has carried the drone: forgiven
             return
-        failed_rejoin = self._rejoined_at is not None and now - self._rejoined_at <= self._settle_s + self._hold_s
+        if self._behind_since is None:
+            self._behind_since = now
+        if now - self._behind_since < self._behind_for_s:
+            return
+        failed_rejoin = (self._rejoined_at is not None
+                         and now - self._rejoined_at <= self._settle_s + self._behind_for_s + self._hold_s)
         self._hold_s = min(2 * self._hold_s, self.max_hold_s) if failed_rejoin else self.base_hold_s
         self._split, self._split_since = True, now
         self._responsible.clear()  # everybody is responsible from now, each with its grace
+        log.info("drone %s split between %s for %.0f s: %.0f %% of its frames answered by %s", self.drone,
+                 ",".join(members), self._hold_s, 100 * share, self._owner)

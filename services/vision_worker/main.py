@@ -8,6 +8,7 @@ own, and its gestures on that drone's key. One thread reads every drone's newest
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -173,36 +174,47 @@ def serve_fleet(fleet: FleetBus, settings: WorkerSettings, stop: threading.Event
     mode = shard_mode(settings)
     slots: Slots[str, Frame] = Slots()
     lanes: dict[str, Lane] = {}
-    changes: list[tuple[str, bool]] = []  # drones come and go on the bus's thread; lanes change on this one
-    changes_lock = threading.Lock()
+    lanes_lock = threading.Lock()  # held while a lane reads a frame, so a lane is never closed mid-frame
+    changes: queue.Queue[tuple[str, bool]] = queue.Queue()
 
-    def change(drone: str, alive: bool) -> None:
-        with changes_lock:
-            changes.append((drone, alive))
-
-    def apply_changes() -> None:
-        with changes_lock:
-            pending = changes[:]
-            changes.clear()
-        for drone, alive in pending:
+    def build() -> None:
+        """Lanes come and go on a thread of their own: building one (its pipeline, the token's role check) takes
+        seconds, and the reading thread meanwhile keeps the other drones' frames answered, so their owner does not
+        look behind to its peers."""
+        while not stop.is_set():
+            try:
+                drone, alive = changes.get(timeout=0.2)
+            except queue.Empty:
+                continue
             if alive and drone not in lanes:
-                lanes[drone] = Lane(fleet.drone_bus(drone), settings, make_pipeline(), mode, slots)
+                pipeline = make_pipeline()  # before the token: a worker is seen only once it can read
+                lane = Lane(fleet.drone_bus(drone), settings, pipeline, mode, slots)
+                with lanes_lock:
+                    lanes[drone] = lane
                 log.info("now serving drone %s (%d drones)", drone, len(lanes))
             elif not alive and drone in lanes:
-                _close(lanes.pop(drone), slots)
+                with lanes_lock:
+                    gone = lanes.pop(drone)
+                _close(gone, slots)
                 log.info("drone %s gone: no longer served (%d drones)", drone, len(lanes))
 
     if settings.drones == "all":
-        fleet.watch_drones(change)
+        fleet.watch_drones(lambda drone, alive: changes.put((drone, alive)))
     else:
         for drone in settings.drones or ():
-            change(drone, True)
+            changes.put((drone, True))
     log.info("vision worker %s for drones %s (shard %s)", fleet.instance,
              "all" if settings.drones == "all" else ",".join(settings.drones or ()), mode)
+    builder = threading.Thread(target=build, name="lanes", daemon=True)
+    builder.start()
     try:
-        _read(slots, lanes, stop, apply_changes)
+        _read(slots, lanes, stop, lanes_lock)
     finally:
-        for lane in lanes.values():
+        builder.join(timeout=30.0)  # a lane being built when asked to stop is finished first, then closed
+        with lanes_lock:
+            remaining = list(lanes.values())
+            lanes.clear()
+        for lane in remaining:
             log.info("vision worker %s stopped: %s", fleet.instance, lane.report())
             _close(lane, slots)
 
@@ -216,18 +228,21 @@ def _close(lane: Lane, slots: Slots[str, Frame]) -> None:
 
 
 def _read(slots: Slots[str, Frame], lanes: dict[str, Lane], stop: threading.Event,
-          between: Callable[[], None] | None = None) -> None:
-    """Reads each drone's newest frame, the drone that has waited longest first, until ``stop``."""
+          lock: threading.Lock | None = None) -> None:
+    """Reads each drone's newest frame, the drone that has waited longest first, until ``stop``; ``lock`` guards
+    ``lanes`` when another thread changes them."""
+    guard = lock or threading.Lock()
     last_report = time.monotonic()
     while not stop.is_set():
-        if between is not None:
-            between()
         taken = slots.take(timeout_s=0.2)
         if taken is not None:
-            lane = lanes.get(taken[0])
-            if lane is not None:
-                lane.read(taken[1])
+            with guard:
+                lane = lanes.get(taken[0])
+                if lane is not None:
+                    lane.read(taken[1])
         if time.monotonic() - last_report > REPORT_EVERY_S:
-            for lane in lanes.values():
-                log.info("%s", lane.report())
+            with guard:
+                reports = [lane.report() for lane in lanes.values()]
+            for report in reports:
+                log.info("%s", report)
             last_report = time.monotonic()
