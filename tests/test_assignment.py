@@ -6,7 +6,7 @@ from collections import Counter
 
 import pytest
 
-from services.vision_worker.assignment import ServedShare, StickyPlan, owner, weight
+from services.vision_worker.assignment import Heard, ServedShare, StickyPlan, owner, weight
 from shared.latest import Slots
 
 FPS = 30.0
@@ -172,6 +172,29 @@ def test_an_owner_that_stalls_hands_the_drone_on_and_takes_it_back_when_it_answe
     readers = drone.run(1.0)
     assert readers[0] == {first, second}
     assert all(r == {first} for r in readers[2:])
+
+
+def test_an_owner_busy_with_its_other_drones_is_slow_not_hung():
+    """Answers on any drone a worker serves show the peer alive: a drone read every other turn keeps its owner."""
+    clock = Clock()
+    heard = Heard()
+    plan = StickyPlan("edge-b", "sky1", stall_s=0.3, heard=heard, clock=clock)
+    other = StickyPlan("edge-b", "sky2", stall_s=0.3, heard=heard, clock=clock)
+    alone = StickyPlan("edge-b", "sky1", stall_s=0.3, clock=clock)  # the same, seeing sky1 alone
+    for p in (plan, other, alone):
+        p.on_alive("edge-a", True)
+    assert owner("sky1", ["edge-a", "edge-b"]) == "edge-a"
+    for seq in range(60):  # 2 s: edge-a answers sky1 every 0.5 s, sky2 in between
+        clock.t += 1 / FPS
+        for p in (plan, alone):
+            p.on_frame(seq)
+            if seq % 15 == 0:
+                p.on_result("edge-a", seq)
+        if seq % 15 == 7:
+            other.on_result("edge-a", seq)
+        plan.mine(seq), alone.mine(seq)
+    assert plan.owner == "edge-a"
+    assert alone.owner == "edge-b"  # without the other drone's answers it looks hung
 
 
 def test_the_owner_going_moves_only_its_drones_and_a_new_worker_gets_its_grace():

@@ -9,9 +9,10 @@ drone's next weight, the others keeping theirs.
 
 Membership is the liveliness of the drone's vision workers and what they do, as in services/vision_worker/sharding.py,
 except that only a worker that should be answering is judged: the owner, or every member while the drone is split.
-One that has not answered for ``stall_s`` (once it has had ``grace_s`` since it became responsible) is out until
-its next gesture. A worker never leaves its own plan: a hung owner that wakes up thinks itself the owner, answers,
-and is back.
+One that has not answered for ``stall_s`` while the drone's frames came since it became responsible, on this
+drone or any other this worker serves, is out until its next gesture (a worker that joined, or joined a split,
+has ``grace_s`` for its first). A worker never
+leaves its own plan: a hung owner that wakes up thinks itself the owner, answers, and is back.
 
 A drone is split when its owner falls behind: every worker watches the drone's frames (those fresh on arrival) and
 the gestures answering them, and once fewer than ``split_below`` of the frames that arrived over ``window_s`` were
@@ -88,6 +89,23 @@ class ServedShare:
             self._answered = {s: t for s, t in self._answered.items() if t >= horizon}
 
 
+class Heard:
+    """When each worker last answered, on any of the drones this worker serves (one, shared by its plans): a worker
+    busy with its other drones is slow, not hung."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def note(self, worker: str, at: float) -> None:
+        with self._lock:
+            self._last[worker] = max(at, self._last.get(worker, at))
+
+    def last(self, worker: str) -> float | None:
+        with self._lock:
+            return self._last.get(worker)
+
+
 @dataclass(frozen=True)
 class PlanState:
     """The drone's plan as one worker sees it (for logs and reports)."""
@@ -104,7 +122,8 @@ class StickyPlan:
 
     def __init__(self, me: str, drone: str, *, stall_s: float | None = 0.3, grace_s: float = 1.0,
                  split_below: float = 0.8, window_s: float = 1.0, lag_s: float = 0.25, hold_s: float = 5.0,
-                 max_hold_s: float = 60.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 max_hold_s: float = 60.0, heard: Heard | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         if not 0 < split_below <= 1:
             raise ValueError("split_below is a share of frames, in (0, 1]")
         self.me = me
@@ -118,6 +137,7 @@ class StickyPlan:
         now = clock()
         self._alive: dict[str, float] = {me: now}  # instance -> when its token appeared
         self._answered: dict[str, float] = {}  # instance -> its last gesture for this drone
+        self._heard = heard or Heard()  # instance -> its last gesture for any drone this worker serves
         self._out: set[str] = set()  # stalled: out until its next gesture
         self._responsible: dict[str, float] = {}  # instance -> since when it should be answering
         self._served = ServedShare(window_s, lag_s)
@@ -151,6 +171,7 @@ class StickyPlan:
         with self._lock:
             now = self._clock()
             self._answered[instance] = now
+            self._heard.note(instance, now)
             self._out.discard(instance)
             if frame_seq is not None:
                 self._served.on_result(frame_seq, now)
@@ -220,10 +241,12 @@ class StickyPlan:
         agent, a link that stutters) does not make its owner look hung and its frames read twice."""
         if self.stall_s is None:
             return False
-        if now - max(self._responsible[worker], self._alive[worker]) <= self.grace_s:
+        # A worker that just came, or just joined a split, may take a while over its first frame.
+        if now - self._alive[worker] <= self.grace_s or (self._split and now - self._split_since <= self.grace_s):
             return False
-        last = self._answered.get(worker)
-        waiting = self._served.first_since(last if last is not None else float("-inf"))
+        since = [t for t in (self._responsible[worker], self._answered.get(worker), self._heard.last(worker))
+                 if t is not None]
+        waiting = self._served.first_since(max(since))
         return waiting is not None and now - waiting > self.stall_s
 
     def _decide_split(self, members: list[str], now: float) -> None:

@@ -17,7 +17,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from services.vision_worker.assignment import StickyPlan
+from services.vision_worker.assignment import Heard, StickyPlan
 from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName
 from services.vision_worker.sharding import FramePlan, ShardPlan
@@ -86,10 +86,11 @@ def shard_mode(settings: WorkerSettings) -> ShardMode:
     return "sticky" if several else "split"
 
 
-def frame_plan(mode: ShardMode, me: str, drone: str, settings: WorkerSettings) -> FramePlan:
+def frame_plan(mode: ShardMode, me: str, drone: str, settings: WorkerSettings,
+               heard: Heard | None = None) -> FramePlan:
     if mode == "sticky":
         return StickyPlan(me, drone, stall_s=settings.peer_stall_s, split_below=settings.split_below,
-                          hold_s=settings.rejoin_after_s)
+                          hold_s=settings.rejoin_after_s, heard=heard)
     return ShardPlan(me, "all" if mode == "all" else "auto", stall_s=settings.peer_stall_s)
 
 
@@ -119,12 +120,12 @@ class Lane:
     Its frames go to ``slots`` under its drone id as they arrive, for the worker's one reading thread."""
 
     def __init__(self, bus: MessageBus, settings: WorkerSettings, pipeline: HandPipeline, mode: ShardMode,
-                 slots: Slots[str, Frame]) -> None:
+                 slots: Slots[str, Frame], heard: Heard | None = None) -> None:
         self.bus = bus
         self.drone = bus.drone
         self.pipeline = pipeline
         self.mode = mode
-        self.plan = frame_plan(mode, bus.instance, bus.drone, settings)
+        self.plan = frame_plan(mode, bus.instance, bus.drone, settings, heard)
         self._slots = slots
         self._max_age_s = settings.max_frame_age_s
         camera = bus.key(Topic.CAMERA)
@@ -175,6 +176,7 @@ def serve_fleet(fleet: FleetBus, settings: WorkerSettings, stop: threading.Event
     slots: Slots[str, Frame] = Slots()
     lanes: dict[str, Lane] = {}
     lanes_lock = threading.Lock()  # held while a lane reads a frame, so a lane is never closed mid-frame
+    heard = Heard()  # the peers' answers on every drone served, for telling a busy peer from a hung one
     changes: queue.Queue[tuple[str, bool]] = queue.Queue()
 
     def build() -> None:
@@ -188,7 +190,7 @@ def serve_fleet(fleet: FleetBus, settings: WorkerSettings, stop: threading.Event
                 continue
             if alive and drone not in lanes:
                 pipeline = make_pipeline()  # before the token: a worker is seen only once it can read
-                lane = Lane(fleet.drone_bus(drone), settings, pipeline, mode, slots)
+                lane = Lane(fleet.drone_bus(drone), settings, pipeline, mode, slots, heard)
                 with lanes_lock:
                     lanes[drone] = lane
                 log.info("now serving drone %s (%d drones)", drone, len(lanes))
