@@ -160,7 +160,7 @@ def measure(drones: int, workers: int, args: argparse.Namespace, logs: Path) -> 
         stale = sum(stale_of(c) for c in edge)
     (run_logs / "heard.json").write_text(json.dumps(
         {d: {"frames": h.frames, "gestures": h.gestures, "window": [t0, t1]} for d, h in heard.items()}))
-    frames_in = answered = 0
+    frames_in = answered = served = 0
     ages: list[float] = []
     readers: list[int] = []
     vision: list[float] = []
@@ -175,6 +175,7 @@ def measure(drones: int, workers: int, args: argparse.Namespace, logs: Path) -> 
         gestures = [g for g in h.gestures if t0 <= g[0] < t1]
         frames_in += len(window)
         answered += len({seq for _, seq, _, _ in gestures})
+        served += len(window & {seq for _, seq, _, _ in h.gestures})  # the window's frames, answered at any time
         ages += [age for *_, age in gestures]
         readers.append(len({w for _, _, w, _ in gestures}))
         by_worker = Counter(w for _, _, w, _ in gestures)
@@ -182,7 +183,7 @@ def measure(drones: int, workers: int, args: argparse.Namespace, logs: Path) -> 
             main_share.append(by_worker.most_common(1)[0][1] / len(gestures))
     span = t1 - t0
     return {"drones": drones, "workers": workers, "frames_in_fps": frames_in / span,
-            "processed_fps": answered / span, "served": answered / frames_in if frames_in else 0.0,
+            "processed_fps": answered / span, "served": served / frames_in if frames_in else 0.0,
             "age_p50_ms": pct(ages, 50), "age_p99_ms": pct(ages, 99), "stale": stale,
             "frame_to_gesture_p50_ms": pct(edge_ms, 50), "frame_to_gesture_p99_ms": pct(edge_ms, 99),
             "cpu_ms_per_frame": 1000 * (cpu1 - cpu0) / answered if answered else float("nan"),
@@ -213,7 +214,7 @@ def table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict[str, float]], out: Path) -> str:
+def plot(rows: list[dict[str, float]], out: Path, imagery: str) -> str:
     try:
         import matplotlib
 
@@ -235,7 +236,7 @@ def plot(rows: list[dict[str, float]], out: Path) -> str:
     right.set_ylabel("ms", color="tab:red")
     (h1, l1), (h2, l2) = left.get_legend_handles_labels(), right.get_legend_handles_labels()
     left.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
-    left.set_title("Many drones per edge (this machine)")
+    left.set_title(f"Many drones per edge on this machine ({imagery})")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
@@ -260,7 +261,7 @@ def main() -> int:
         print(f"{drones} drones × {workers} workers ...", flush=True)
         rows.append(measure(drones, workers, args, args.out / "logs"))
     print(table(rows))
-    print(plot(rows, args.out / "fleet.png"))
+    print(plot(rows, args.out / "fleet.png", args.imagery))
     pairs = [f"d{r['drones']:.0f}w{r['workers']:.0f}_{key}=" + (f"{r[key]:.3f}" if "%" in fmt else fmt.format(r[key]))
              for r in rows for _, key, fmt in COLUMNS[2:]]
     print(" ".join([f"imagery={args.imagery}", f"fps={args.fps:g}", *pairs]))

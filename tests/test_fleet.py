@@ -147,3 +147,19 @@ def test_two_workers_share_two_drones_out_one_each_by_weight(running):
         assert round_answered(since, k), k
     seen = gestures_on(hub, since)
     assert set(seen) == set(owners.items())  # each drone read by its owner, and by it alone
+
+
+def test_skyhand_run_takes_several_drones_or_all_for_a_vision_worker_only():
+    from services.cli import parser, service_settings, several_drones
+
+    args = parser().parse_args(["run", "vision-worker", "--drone", "sky1,sky2", "--shard", "sticky"])
+    drones = several_drones(args)
+    assert drones == ["sky1", "sky2"] and args.drone == "sky1"  # the first is the worker's own
+    settings = service_settings(args, {}, drones)
+    assert settings.drones == ["sky1", "sky2"] and settings.shard == "sticky"  # type: ignore[attr-defined]
+    args = parser().parse_args(["run", "vision-worker", "--drone", "all"])
+    assert several_drones(args) == "all" and args.drone is None
+    args = parser().parse_args(["run", "vision-worker", "--drone", "sky3"])
+    assert several_drones(args) is None and args.drone == "sky3"  # one drone: as before
+    args = parser().parse_args(["run", "commander", "--drone", "sky1,sky2"])
+    assert several_drones(args) is None and args.drone == "sky1,sky2"  # refused later as an id
