@@ -11,8 +11,8 @@ Membership is the liveliness of the drone's vision workers and what they do, as 
 except that only a worker that should be answering is judged: the owner, or every member while the drone is split.
 One that has not answered for ``stall_s`` while the drone's frames came since it became responsible, on this
 drone or any other this worker serves, is out until its next gesture (a worker that joined, or joined a split,
-has ``grace_s`` for its first). A worker never
-leaves its own plan: a hung owner that wakes up thinks itself the owner, answers, and is back.
+has ``grace_s`` for its first). A worker never leaves its own plan: a hung owner that wakes up thinks itself the
+owner, answers, and is back.
 
 A drone is split when its owner falls behind: every worker watches the drone's frames (those fresh on arrival) and
 the gestures answering them, and once fewer than ``split_below`` of the frames that arrived over ``window_s`` were

@@ -62,7 +62,6 @@ class WorkerSettings(BaseModel):
     max_frame_age_s: float = Field(0.5, gt=0)
     model_cache: Path | None = Field(None, description="where offered models are kept (default: a temp folder)")
 
-
     @field_validator("drones")
     @classmethod
     def _drone_ids(cls, value: list[str] | str | None) -> list[str] | str | None:
@@ -190,7 +189,18 @@ def serve_fleet(fleet: FleetBus, settings: WorkerSettings, stop: threading.Event
                 continue
             if alive and drone not in lanes:
                 pipeline = make_pipeline()  # before the token: a worker is seen only once it can read
-                lane = Lane(fleet.drone_bus(drone), settings, pipeline, mode, slots, heard)
+                try:
+                    bus = fleet.drone_bus(drone)
+                except Exception as exc:  # e.g. this instance id taken for that drone: the other drones go on
+                    log.error("drone %s not served: %s", drone, exc)
+                    pipeline.close()
+                    continue
+                try:
+                    lane = Lane(bus, settings, pipeline, mode, slots, heard)
+                except BaseException:
+                    bus.close()
+                    pipeline.close()
+                    raise
                 with lanes_lock:
                     lanes[drone] = lane
                 log.info("now serving drone %s (%d drones)", drone, len(lanes))
