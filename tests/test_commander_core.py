@@ -203,3 +203,25 @@ def test_serve_over_a_bus_turns_gestures_into_a_command_at_the_slot() -> None:
     assert command.name == "takeoff" and command.gesture == "thumbs_up" and command.votes >= 3
     assert (command.drone, command.seq, command.sender) == ("sky1", 0, "commander-1")
     assert [key for key, message in hub.sent if message is command] == [commander.key(Topic.COMMAND)]
+
+
+def test_a_gesture_captured_before_the_flight_state_changed_is_not_read_in_the_new_state() -> None:
+    """A thumb up shown to take off, read late: once the drone reports flying, those frames must not become "back"
+    (the same thumb in the air); a thumb up shown in the air still does."""
+    flight = Flight(max_gesture_age_s=2.0)
+    flight.telemetry(FlightState.LANDED)
+    flight.frames("thumbs_up")
+    assert [c.name for c in flight.slot()] == ["takeoff"]
+    flight.t += 0.2
+    flight.telemetry(FlightState.FLYING)
+    flying_at = flight.t
+    late: list[Command] = []
+    for i in range(FPS):  # captured during the take-off, read now
+        captured = flying_at - 0.9 + i * 0.05
+        flight.seq += 1
+        late += flight.core.on_gesture(gesture("thumbs_up", captured, flight.seq), at(flying_at + 0.05 * i))
+    flight.t = flying_at + 1.0
+    assert late == [] and flight.slot() == []
+    assert flight.core.before_state == FPS
+    flight.frames("thumbs_up")
+    assert [c.name for c in flight.slot()] == ["back"]

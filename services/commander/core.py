@@ -55,6 +55,10 @@ class Commander:
         self.vehicle: VehicleView | None = None
         self.slot = 0
         self.stale = 0  # gestures dropped for their age
+        # When the drone first reported the flight state it is in (its clock): a frame captured before then was shown
+        # for another state (a thumb up to take off read as "back" once flying, when recognition lags).
+        self.state_since_ns: int | None = None
+        self.before_state = 0  # gestures dropped for that
         self.ruling: Proposal | None = None  # what the rules decided of the last slot (None: nothing)
         self._refusing = False
 
@@ -62,6 +66,9 @@ class Commander:
         """One reading of a frame: a vote in the slot, and "hold" at once when it shows a move let go of."""
         if gesture.age_s(now.wall_ns) > self.settings.max_gesture_age_s:
             self.stale += 1
+            return []
+        if self.state_since_ns is not None and gesture.stamp_ns < self.state_since_ns:
+            self.before_state += 1
             return []
         self.window.add(Vote(gesture.frame_seq, gesture.gesture, gesture.score, gesture.stamp_ns, now.wall_ns,
                              gesture.operator_distance_max_m))
@@ -78,6 +85,10 @@ class Commander:
         return sent
 
     def on_telemetry(self, telemetry: Telemetry) -> None:
+        if telemetry.flight_state is not self.flight_state:
+            # The slot's votes so far were for the state left behind.
+            self.state_since_ns = telemetry.stamp_ns
+            self.window = self.settings.decision_window(self.map.rejection)
         self.flight_state = telemetry.flight_state
         self.vehicle = VehicleView(telemetry.flight_state, telemetry.position_m,
                                    overridden=bool(telemetry.safety_override or telemetry.failsafe))
@@ -107,6 +118,8 @@ class Commander:
         """The commander stops: what it ignored, said once."""
         if self.stale:
             log.info("ignored %d stale gestures (older than %.2f s)", self.stale, self.settings.max_gesture_age_s)
+        if self.before_state:
+            log.info("ignored %d gestures captured before the drone's flight state changed", self.before_state)
 
     def _send(self, order: Order, now: Instant) -> list[Command]:
         decision = order.decision
