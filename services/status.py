@@ -1,13 +1,13 @@
 """``skyhand status``: what is running for one drone, wherever it runs, read from the key space.
 
 For an operator about to fly, or after swapping an edge machine: which services are alive (their liveliness tokens),
-what the drone reports, the safety monitor's verdict (its fault code and reason), and which vision workers are
-reading frames, with what model and how fast. Two live copies of a role that runs once (shared/roles.py) are an
-error, not a drone ready to fly. Each service's dropped messages (its Health) are listed where there are any; a
-forged, unsigned or replayed signed message at the drone agent or a worker is a warning (someone is sending on the
-command channel without the drone's key, or resending what they caught), not a reason to stay on the ground. `collect`
-listens on the bus for a couple of seconds; `summarise` turns what it heard into the report and says what is missing
-for a flight (pure, so it is tested without Zenoh).
+what the drone reports, the safety monitor's verdict (its fault code and reason), where the drone agent has placed
+recognition and why, and which vision workers are reading frames, with what model and how fast. Two live copies of a
+role that runs once (shared/roles.py) are an error, not a drone ready to fly. Each service's dropped messages (its
+Health) are listed where there are any; a forged, unsigned or replayed signed message at the drone agent or a worker
+is a warning (someone is sending on the command channel without the drone's key, or resending what they caught),
+not a reason to stay on the ground. `collect` listens on the bus for a couple of seconds; `summarise` turns what it
+heard into the report and says what is missing for a flight (pure, so it is tested without Zenoh).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import DropCategory, Gesture, Health, Safety, Telemetry
+from shared.messages import DropCategory, Gesture, Health, Offload, Safety, Telemetry
 from shared.roles import Claim, Presence, clashes_among
 
 # What a flight needs, in the order the report lists it.
@@ -49,6 +49,7 @@ class Observation:
     safety: Safety | None = None
     workers: dict[str, WorkerReadings] = field(default_factory=dict)
     health: dict[tuple[str, str], Health] = field(default_factory=dict)  # (service, instance) -> the newest
+    offload: Offload | None = None
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,7 @@ def summarise(obs: Observation) -> StatusReport:
     else:
         said = ": ".join(part for part in (s.fault.value if s.fault else "", s.reason) if part)
         lines.append(f"  safety          {s.level.value}{f' ({said})' if said else ''}")
+    lines.append(_offload_line(obs.offload))
     if not obs.workers:
         lines.append("  recognition     -- no gesture heard (is the drone agent sending frames?)")
     for name in sorted(obs.workers):
@@ -114,6 +116,19 @@ def summarise(obs: Observation) -> StatusReport:
     lines.extend(f"  error           {error}" for error in errors)
     lines.append("ready to fly" if not missing and not errors else "not ready: " + "; ".join(errors + missing))
     return StatusReport(lines, missing, errors, warnings)
+
+
+def _offload_line(o: Offload | None) -> str:
+    """Where recognition runs, why, on what, and the camera stream that fits the link."""
+    if o is None:
+        return "  offload         -- no placement heard (the drone agent decides it once a second)"
+    age = (f"edge results p50 {o.edge_age_p50_ms:.0f} / p90 {o.edge_age_p90_ms:.0f} ms"
+           if o.edge_age_p50_ms is not None and o.edge_age_p90_ms is not None else "no edge results")
+    onboard = ", ".join(o.onboard_workers) or "none named"
+    return (f"  offload         {o.placement.value} ({o.reason}); {age}, {o.edge_answered_fps:.1f} of "
+            f"{o.sent_fps:.1f} frames/s answered, {o.uplink_kbps:.0f} kbit/s carried; sending {o.fps:.1f} fps, "
+            f"JPEG q{o.jpeg_quality}, scale {o.scale:.2f}; onboard worker {onboard} "
+            f"{'alive' if o.onboard_alive else 'not alive'}")
 
 
 def collect(bus: Bus, listen_s: float) -> Observation:
@@ -145,6 +160,11 @@ def collect(bus: Bus, listen_s: float) -> Observation:
             if listening:
                 obs.safety = s
 
+    def on_offload(o: Offload) -> None:
+        with lock:
+            if listening:
+                obs.offload = o
+
     def on_gesture(g: Gesture) -> None:
         with lock:
             if not listening:
@@ -165,6 +185,7 @@ def collect(bus: Bus, listen_s: float) -> Observation:
     bus.subscribe(Topic.TELEMETRY, Telemetry, on_telemetry)
     bus.subscribe(Topic.SAFETY, Safety, on_safety)
     bus.subscribe(Topic.GESTURE, Gesture, on_gesture)
+    bus.subscribe(Topic.OFFLOAD, Offload, on_offload)
     time.sleep(listen_s)
     with lock:
         listening = False

@@ -13,7 +13,7 @@ from shared.keys import ROOT, Service, Topic
 
 # The keys each role publishes on, for every drone.
 ROLE_TOPICS: dict[str, tuple[Topic, ...]] = {
-    "drone-agent": (Topic.CAMERA, Topic.TELEMETRY, Topic.COMMAND_ACK, Topic.SCENARIO),
+    "drone-agent": (Topic.CAMERA, Topic.TELEMETRY, Topic.COMMAND_ACK, Topic.SCENARIO, Topic.OFFLOAD),
     "commander": (Topic.COMMAND,),
     "safety-monitor": (Topic.SAFETY,),
     "vision-worker": (Topic.GESTURE, Topic.MODEL_STATUS),

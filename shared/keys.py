@@ -8,6 +8,7 @@
     skyhand/v1/<drone>/safety             the safety monitor's verdict, 5 Hz and on change
     skyhand/v1/<drone>/model              a gesture model offered to the running vision workers
     skyhand/v1/<drone>/model/status       each worker's answer: the model hash it now uses
+    skyhand/v1/<drone>/offload            the drone agent's decision on where recognition runs, 1 Hz and on change
     skyhand/v1/<drone>/sim/scenario       the simulator's scenario progress (simulated drones only)
     skyhand/v1/<drone>/health/<service>/<instance>         each service's Health about once a second: uptime
                                           and its dropped messages by category (forged, replayed, …)
@@ -35,6 +36,7 @@ class Topic(StrEnum):
     MODEL = "model"
     MODEL_STATUS = "model/status"
     SCENARIO = "sim/scenario"
+    OFFLOAD = "offload"
 
 
 class Service(StrEnum):

@@ -278,6 +278,36 @@ class Health(Message):
         if self.drops_total != self.drops.total:
             raise ValueError(f"drops_total {self.drops_total} is not the sum of the categories ({self.drops.total})")
         return self
+class Placement(StrEnum):
+    """Where recognition runs: the edge's workers, or the companion's (docs/architecture.md, "Offloading")."""
+
+    EDGE = "edge"
+    ONBOARD = "onboard"
+
+
+class Offload(Message):
+    """The drone agent's decision on where recognition runs, what it decided on, and the stream it sends now.
+
+    Workers named in ``onboard_workers`` read frames only while ``placement`` is onboard; the others always read
+    their share, since their answers are how the agent measures the link (services/vision_worker/sharding.py)."""
+
+    kind: Literal["offload"] = "offload"
+    placement: Placement
+    reason: str
+    since_ns: int  # when this placement was taken
+    onboard_workers: list[str] = Field(default_factory=list)
+    onboard_alive: bool = False
+    # What the decision was made on, over the last second: frame publish → an edge worker's gesture back at the
+    # agent (one clock, the agent's), the frames the edge answered, the frames sent.
+    edge_age_p50_ms: float | None = None
+    edge_age_p90_ms: float | None = None
+    edge_answered_fps: float = 0.0
+    sent_fps: float = 0.0
+    uplink_kbps: float = 0.0  # bytes of the answered frames a second, as kbit/s: what the link carried
+    # The camera stream now, which follows the uplink.
+    fps: float
+    jpeg_quality: int
+    scale: float
 
 
 KINDS: dict[str, type[Message]] = {
@@ -291,4 +321,5 @@ KINDS: dict[str, type[Message]] = {
     "model_status": ModelStatus,
     "scenario_status": ScenarioStatus,
     "health": Health,
+    "offload": Offload,
 }

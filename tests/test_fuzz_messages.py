@@ -30,6 +30,8 @@ from shared.messages import (
     Message,
     ModelStatus,
     ModelUpdate,
+    Offload,
+    Placement,
     Safety,
     ScenarioStatus,
     Telemetry,
@@ -59,6 +61,10 @@ VALID: dict[str, Message] = {
     "scenario_status": ScenarioStatus(drone=DRONE, stamp_ns=1, scenario="demo", step=2),
     "health": Health(drone=DRONE, stamp_ns=1, service="drone-agent", instance="a1", uptime_s=3.5,
                      drops=DropCounts(forged=2, malformed=1), drops_total=3),
+    "offload": Offload(drone=DRONE, stamp_ns=1, placement=Placement.ONBOARD, reason="edge slow", since_ns=1,
+                       onboard_workers=["onboard"], onboard_alive=True, edge_age_p50_ms=90.0, edge_age_p90_ms=210.0,
+                       edge_answered_fps=12.0, sent_fps=15.0, uplink_kbps=3200.0, fps=15.0, jpeg_quality=60,
+                       scale=0.75),
 }
 assert set(VALID) == set(KINDS), "a message kind without a fuzzed example"
 

@@ -34,6 +34,7 @@ class DroneAgent:
         self.vehicle = vehicle
         self.vehicle_name = vehicle_name
         self.executor = CommandExecutor(vehicle, executor)
+        self.jpeg_quality = jpeg_quality
         self._jpeg_params = [int(cv2.IMWRITE_JPEG_QUALITY), jpeg_quality]
         self._scenario = vehicle if isinstance(vehicle, ScenarioReporter) else None
         self._late = vehicle if isinstance(vehicle, LateOutcomes) else None
@@ -92,16 +93,26 @@ class DroneAgent:
                           name=command.name, result=outcome.result, reason=reason,
                           command_publish_ns=command.publish_ns, received_ns=now_ns)
 
-    def frame(self) -> Frame | None:
-        """The camera's next image as a JPEG frame, when one is due. Reads only the camera, which is safe to read
-        beside the vehicle's other calls: the wiring encodes frames outside the lock that the other calls share."""
+    def frame(self, jpeg_quality: int | None = None, scale: float = 1.0) -> Frame | None:
+        """The camera's next image as a JPEG frame, when one is due, at ``jpeg_quality`` (None: the configured one)
+        and ``scale`` of its size (the stream that fits the uplink: services/drone_agent/uplink.py). Reads only the
+        camera, which is safe to read beside the vehicle's other calls: the wiring encodes frames outside the lock
+        that the other calls share."""
         camera = self.vehicle.camera
         image = camera.read()
         if image is None:
             return None
-        ok, jpeg = cv2.imencode(".jpg", image.bgr, self._jpeg_params)
+        bgr, landmarks = image.bgr, image.landmarks_px
+        if scale < 1.0:
+            height, width = bgr.shape[:2]
+            size = (max(1, round(width * scale)), max(1, round(height * scale)))
+            bgr = cv2.resize(bgr, size, interpolation=cv2.INTER_AREA)
+            sx, sy = size[0] / width, size[1] / height
+            landmarks = None if landmarks is None else [(x * sx, y * sy) for x, y in landmarks]
+        params = self._jpeg_params if jpeg_quality is None else [int(cv2.IMWRITE_JPEG_QUALITY), jpeg_quality]
+        ok, jpeg = cv2.imencode(".jpg", bgr, params)
         if not ok:
             return None
-        height, width = image.bgr.shape[:2]
+        height, width = bgr.shape[:2]
         return Frame(stamp_ns=image.capture_ns, width=width, height=height, jpeg=jpeg.tobytes(), publish_ns=now_ns(),
-                     landmarks_px=image.landmarks_px, hfov_deg=camera.hfov_deg)
+                     landmarks_px=landmarks, hfov_deg=camera.hfov_deg)

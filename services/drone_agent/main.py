@@ -12,11 +12,13 @@ import time
 from collections.abc import Callable
 
 from services.drone_agent.agent import DroneAgent
+from services.drone_agent.offload import Offloader, OffloadSettings
 from services.drone_agent.settings import AgentSettings
+from services.drone_agent.uplink import StreamSettings
 from services.drone_agent.vehicle import ActionResult, FlightState, StreamingCamera
 from shared.bus import Bus
 from shared.keys import Service, Topic
-from shared.messages import Command, Safety, now_ns
+from shared.messages import Command, Frame, Gesture, Safety, now_ns
 from shared.port import MessageBus, PublisherPort, QoS
 from shared.service import ServiceContext
 
@@ -35,21 +37,23 @@ def run(ctx: ServiceContext, settings: AgentSettings, stop: threading.Event) -> 
             log.info("drone agent %s: drone %s, %s vehicle, %.0f fps", ctx.instance, ctx.drone, settings.vehicle,
                      settings.fps)
             serve(bus, agent, stop, fps=settings.fps, telemetry_hz=settings.telemetry_hz,
-                  land_on_stop_s=settings.land_on_stop_s)
+                  land_on_stop_s=settings.land_on_stop_s, offload=settings.offload)
     finally:
         vehicle.close()
 
 
 def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: float, telemetry_hz: float,
-          land_on_stop_s: float = 0.0) -> None:
+          land_on_stop_s: float = 0.0, offload: OffloadSettings | None = None) -> None:
     """Subscribes to commands and verdicts, runs the camera loop on its own thread and the telemetry loop on this one,
     and publishes what the agent returns, until ``stop`` is set; then, with the drone in the air, lands it first for
-    up to ``land_on_stop_s`` (a second stop, ``stop.again`` of shared.service.StopSignal, leaves it flying)."""
+    up to ``land_on_stop_s`` (a second stop, ``stop.again`` of shared.service.StopSignal, leaves it flying). The
+    camera stream and the placement of recognition follow the uplink as ``offload`` sets."""
     lock = threading.Lock()  # the core is not thread-safe: the bus's threads and both loops take turns
     frames = bus.publisher(Topic.CAMERA, QoS.FRAME)
     telemetry = bus.publisher(Topic.TELEMETRY, QoS.STATE)
     acks = bus.publisher(Topic.COMMAND_ACK, QoS.COMMAND)
     scenario = bus.publisher(Topic.SCENARIO, QoS.STATE)
+    offloader = _offloading(bus, offload or OffloadSettings(), fps, agent.jpeg_quality)
 
     def on_command(command: Command) -> None:
         received = now_ns()
@@ -66,10 +70,11 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
     bus.subscribe(Topic.COMMAND, Command, on_command)
     bus.subscribe(Topic.SAFETY, Safety, on_safety)
 
-    camera = _camera_thread(agent, lock, frames, stop, fps)
+    camera = _camera_thread(agent, lock, frames, stop, offloader)
     camera.start()
 
     def publish_tick() -> FlightState:
+        offloader.tick()
         with lock:
             readings = agent.tick(now_ns())
         telemetry.put(readings.telemetry)
@@ -90,21 +95,66 @@ def serve(bus: MessageBus, agent: DroneAgent, stop: threading.Event, *, fps: flo
                          1.0 / telemetry_hz)
 
 
+class _Offloading:
+    """The offloading core behind its own lock: the bus's threads, the camera loop and the telemetry loop share it."""
+
+    def __init__(self, offloader: Offloader, publisher: PublisherPort) -> None:
+        self._offloader = offloader
+        self._publisher = publisher
+        self._lock = threading.Lock()
+
+    def stream(self) -> StreamSettings:
+        with self._lock:
+            return self._offloader.stream
+
+    def sent(self, frame: Frame) -> None:
+        with self._lock:
+            self._offloader.on_sent(frame)
+
+    def on_gesture(self, gesture: Gesture) -> None:
+        arrival = now_ns()
+        with self._lock:
+            self._offloader.on_gesture(gesture, arrival)
+
+    def on_alive(self, instance: str, alive: bool) -> None:
+        with self._lock:
+            self._offloader.on_worker_alive(instance, alive)
+
+    def tick(self) -> None:
+        with self._lock:
+            decision = self._offloader.tick(now_ns())
+        if decision is not None:
+            self._publisher.put(decision)
+
+
+def _offloading(bus: MessageBus, settings: OffloadSettings, fps: float, jpeg_quality: int) -> _Offloading:
+    offloading = _Offloading(Offloader(settings, fps, jpeg_quality, now_ns()), bus.publisher(Topic.OFFLOAD, QoS.STATE))
+    if settings.enabled:
+        bus.subscribe(Topic.GESTURE, Gesture, offloading.on_gesture)
+        bus.watch_alive(Service.VISION_WORKER, offloading.on_alive)
+    return offloading
+
+
 def _camera_thread(agent: DroneAgent, lock: threading.Lock, frames: PublisherPort, stop: threading.Event,
-                   fps: float) -> threading.Thread:
-    """The camera loop: a sampled camera (the simulator's) read at fps; a streamed one (StreamingCamera) published
-    as each image arrives."""
+                   offloading: _Offloading) -> threading.Thread:
+    """The camera loop: a sampled camera (the simulator's) read at the stream's fps; a streamed one
+    (StreamingCamera) published as each image arrives. The stream (rate, quality, scale) follows the uplink."""
+
+    def send() -> None:
+        stream = offloading.stream()
+        frame = agent.frame(stream.jpeg_quality, stream.scale)
+        if frame is not None:
+            offloading.sent(frame)
+            frames.put(frame)
 
     def camera_loop() -> None:
-        period = 1.0 / fps
         next_at = time.monotonic()
         while not stop.is_set():
+            period = 1.0 / offloading.stream().fps
             next_at += period
             with lock:
                 agent.poll(time.monotonic())
-            frame = agent.frame()
-            if frame is not None:
-                frames.put(frame)
+            send()
             delay = next_at - time.monotonic()
             if delay < -period:  # fell behind: skip frames rather than bursting
                 next_at = time.monotonic()
@@ -114,18 +164,16 @@ def _camera_thread(agent: DroneAgent, lock: threading.Lock, frames: PublisherPor
         # Each image is published as soon as it has arrived, at most fps a second: after a frame the next may go
         # out a period after the last one was due, or 0.8 of a period after it went out, whichever is later, so
         # the loop locks onto the stream's own rhythm instead of sampling it, and a faster stream is thinned to fps.
-        period = 1.0 / fps
         due = 0.0
         while not stop.is_set():
+            period = 1.0 / offloading.stream().fps
             with lock:
                 agent.poll(time.monotonic())
             if not camera.wait_new(timeout_s=period):
                 continue
             if stop.wait(max(0.0, due - time.monotonic())):
                 return
-            frame = agent.frame()
-            if frame is not None:
-                frames.put(frame)
+            send()
             due = max(due + period, time.monotonic() + 0.8 * period)
 
     stream = agent.vehicle.camera if isinstance(agent.vehicle.camera, StreamingCamera) else None

@@ -14,6 +14,7 @@ from pydantic_core import ErrorDetails, InitErrorDetails, PydanticCustomError
 
 from services.drone_agent.backends import Backend, backend_names, load_backend
 from services.drone_agent.executor import ExecutorSettings
+from services.drone_agent.offload import OffloadSettings
 
 
 class AgentSettings(BaseModel):
@@ -28,6 +29,9 @@ class AgentSettings(BaseModel):
     # here, leaves it flying (its own failsafes then: a Tello lands after 15 s, PX4 on offboard loss, ArduCopter holds).
     land_on_stop_s: float = Field(30.0, ge=0)
     executor: ExecutorSettings = Field(default_factory=ExecutorSettings)
+    # The stream follows the uplink and recognition moves on board when the edge's results come late: never above
+    # fps and jpeg_quality (docs/architecture.md, "Offloading that follows the link").
+    offload: OffloadSettings = Field(default_factory=OffloadSettings)
 
     @field_validator("vehicle")
     @classmethod

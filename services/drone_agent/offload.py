@@ -1,0 +1,89 @@
+"""Offloading that follows the link: the drone agent's uplink measurement, the camera stream that fits it and the
+placement of recognition, as one core with its settings. No threads and no bus: services/drone_agent/main.py feeds
+it the frames it sends, the edge's gestures and the workers' liveliness, and publishes what ``tick`` returns on
+``offload`` (docs/architecture.md, "Offloading that follows the link").
+"""
+
+from __future__ import annotations
+
+import logging
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.drone_agent.placement import PlacementPolicy, PlacementSettings
+from services.drone_agent.uplink import StreamController, StreamSettings, UplinkEstimator, UplinkSettings
+from shared.messages import Frame, Gesture, Offload, Placement
+
+log = logging.getLogger("skyhand.drone_agent")
+
+
+class OffloadSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(True, description="false: the configured stream always, and no placement published")
+    onboard_workers: list[str] = Field(
+        default_factory=lambda: ["onboard"],
+        description="instance ids of the vision workers on the companion (docs/running.md starts one as 'onboard')")
+    publish_s: float = Field(1.0, gt=0, description="the decision is published this often, and on every change")
+    uplink: UplinkSettings = Field(default_factory=UplinkSettings)
+    placement: PlacementSettings = Field(default_factory=PlacementSettings)
+
+
+class Offloader:
+    def __init__(self, settings: OffloadSettings, fps: float, jpeg_quality: int, now_ns: int) -> None:
+        self.settings = settings
+        self.uplink = UplinkEstimator(settings.uplink)
+        self.controller = StreamController(fps, jpeg_quality, settings.uplink)
+        self.policy = PlacementPolicy(settings.placement, now_ns)
+        self._onboard = set(settings.onboard_workers)
+        self._alive: set[str] = set()
+        self._published_ns: int | None = None
+
+    @property
+    def stream(self) -> StreamSettings:
+        return self.controller.stream
+
+    def on_sent(self, frame: Frame) -> None:
+        """A frame goes out (told before it is published: an answer may come back before ``put`` returns)."""
+        self.uplink.on_sent(frame.publish_ns, len(frame.jpeg))
+
+    def on_gesture(self, gesture: Gesture, arrival_ns: int) -> None:
+        """A gesture arrived: an edge worker's answers measure the link (the companion's cross no link)."""
+        if gesture.worker not in self._onboard:
+            self.uplink.on_answer(gesture.frame_publish_ns, arrival_ns)
+
+    def on_worker_alive(self, instance: str, alive: bool) -> None:
+        (self._alive.add if alive else self._alive.discard)(instance)
+
+    @property
+    def onboard_alive(self) -> bool:
+        return bool(self._alive & self._onboard)
+
+    @property
+    def edge_alive(self) -> bool:
+        return bool(self._alive - self._onboard)
+
+    def tick(self, now_ns: int) -> Offload | None:
+        """Updates the stream and the placement; the decision to publish when it changed or is due again."""
+        if not self.settings.enabled:
+            return None
+        before = self.controller.stream
+        stream = self.controller.update(self.uplink, now_ns, measured=self.edge_alive)
+        if stream != before:
+            log.info("camera stream now %.1f fps, JPEG q%d, scale %.2f", stream.fps, stream.jpeg_quality,
+                     stream.scale)
+        reading = self.uplink.reading(now_ns)
+        decision = self.policy.update(reading, stream, self.onboard_alive, now_ns)
+        if decision.changed:
+            log.warning("recognition now %s: %s", "on the companion" if decision.placement is Placement.ONBOARD
+                        else "on the edge", decision.reason)
+        due = self._published_ns is None or now_ns - self._published_ns >= self.settings.publish_s * 1e9
+        if not (decision.changed or due):
+            return None
+        self._published_ns = now_ns
+        return Offload(stamp_ns=now_ns, placement=decision.placement, reason=decision.reason,
+                       since_ns=decision.since_ns, onboard_workers=sorted(self._onboard),
+                       onboard_alive=self.onboard_alive, edge_age_p50_ms=reading.age_p50_ms,
+                       edge_age_p90_ms=reading.age_p90_ms, edge_answered_fps=reading.answered_fps,
+                       sent_fps=reading.sent_fps, uplink_kbps=reading.delivered_bps / 1000, fps=stream.fps,
+                       jpeg_quality=stream.jpeg_quality, scale=stream.scale)

@@ -1,0 +1,222 @@
+"""What the drone→edge link carries, measured from what comes back, and the camera stream that fits it.
+
+The drone agent cannot see the link's queue, but every frame an edge worker reads comes back as a gesture that names
+the frame: the time from publishing the frame to that gesture arriving back at the agent is measured on the agent's
+own clock (no clock offset between hosts), and the frames that came back, and their bytes, are what the link
+delivered. A queue shows as that age growing past its least value over the last seconds, or as frames that stay
+unanswered; then the stream steps down to what the link delivered, and while the age stays at its floor it steps up
+again, one rung at a time, waiting longer before retrying a rung that filled the link. Pure: the clock is passed in.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict, Field
+
+# JPEG size against quality for a camera's photo, relative to q80 (measured on the shared scenes at 720p); size goes
+# with the pixel count, so with the square of the scale.
+_QUALITY_SIZE = ((30, 0.40), (50, 0.55), (60, 0.65), (70, 0.80), (80, 1.0), (90, 1.45), (100, 3.0))
+
+
+def relative_size(quality: int, scale: float) -> float:
+    """A frame's bytes at ``quality`` and ``scale`` against one at q80, full size."""
+    q = min(max(quality, _QUALITY_SIZE[0][0]), _QUALITY_SIZE[-1][0])
+    for (q0, s0), (q1, s1) in itertools.pairwise(_QUALITY_SIZE):
+        if q <= q1:
+            return (s0 + (s1 - s0) * (q - q0) / (q1 - q0)) * scale * scale
+    raise AssertionError("unreachable: quality is clamped to the table")
+
+
+class UplinkSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    window_s: float = Field(1.0, gt=0, description="the measurements cover this last stretch of time")
+    answer_grace_s: float = Field(0.3, gt=0, description="a frame is counted unanswered only once this old")
+    queue_ms: float = Field(60.0, gt=0, description="age over its floor that says frames queue on the link")
+    min_answered: float = Field(0.5, gt=0, le=1, description="share of the frames sent that must come back")
+    down_hold_s: float = Field(0.3, gt=0, description="after a step down, the least wait before the next")
+    silent_step_s: float = Field(1.0, gt=0, description="no answer at all: one rung down this often")
+    up_after_s: float = Field(0.5, gt=0, description="the age at its floor this long: one rung up")
+    retry_after_s: float = Field(4.0, gt=0, description="a rung that filled the link is tried again after this")
+    min_fps: float = Field(10.0, gt=0, description="the stream's lowest frame rate (the configured one if lower)")
+    min_scale: float = Field(0.5, gt=0, le=1, description="the smallest a frame is scaled down to")
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    """What the camera loop sends: the frame rate, the JPEG quality and the scale of each side."""
+
+    fps: float
+    jpeg_quality: int
+    scale: float
+
+
+@dataclass(frozen=True)
+class UplinkReading:
+    """The link over the last window. Ages are frame publish → an edge gesture back at the agent, in ms."""
+
+    sent_fps: float = 0.0
+    answered_fps: float = 0.0
+    answered_share: float | None = None  # of the frames old enough to have come back; None: none sent
+    age_p50_ms: float | None = None
+    age_p90_ms: float | None = None
+    floor_ms: float | None = None  # the least age over the last seconds: the link without a queue
+    delivered_bps: float = 0.0  # the answered frames' bits a second
+    since_answer_s: float | None = None  # since the last edge answer (None: none yet)
+
+
+class UplinkEstimator:
+    """Frames sent and the edge's answers to them, in; the link's reading, out."""
+
+    FLOOR_S = 10.0  # the age's floor is the least of this long: long enough to span a queue, short enough to move
+
+    def __init__(self, settings: UplinkSettings | None = None) -> None:
+        self.settings = settings or UplinkSettings()
+        # Frames are known by their publish time, which the agent sets before the publisher stamps a seq: an answer
+        # can then never come back before its frame is on the books.
+        self._sent: dict[int, int] = {}  # publish ns -> bytes
+        self._sent_order: deque[int] = deque()
+        self._answers: deque[tuple[int, int, float, int]] = deque()  # (arrival ns, publish ns, age ms, bytes)
+        self._answered: set[int] = set()
+        self._floor: deque[tuple[int, float]] = deque()  # (arrival ns, age ms), ages rising from left to right
+        self._last_answer_ns: int | None = None
+
+    def on_sent(self, publish_ns: int, size_bytes: int) -> None:
+        if publish_ns not in self._sent:
+            self._sent[publish_ns] = size_bytes
+            self._sent_order.append(publish_ns)
+
+    def on_answer(self, frame_publish_ns: int, arrival_ns: int) -> None:
+        """An edge worker's gesture for a frame arrived (the first for that frame counts)."""
+        size = self._sent.get(frame_publish_ns)
+        if size is None or frame_publish_ns in self._answered:
+            return  # not a frame of this agent's last seconds, or read twice
+        self._answered.add(frame_publish_ns)
+        age_ms = (arrival_ns - frame_publish_ns) / 1e6
+        self._answers.append((arrival_ns, frame_publish_ns, age_ms, size))
+        while self._floor and self._floor[-1][1] >= age_ms:
+            self._floor.pop()
+        self._floor.append((arrival_ns, age_ms))
+        self._last_answer_ns = arrival_ns
+
+    def reading(self, now_ns: int, sent_after_ns: int = 0) -> UplinkReading:
+        """The last window; with ``sent_after_ns``, of the frames published after it only (the stream changed then,
+        and the answers to earlier frames still show the queue it left behind)."""
+        self._forget(now_ns)
+        s = self.settings
+        since = now_ns - int(s.window_s * 1e9)
+        sent = [t for t in self._sent_order if t >= since]
+        due = [t for t in sent if sent_after_ns <= t <= now_ns - int(s.answer_grace_s * 1e9)]
+        answers = [a for a in self._answers if a[0] >= since and a[1] >= sent_after_ns]
+        ages = sorted(a[2] for a in answers)
+        return UplinkReading(
+            sent_fps=len(sent) / s.window_s, answered_fps=len(answers) / s.window_s,
+            answered_share=sum(t in self._answered for t in due) / len(due) if due else None,
+            age_p50_ms=_quantile(ages, 0.5), age_p90_ms=_quantile(ages, 0.9),
+            floor_ms=self._floor[0][1] if self._floor else None,
+            delivered_bps=8.0 * sum(a[3] for a in answers) / s.window_s,
+            since_answer_s=None if self._last_answer_ns is None else (now_ns - self._last_answer_ns) / 1e9)
+
+    def _forget(self, now_ns: int) -> None:
+        keep_from = now_ns - int(max(self.settings.window_s * 2, 3.0) * 1e9)
+        while self._sent_order and self._sent_order[0] < keep_from:
+            published = self._sent_order.popleft()
+            del self._sent[published]
+            self._answered.discard(published)
+        while self._answers and self._answers[0][0] < keep_from:
+            self._answers.popleft()
+        while self._floor and self._floor[0][0] < now_ns - int(self.FLOOR_S * 1e9):
+            self._floor.popleft()
+
+
+def _quantile(ordered: list[float], q: float) -> float | None:
+    if not ordered:
+        return None
+    return ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
+
+
+class StreamController:
+    """The camera stream from the link's reading: a ladder of rungs from the configured stream down (quality first,
+    then the frame's size, then the frame rate), moved down at once to what the link delivered when frames queue or
+    stay unanswered, and up one rung after the age has stayed at its floor for a while."""
+
+    # (share of the configured fps, JPEG quality cap, scale); never above the configured quality.
+    RUNGS = ((1.0, 100, 1.0), (1.0, 70, 1.0), (1.0, 60, 1.0), (1.0, 70, 0.75), (1.0, 60, 0.75), (1.0, 60, 0.6),
+             (1.0, 60, 0.5), (0.75, 60, 0.5), (0.5, 60, 0.5), (0.5, 50, 0.5), (0.33, 50, 0.5))
+
+    def __init__(self, fps: float, jpeg_quality: int, settings: UplinkSettings | None = None) -> None:
+        self.settings = s = settings or UplinkSettings()
+        floor_fps = min(fps, s.min_fps)
+        rungs: list[StreamSettings] = []
+        for share, cap, scale in self.RUNGS:
+            rung = StreamSettings(max(floor_fps, fps * share), min(jpeg_quality, cap), max(scale, s.min_scale))
+            if not rungs or rung != rungs[-1]:
+                rungs.append(rung)
+        self.rungs = rungs
+        self.rung = 0
+        self.changed_ns = 0  # when the stream last changed
+        self._good_since_ns: int | None = None
+        self._filled_at: dict[int, int] = {}  # rung -> when it last filled the link
+
+    @property
+    def stream(self) -> StreamSettings:
+        return self.rungs[self.rung]
+
+    def bitrate(self, rung: int, per_frame_bits: float) -> float:
+        """A rung's bits a second, from the bits of a frame at the current rung."""
+        now, then = self.rungs[self.rung], self.rungs[rung]
+        scale = relative_size(then.jpeg_quality, then.scale) / relative_size(now.jpeg_quality, now.scale)
+        return per_frame_bits * scale * then.fps
+
+    def update(self, uplink: UplinkEstimator, now_ns: int, *, measured: bool = True) -> StreamSettings:
+        """The stream to send from now on. ``measured`` False (no edge worker reads the frames, so nothing comes back,
+        and nothing crosses the link for the edge): the configured stream."""
+        s = self.settings
+        if not measured:
+            return self._go(0, now_ns)
+        # Judged on the frames sent since the last change: answers to earlier ones still show the queue it drains.
+        reading = uplink.reading(now_ns, sent_after_ns=self.changed_ns)
+        silent = reading.since_answer_s is None or reading.since_answer_s > s.answer_grace_s + s.window_s / 2
+        short = reading.answered_share is not None and reading.answered_share < s.min_answered
+        queued = (reading.age_p90_ms is not None and reading.floor_ms is not None
+                  and reading.age_p90_ms > reading.floor_ms + s.queue_ms)
+        if reading.sent_fps > 0 and (silent or short or queued):
+            self._good_since_ns = None
+            # Silence is no measure of the link's rate (it is cut, or the frames come too late to be read): slow steps.
+            hold_s = s.silent_step_s if silent else s.down_hold_s
+            if now_ns - self.changed_ns >= hold_s * 1e9 and self.rung < len(self.rungs) - 1:
+                if silent:
+                    return self._go(self.rung + 1, now_ns)
+                self._filled_at[self.rung] = now_ns
+                return self._go(self._fitting(uplink.reading(now_ns)), now_ns)
+            return self.stream
+        if self._good_since_ns is None:
+            self._good_since_ns = now_ns
+        up = self.rung - 1
+        filled = self._filled_at.get(up)
+        if (up >= 0 and now_ns - self._good_since_ns >= s.up_after_s * 1e9
+                and (filled is None or now_ns - filled >= s.retry_after_s * 1e9)):
+            return self._go(up, now_ns)
+        return self.stream
+
+    def _fitting(self, reading: UplinkReading) -> int:
+        """The highest rung below this one whose bits fit in 85 % of what the link delivered over the whole window
+        (with frames queued, that is what the link carries)."""
+        sent_frames = max(reading.answered_fps, 1e-9)
+        per_frame = reading.delivered_bps / sent_frames
+        budget = 0.85 * reading.delivered_bps
+        for rung in range(self.rung + 1, len(self.rungs)):
+            if self.bitrate(rung, per_frame) <= budget:
+                return rung
+        return len(self.rungs) - 1
+
+    def _go(self, rung: int, now_ns: int) -> StreamSettings:
+        if rung != self.rung:
+            self.rung = rung
+            self.changed_ns = now_ns
+            self._good_since_ns = None
+        return self.stream
