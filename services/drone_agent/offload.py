@@ -73,7 +73,11 @@ class Offloader:
             log.info("camera stream now %.1f fps, JPEG q%d, scale %.2f", stream.fps, stream.jpeg_quality,
                      stream.scale)
         reading = self.uplink.reading(now_ns)
-        decision = self.policy.update(reading, stream, self.onboard_alive, now_ns)
+        settings = self.settings.uplink
+        if self.uplink.sending_s(now_ns) < settings.window_s + settings.answer_grace_s:
+            decision = self.policy.hold()  # the first window is still filling: it would read as slow answers
+        else:
+            decision = self.policy.update(reading, stream, self.onboard_alive, now_ns)
         if decision.changed:
             log.warning("recognition now %s: %s", "on the companion" if decision.placement is Placement.ONBOARD
                         else "on the edge", decision.reason)

@@ -78,6 +78,10 @@ class PlacementPolicy:
             return self._move(wants, f"{why} for {held_s:.1f} s", now_ns)
         return self._stay(self.reason)
 
+    def hold(self) -> Decision:
+        """The placement as it is, with nothing to judge it on."""
+        return self._stay(self.reason)
+
     def _stay(self, reason: str) -> Decision:
         self.reason = reason
         return Decision(self.placement, reason, self.since_ns, False)

@@ -39,8 +39,9 @@ class UplinkSettings(BaseModel):
     queue_ms: float = Field(60.0, gt=0, description="age over its floor that says frames queue on the link")
     min_answered: float = Field(0.5, gt=0, le=1, description="share of the frames sent that must come back")
     down_hold_s: float = Field(0.3, gt=0, description="after a step down, the least wait before the next")
-    silent_step_s: float = Field(1.0, gt=0, description="no answer at all: one rung down this often")
-    up_after_s: float = Field(0.5, gt=0, description="the age at its floor this long: one rung up")
+    silent_step_s: float = Field(0.5, gt=0, description="no answer at all: one rung down this often")
+    up_after_s: float = Field(0.4, gt=0, description="the age at its floor this long: one rung up")
+    free_up_after_s: float = Field(0.25, gt=0, description="the same while no rate is known to fill the link")
     retry_after_s: float = Field(4.0, gt=0, description="a rung that filled the link is tried again after this")
     min_fps: float = Field(10.0, gt=0, description="the stream's lowest frame rate (the configured one if lower)")
     min_scale: float = Field(0.5, gt=0, le=1, description="the smallest a frame is scaled down to")
@@ -61,12 +62,12 @@ class UplinkReading:
 
     sent_fps: float = 0.0
     answered_fps: float = 0.0
-    answered_share: float | None = None  # of the frames old enough to have come back; None: none sent
+    answered_share: float | None = None  # of the frames sent before the newest answered one; None: none
     age_p50_ms: float | None = None
     age_p90_ms: float | None = None
     floor_ms: float | None = None  # the least age over the last seconds: the link without a queue
     delivered_bps: float = 0.0  # the answered frames' bits a second
-    since_answer_s: float | None = None  # since the last edge answer (None: none yet)
+    since_answer_s: float | None = None  # since the last edge answer, or the first frame (None: nothing sent)
 
 
 class UplinkEstimator:
@@ -84,8 +85,11 @@ class UplinkEstimator:
         self._answered: set[int] = set()
         self._floor: deque[tuple[int, float]] = deque()  # (arrival ns, age ms), ages rising from left to right
         self._last_answer_ns: int | None = None
+        self.first_sent_ns: int | None = None
 
     def on_sent(self, publish_ns: int, size_bytes: int) -> None:
+        if self.first_sent_ns is None:
+            self.first_sent_ns = publish_ns
         if publish_ns not in self._sent:
             self._sent[publish_ns] = size_bytes
             self._sent_order.append(publish_ns)
@@ -110,16 +114,37 @@ class UplinkEstimator:
         s = self.settings
         since = now_ns - int(s.window_s * 1e9)
         sent = [t for t in self._sent_order if t >= since]
-        due = [t for t in sent if sent_after_ns <= t <= now_ns - int(s.answer_grace_s * 1e9)]
         answers = [a for a in self._answers if a[0] >= since and a[1] >= sent_after_ns]
+        # A frame is lost when a later one came back and it did not: frames after the last answer may be on their
+        # way still (a cut link, or a queue), which the age and the silence tell.
+        newest = max((a[1] for a in answers), default=0)
+        due = [t for t in sent if sent_after_ns <= t <= min(newest, now_ns - int(s.answer_grace_s * 1e9))]
         ages = sorted(a[2] for a in answers)
+        # Rates over the part of the window that had frames going out (the first second is not a whole one).
+        span_s = max(min(s.window_s, self.sending_s(now_ns)), 1e-3)
         return UplinkReading(
-            sent_fps=len(sent) / s.window_s, answered_fps=len(answers) / s.window_s,
+            sent_fps=len(sent) / span_s, answered_fps=len(answers) / span_s,
             answered_share=sum(t in self._answered for t in due) / len(due) if due else None,
             age_p50_ms=_quantile(ages, 0.5), age_p90_ms=_quantile(ages, 0.9),
             floor_ms=self._floor[0][1] if self._floor else None,
-            delivered_bps=8.0 * sum(a[3] for a in answers) / s.window_s,
-            since_answer_s=None if self._last_answer_ns is None else (now_ns - self._last_answer_ns) / 1e9)
+            delivered_bps=8.0 * sum(a[3] for a in answers) / span_s,
+            since_answer_s=self._silent_s(now_ns))
+
+    def unanswered_bits(self, now_ns: int) -> float:
+        """The bits of the frames of the last two seconds not answered yet, the newest that was answered excluded:
+        what is still queued for the link, roughly (a frame dropped on the way counts, until it is two seconds old)."""
+        newest = max((a[1] for a in self._answers), default=0)
+        since = max(newest, now_ns - int(2e9))
+        return 8.0 * sum(size for t, size in self._sent.items() if t > since and t not in self._answered)
+
+    def _silent_s(self, now_ns: int) -> float | None:
+        """Since the last answer, or since the first frame while none came yet (None: nothing sent)."""
+        last = self._last_answer_ns if self._last_answer_ns is not None else self.first_sent_ns
+        return None if last is None else (now_ns - last) / 1e9
+
+    def sending_s(self, now_ns: int) -> float:
+        """How long frames have been going out: the readings say little before a window has passed."""
+        return 0.0 if self.first_sent_ns is None else (now_ns - self.first_sent_ns) / 1e9
 
     def _forget(self, now_ns: int) -> None:
         keep_from = now_ns - int(max(self.settings.window_s * 2, 3.0) * 1e9)
@@ -145,8 +170,11 @@ class StreamController:
     stay unanswered, and up one rung after the age has stayed at its floor for a while."""
 
     # (share of the configured fps, JPEG quality cap, scale); never above the configured quality.
-    RUNGS = ((1.0, 100, 1.0), (1.0, 70, 1.0), (1.0, 60, 1.0), (1.0, 70, 0.75), (1.0, 60, 0.75), (1.0, 60, 0.6),
-             (1.0, 60, 0.5), (0.75, 60, 0.5), (0.5, 60, 0.5), (0.5, 50, 0.5), (0.33, 50, 0.5))
+    # (share of the configured fps, JPEG quality cap, scale); never above the configured quality. From q80 each rung
+    # sends about 0.75-0.85 of the one above it, so a step up adds a quarter at most.
+    RUNGS = ((1.0, 100, 1.0), (1.0, 70, 1.0), (1.0, 60, 1.0), (1.0, 70, 0.85), (1.0, 60, 0.85), (1.0, 60, 0.75),
+             (1.0, 60, 0.65), (1.0, 60, 0.55), (1.0, 60, 0.5), (0.75, 60, 0.5), (0.5, 60, 0.5), (0.5, 50, 0.5),
+             (0.33, 50, 0.5))
 
     def __init__(self, fps: float, jpeg_quality: int, settings: UplinkSettings | None = None) -> None:
         self.settings = s = settings or UplinkSettings()
@@ -159,8 +187,13 @@ class StreamController:
         self.rungs = rungs
         self.rung = 0
         self.changed_ns = 0  # when the stream last changed
+        self._judged_from_ns = 0  # the frames published from then on judge the stream now sent
         self._good_since_ns: int | None = None
-        self._filled_at: dict[int, int] = {}  # rung -> when it last filled the link
+        self._restore: int | None = None  # the rung the link carried before a silence
+        self._stepped_up_ns: int | None = None
+        self._settled_age_ms: float | None = None  # the age at this rung once it settled
+        # What the link carried when frames last queued, when, and how many times in a row a stream above it did.
+        self._capacity: tuple[float, int, int] | None = None
 
     @property
     def stream(self) -> StreamSettings:
@@ -178,30 +211,75 @@ class StreamController:
         s = self.settings
         if not measured:
             return self._go(0, now_ns)
-        # Judged on the frames sent since the last change: answers to earlier ones still show the queue it drains.
-        reading = uplink.reading(now_ns, sent_after_ns=self.changed_ns)
+        # Judged on the frames sent since the last change, once the queue it left has drained: answers to earlier
+        # frames still show that queue.
+        reading = uplink.reading(now_ns, sent_after_ns=self._judged_from_ns)
         silent = reading.since_answer_s is None or reading.since_answer_s > s.answer_grace_s + s.window_s / 2
         short = reading.answered_share is not None and reading.answered_share < s.min_answered
         queued = (reading.age_p90_ms is not None and reading.floor_ms is not None
                   and reading.age_p90_ms > reading.floor_ms + s.queue_ms)
-        if reading.sent_fps > 0 and (silent or short or queued):
-            self._good_since_ns = None
-            # Silence is no measure of the link's rate (it is cut, or the frames come too late to be read): slow steps.
-            hold_s = s.silent_step_s if silent else s.down_hold_s
-            if now_ns - self.changed_ns >= hold_s * 1e9 and self.rung < len(self.rungs) - 1:
-                if silent:
-                    return self._go(self.rung + 1, now_ns)
-                self._filled_at[self.rung] = now_ns
-                return self._go(self._fitting(uplink.reading(now_ns)), now_ns)
-            return self.stream
+        if reading.sent_fps > 0 and silent:
+            return self._silence(now_ns)
+        if reading.sent_fps > 0 and (short or queued):
+            self._good_since_ns = self._restore = None
+            if now_ns - self.changed_ns < s.down_hold_s * 1e9 or self.rung == len(self.rungs) - 1:
+                return self.stream
+            carried = uplink.reading(now_ns)
+            # A stream that filled the link soon after a step up was a failed probe: the next waits twice as long.
+            probed = self._stepped_up_ns is not None and now_ns - self._stepped_up_ns < s.retry_after_s * 1e9
+            fills = self._capacity[2] + 1 if probed and self._capacity is not None else 1
+            self._capacity = (carried.delivered_bps, now_ns, fills)
+            stream = self._go(self._fitting(carried), now_ns)
+            # What is on its way now drains at the link's rate before the new stream's frames show what it does.
+            self._judged_from_ns = now_ns + int(1e9 * min(2.0, uplink.unanswered_bits(now_ns)
+                                                          / max(carried.delivered_bps, 1.0)))
+            return stream
+        if self._restore is not None:  # answers again after a silence: the stream the link carried before it
+            rung, self._restore = self._restore, None
+            return self._go(min(rung, self.rung), now_ns)
         if self._good_since_ns is None:
             self._good_since_ns = now_ns
+        self._notice_faster_link(reading)
         up = self.rung - 1
-        filled = self._filled_at.get(up)
-        if (up >= 0 and now_ns - self._good_since_ns >= s.up_after_s * 1e9
-                and (filled is None or now_ns - filled >= s.retry_after_s * 1e9)):
+        after_s = s.up_after_s if self._capacity is not None else s.free_up_after_s
+        if up >= 0 and now_ns - self._good_since_ns >= after_s * 1e9 and self._may_go_up(up, reading, now_ns):
+            self._stepped_up_ns = now_ns
             return self._go(up, now_ns)
         return self.stream
+
+    def _notice_faster_link(self, reading: UplinkReading) -> None:
+        """The same frames coming back a quarter sooner than when this rung settled: the link is faster now (each
+        frame takes less time on it), so what it carried when it last filled no longer holds it back."""
+        if reading.age_p50_ms is None or reading.answered_fps * self.settings.window_s < 5:
+            return
+        if self._settled_age_ms is None:
+            self._settled_age_ms = reading.age_p50_ms
+        elif reading.age_p50_ms < min(0.75 * self._settled_age_ms, self._settled_age_ms - 10.0):
+            self._capacity = None
+            self._settled_age_ms = reading.age_p50_ms
+
+    def _silence(self, now_ns: int) -> StreamSettings:
+        """No answer at all: the link is cut, or it is so slow that every frame comes too late to be read. Either
+        way it says nothing of the link's rate, so the stream steps down one rung at a time; a stream that the link
+        had carried for a while before is sent again as soon as answers come back (a cut link that returns)."""
+        if self._restore is None and self._good_since_ns is not None and now_ns - self._good_since_ns >= 2e9:
+            self._restore = self.rung
+        self._good_since_ns = None
+        if now_ns - self.changed_ns < self.settings.silent_step_s * 1e9 or self.rung == len(self.rungs) - 1:
+            return self.stream
+        return self._go(self.rung + 1, now_ns)
+
+    def _may_go_up(self, rung: int, reading: UplinkReading, now_ns: int) -> bool:
+        """A rung within 90 % of what the link carried when it last filled is taken; one above, only retry_after_s
+        after that, twice as long after each failed probe in a row (at most 4 times), so a link just under a rung is
+        not filled every few seconds, and one that grew is found (each rung up is then a probe that held)."""
+        if self._capacity is None:
+            return True
+        capacity, at, fills = self._capacity
+        per_frame = reading.delivered_bps / reading.answered_fps if reading.answered_fps > 0 else math.inf
+        if self.bitrate(rung, per_frame) <= 0.9 * capacity:
+            return True
+        return now_ns - at >= self.settings.retry_after_s * 1e9 * min(4, 2 ** (fills - 1))
 
     def _fitting(self, reading: UplinkReading) -> int:
         """The highest rung below this one whose bits fit in 85 % of what the link delivered over the whole window
@@ -217,6 +295,7 @@ class StreamController:
     def _go(self, rung: int, now_ns: int) -> StreamSettings:
         if rung != self.rung:
             self.rung = rung
-            self.changed_ns = now_ns
+            self.changed_ns = self._judged_from_ns = now_ns
+            self._settled_age_ms = None
             self._good_since_ns = None
         return self.stream

@@ -1,0 +1,91 @@
+"""A drone→edge link in simulated time, for the offloading tests: frames queue behind each other at the link's rate,
+an edge worker reads each after a fixed time and its gesture comes back at once; a frame that reached the worker
+older than its age limit is dropped there, unanswered, as the worker drops stale frames."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from services.drone_agent.offload import Offloader
+from services.drone_agent.uplink import relative_size
+from shared.messages import Offload, Placement
+
+FRAME_BYTES = 71_000  # a 720p photo at q80 (docs/numbers.md, bench/link.py)
+MS = 1_000_000
+
+
+@dataclass
+class SimLink:
+    mbit: float  # 0: not limited
+    process_ms: float = 20.0
+    stale_ms: float = 500.0
+    backlog_ms: float = 1000.0  # the sender's buffers: a frame that finds this much queued is dropped there
+    cut: bool = False
+    free_at_ns: int = 0
+    pending: list[tuple[int, int]] = field(default_factory=list)  # (answer arrives, frame published)
+
+    def send(self, publish_ns: int, size: int) -> None:
+        if self.cut:
+            return
+        if self.free_at_ns - publish_ns > self.backlog_ms * MS:
+            return
+        start = max(publish_ns, self.free_at_ns)
+        done = start + (int(size * 8 / (self.mbit * 1e6) * 1e9) if self.mbit > 0 else 0)
+        self.free_at_ns = done
+        if done - publish_ns <= self.stale_ms * MS:
+            self.pending.append((done + int((self.process_ms + 1.0) * MS), publish_ns))
+
+    def answers(self, now_ns: int) -> list[tuple[int, int]]:
+        due = [p for p in self.pending if p[0] <= now_ns]
+        self.pending = [p for p in self.pending if p[0] > now_ns]
+        return due
+
+
+@dataclass
+class Flight:
+    """Drives an Offloader over a SimLink: frames at the stream's rate, a tick every 100 ms."""
+
+    offloader: Offloader
+    link: SimLink
+    now_ns: int = 10**12
+    ages_ms: list[tuple[int, float]] = field(default_factory=list)  # (arrival, age) of every answer
+    decisions: list[Offload] = field(default_factory=list)
+    streams: list[tuple[int, int]] = field(default_factory=list)  # (time, rung) at every change
+    _next_frame_ns: int = 0
+    _next_tick_ns: int = 0
+
+    def run(self, seconds: float, step_ms: float = 5.0) -> None:
+        end = self.now_ns + int(seconds * 1e9)
+        while self.now_ns < end:
+            self.now_ns += int(step_ms * MS)
+            for arrival, published in self.link.answers(self.now_ns):
+                self.offloader.uplink.on_answer(published, arrival)
+                self.ages_ms.append((arrival, (arrival - published) / MS))
+            stream = self.offloader.stream
+            if self.now_ns >= self._next_frame_ns:
+                size = int(FRAME_BYTES * relative_size(stream.jpeg_quality, stream.scale))
+                self.offloader.uplink.on_sent(self.now_ns, size)
+                self.link.send(self.now_ns, size)
+                self._next_frame_ns = self.now_ns + int(1e9 / stream.fps)
+            if self.now_ns >= self._next_tick_ns:
+                decision = self.offloader.tick(self.now_ns)
+                if decision is not None:
+                    self.decisions.append(decision)
+                if not self.streams or self.streams[-1][1] != self.offloader.controller.rung:
+                    self.streams.append((self.now_ns, self.offloader.controller.rung))
+                self._next_tick_ns = self.now_ns + 100 * MS
+
+    def ages_since(self, seconds_ago: float) -> list[float]:
+        since = self.now_ns - int(seconds_ago * 1e9)
+        return [age for arrival, age in self.ages_ms if arrival >= since]
+
+    def placement_at(self, at_ns: int) -> Placement:
+        last = [d for d in self.decisions if d.stamp_ns <= at_ns]
+        return last[-1].placement if last else Placement.EDGE
+
+    def moved_to(self, placement: Placement, after_ns: int) -> int | None:
+        """When the placement first became ``placement`` after ``after_ns``."""
+        for d in self.decisions:
+            if d.stamp_ns >= after_ns and d.placement is placement:
+                return d.stamp_ns
+        return None
