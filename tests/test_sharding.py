@@ -67,3 +67,30 @@ def test_a_peer_that_never_answers_leaves_after_its_grace_and_stall_detection_ca
     clock.t += 1.5
     assert a.taking_part == ["a"]
     assert off.taking_part == ["a", "b"]
+
+
+def test_the_placement_keeps_the_companions_worker_off_the_frames_until_recognition_moves_there():
+    clock = Clock()
+    plans = {w: ShardPlan(w, clock=clock) for w in ("edge-a", "edge-b", "onboard")}
+    for plan in plans.values():
+        for w in plans:
+            plan.on_alive(w, True)
+    frames = range(30)
+
+    def taken(worker: str) -> set[int]:
+        return {i for i in frames if plans[worker].mine(i)}
+
+    for plan in plans.values():
+        plan.on_placement(False, ["onboard"])
+    assert taken("onboard") == set()
+    assert taken("edge-a").isdisjoint(taken("edge-b")) and taken("edge-a") | taken("edge-b") == set(frames)
+    for plan in plans.values():
+        plan.on_placement(True, ["onboard"])
+    # On board: the companion's worker reads every frame; the edge's go on with theirs, which measure the link.
+    assert taken("onboard") == set(frames) and taken("edge-a") | taken("edge-b") == set(frames)
+    clock.t += 3.5  # no placement heard for longer than placement_s: split between all three as before
+    for plan in plans.values():
+        for w in plans:
+            plan.on_result(w)
+    assert taken("onboard") and taken("onboard") | taken("edge-a") | taken("edge-b") == set(frames)
+    assert len(taken("onboard")) == 10

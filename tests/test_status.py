@@ -11,7 +11,17 @@ from services.status import NEEDED, Observation, WorkerReadings, summarise
 from shared.bus import Bus, QoS
 from shared.config import BusSettings
 from shared.keys import Service, Topic
-from shared.messages import DropCounts, FlightState, Gesture, Health, Safety, SafetyLevel, Telemetry
+from shared.messages import (
+    DropCounts,
+    FlightState,
+    Gesture,
+    Health,
+    Offload,
+    Placement,
+    Safety,
+    SafetyLevel,
+    Telemetry,
+)
 from shared.safety import Fault
 
 
@@ -156,3 +166,18 @@ def test_status_without_a_router_gives_up_after_wait(capsys):
     assert main(["status", "--connect", endpoint, "--wait", "1", "--log-level", "WARNING"]) == 1
     assert time.monotonic() - started < 10
     assert endpoint in capsys.readouterr().err
+
+
+def test_the_placement_of_recognition_is_shown_with_its_reason_inputs_and_stream():
+    obs = everything_alive()
+    assert "offload         -- no placement heard" in "\n".join(summarise(obs).lines)
+    obs.offload = Offload(drone="sky1", stamp_ns=1, placement=Placement.ONBOARD, since_ns=1,
+                          onboard_workers=["onboard"], onboard_alive=True,
+                          reason="edge results late: p90 420 ms over 150 for 0.5 s",
+                          edge_age_p50_ms=310.0, edge_age_p90_ms=420.0, edge_answered_fps=9.0, sent_fps=10.0,
+                          uplink_kbps=1900.0, fps=10.0, jpeg_quality=60, scale=0.5)
+    report = summarise(obs)
+    assert ("  offload         onboard (edge results late: p90 420 ms over 150 for 0.5 s); edge results p50 310 / "
+            "p90 420 ms, 9.0 of 10.0 frames/s answered, 1900 kbit/s carried; sending 10.0 fps, JPEG q60, scale "
+            "0.50; onboard worker onboard alive") in report.lines
+    assert report.ready  # a placement is information, not a reason not to fly
