@@ -194,8 +194,13 @@ def test_the_offloader_measures_only_the_edge_publishes_on_change_and_once_a_sec
     sent = [o.tick(T0 + i * 100 * MS) for i in range(1, 31)]
     assert o.stream == StreamSettings(15.0, 80, 1.0)
     published = [m for m in sent if m is not None]
-    assert published[-1].placement is Placement.ONBOARD and published[-1].onboard_workers == ["onboard"]
-    assert 3 <= len(published) <= 5  # 3 s: once a second, and the change
+    # No edge worker alive: on board from the first decision on, published once a second.
+    assert [m.placement for m in published] == [Placement.ONBOARD] * 3
+    assert published[0].reason == "no edge worker alive" and published[0].onboard_workers == ["onboard"]
+    o.on_worker_alive("edge-1", True)  # an edge worker comes, and answers nothing: it stays on board
+    for i in range(31, 60):
+        o.tick(T0 + i * 100 * MS)
+        assert o.policy.placement is Placement.ONBOARD
     assert Offloader(OffloadSettings(enabled=False), 15.0, 80, T0).tick(T0) is None
 
 

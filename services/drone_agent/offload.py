@@ -74,10 +74,10 @@ class Offloader:
                      stream.scale)
         reading = self.uplink.reading(now_ns)
         settings = self.settings.uplink
-        if self.uplink.sending_s(now_ns) < settings.window_s + settings.answer_grace_s:
+        if self.edge_alive and self.uplink.sending_s(now_ns) < settings.window_s + settings.answer_grace_s:
             decision = self.policy.hold()  # the first window is still filling: it would read as slow answers
         else:
-            decision = self.policy.update(reading, stream, self.onboard_alive, now_ns)
+            decision = self.policy.update(reading, stream, self.onboard_alive, now_ns, edge_alive=self.edge_alive)
         if decision.changed:
             log.warning("recognition now %s: %s", "on the companion" if decision.placement is Placement.ONBOARD
                         else "on the edge", decision.reason)

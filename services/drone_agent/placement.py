@@ -59,10 +59,18 @@ class PlacementPolicy:
             return False, f"the link carries frames only at {stream.scale:.2f} of their size"
         return True, f"edge results in budget: p90 {reading.age_p90_ms:.0f} ms, {reading.answered_fps:.1f} frames/s"
 
-    def update(self, reading: UplinkReading, stream: StreamSettings, onboard_alive: bool, now_ns: int) -> Decision:
+    def update(self, reading: UplinkReading, stream: StreamSettings, onboard_alive: bool, now_ns: int, *,
+               edge_alive: bool = True) -> Decision:
+        """The placement from now on. ``edge_alive`` and ``onboard_alive``: a worker of that side has its liveliness
+        token; a side with none is no choice, whatever the results said."""
         good, why = self.edge_verdict(reading, stream)
         if self.placement is Placement.ONBOARD and not onboard_alive:
             return self._move(Placement.EDGE, "no onboard worker alive", now_ns)
+        if not edge_alive and onboard_alive:
+            if self.placement is Placement.EDGE:
+                return self._move(Placement.ONBOARD, "no edge worker alive", now_ns)
+            self._state_since_ns = None
+            return self._stay("no edge worker alive")
         if self.placement is Placement.EDGE and not onboard_alive:
             self._state_since_ns = None
             return self._stay(why if good else f"{why}; no onboard worker alive to take over")
