@@ -4,6 +4,7 @@ older than its age limit is dropped there, unanswered, as the worker drops stale
 
 from __future__ import annotations
 
+import random
 from dataclasses import dataclass, field
 
 from services.drone_agent.offload import Offloader
@@ -21,8 +22,13 @@ class SimLink:
     stale_ms: float = 500.0
     backlog_ms: float = 1000.0  # the sender's buffers: a frame that finds this much queued is dropped there
     cut: bool = False
+    # A worker too busy for every frame: it reads one in ``read_every`` and takes up to ``busy_ms`` more for it.
+    read_every: int = 1
+    busy_ms: float = 0.0
+    rng: random.Random = field(default_factory=lambda: random.Random(5))
+    sent: int = 0
     free_at_ns: int = 0
-    pending: list[tuple[int, int]] = field(default_factory=list)  # (answer arrives, frame published)
+    pending: list[tuple[int, int, float]] = field(default_factory=list)  # (answer arrives, frame published, took)
 
     def send(self, publish_ns: int, size: int) -> None:
         if self.cut:
@@ -32,10 +38,12 @@ class SimLink:
         start = max(publish_ns, self.free_at_ns)
         done = start + (int(size * 8 / (self.mbit * 1e6) * 1e9) if self.mbit > 0 else 0)
         self.free_at_ns = done
-        if done - publish_ns <= self.stale_ms * MS:
-            self.pending.append((done + int((self.process_ms + 1.0) * MS), publish_ns))
+        self.sent += 1
+        if done - publish_ns <= self.stale_ms * MS and self.sent % self.read_every == 0:
+            took_ms = self.process_ms + self.rng.uniform(0.0, self.busy_ms)
+            self.pending.append((done + int((took_ms + 1.0) * MS), publish_ns, took_ms))
 
-    def answers(self, now_ns: int) -> list[tuple[int, int]]:
+    def answers(self, now_ns: int) -> list[tuple[int, int, float]]:
         due = [p for p in self.pending if p[0] <= now_ns]
         self.pending = [p for p in self.pending if p[0] > now_ns]
         return due
@@ -58,8 +66,8 @@ class Flight:
         end = self.now_ns + int(seconds * 1e9)
         while self.now_ns < end:
             self.now_ns += int(step_ms * MS)
-            for arrival, published in self.link.answers(self.now_ns):
-                self.offloader.uplink.on_answer(published, arrival)
+            for arrival, published, took_ms in self.link.answers(self.now_ns):
+                self.offloader.uplink.on_answer(published, arrival, took_ms)
                 self.ages_ms.append((arrival, (arrival - published) / MS))
             stream = self.offloader.stream
             if self.now_ns >= self._next_frame_ns:

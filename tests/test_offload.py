@@ -99,6 +99,13 @@ def test_on_a_slow_link_frames_stop_queueing_and_the_edge_keeps_recognising(mbit
     assert ups and all(step == -1 for step in ups)
 
 
+def test_a_worker_too_busy_for_every_frame_is_not_taken_for_a_slow_link():
+    f = flight(0, fps=30.0)
+    f.link.read_every, f.link.busy_ms = 3, 80.0  # reads every third frame, in 20-100 ms
+    f.run(10)
+    assert f.offloader.stream == StreamSettings(30.0, 80, 1.0)
+
+
 def test_a_stream_a_cut_link_carried_is_sent_again_as_soon_as_it_answers():
     f = flight(0)
     f.run(10)

@@ -50,7 +50,8 @@ class Offloader:
     def on_gesture(self, gesture: Gesture, arrival_ns: int) -> None:
         """A gesture arrived: an edge worker's answers measure the link (the companion's cross no link)."""
         if gesture.worker not in self._onboard:
-            self.uplink.on_answer(gesture.frame_publish_ns, arrival_ns)
+            self.uplink.on_answer(gesture.frame_publish_ns, arrival_ns,
+                                  (gesture.publish_ns - gesture.received_ns) / 1e6)
 
     def on_worker_alive(self, instance: str, alive: bool) -> None:
         (self._alive.add if alive else self._alive.discard)(instance)
@@ -70,8 +71,8 @@ class Offloader:
         before = self.controller.stream
         stream = self.controller.update(self.uplink, now_ns, measured=self.edge_alive)
         if stream != before:
-            log.info("camera stream now %.1f fps, JPEG q%d, scale %.2f", stream.fps, stream.jpeg_quality,
-                     stream.scale)
+            log.info("camera stream now %.1f fps, JPEG q%d, scale %.2f: %s", stream.fps, stream.jpeg_quality,
+                     stream.scale, self.controller.why)
         reading = self.uplink.reading(now_ns)
         settings = self.settings.uplink
         if self.edge_alive and self.uplink.sending_s(now_ns) < settings.window_s + settings.answer_grace_s:

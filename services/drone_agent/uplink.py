@@ -36,8 +36,7 @@ class UplinkSettings(BaseModel):
 
     window_s: float = Field(1.0, gt=0, description="the measurements cover this last stretch of time")
     answer_grace_s: float = Field(0.3, gt=0, description="a frame is counted unanswered only once this old")
-    queue_ms: float = Field(60.0, gt=0, description="age over its floor that says frames queue on the link")
-    min_answered: float = Field(0.5, gt=0, le=1, description="share of the frames sent that must come back")
+    queue_ms: float = Field(40.0, gt=0, description="transport over its floor that says frames queue on the link")
     down_hold_s: float = Field(0.3, gt=0, description="after a step down, the least wait before the next")
     silent_step_s: float = Field(0.5, gt=0, description="no answer at all: one rung down this often")
     up_after_s: float = Field(0.4, gt=0, description="the age at its floor this long: one rung up")
@@ -65,7 +64,11 @@ class UplinkReading:
     answered_share: float | None = None  # of the frames sent before the newest answered one; None: none
     age_p50_ms: float | None = None
     age_p90_ms: float | None = None
-    floor_ms: float | None = None  # the least age over the last seconds: the link without a queue
+    # The same less the worker's own processing (its received → published, on its one clock): what the link adds.
+    transport_p50_ms: float | None = None
+    transport_p90_ms: float | None = None
+    processing_p90_ms: float | None = None  # the worker's own time on a frame
+    floor_ms: float | None = None  # the least transport over the last seconds: the link without a queue
     delivered_bps: float = 0.0  # the answered frames' bits a second
     since_answer_s: float | None = None  # since the last edge answer, or the first frame (None: nothing sent)
 
@@ -73,7 +76,7 @@ class UplinkReading:
 class UplinkEstimator:
     """Frames sent and the edge's answers to them, in; the link's reading, out."""
 
-    FLOOR_S = 10.0  # the age's floor is the least of this long: long enough to span a queue, short enough to move
+    FLOOR_S = 10.0  # the floor is the least transport of this long: long enough to span a queue, short enough to move
 
     def __init__(self, settings: UplinkSettings | None = None) -> None:
         self.settings = settings or UplinkSettings()
@@ -81,9 +84,10 @@ class UplinkEstimator:
         # can then never come back before its frame is on the books.
         self._sent: dict[int, int] = {}  # publish ns -> bytes
         self._sent_order: deque[int] = deque()
-        self._answers: deque[tuple[int, int, float, int]] = deque()  # (arrival ns, publish ns, age ms, bytes)
+        # (arrival ns, publish ns, age ms, transport ms, bytes, processing ms)
+        self._answers: deque[tuple[int, int, float, float, int, float]] = deque()
         self._answered: set[int] = set()
-        self._floor: deque[tuple[int, float]] = deque()  # (arrival ns, age ms), ages rising from left to right
+        self._floor: deque[tuple[int, float]] = deque()  # (arrival ns, transport ms), rising from left to right
         self._last_answer_ns: int | None = None
         self.first_sent_ns: int | None = None
 
@@ -94,17 +98,19 @@ class UplinkEstimator:
             self._sent[publish_ns] = size_bytes
             self._sent_order.append(publish_ns)
 
-    def on_answer(self, frame_publish_ns: int, arrival_ns: int) -> None:
-        """An edge worker's gesture for a frame arrived (the first for that frame counts)."""
+    def on_answer(self, frame_publish_ns: int, arrival_ns: int, processing_ms: float = 0.0) -> None:
+        """An edge worker's gesture for a frame arrived (the first for that frame counts); ``processing_ms``: the
+        worker's own time on it. A busy worker's time varies far more than a link without a queue."""
         size = self._sent.get(frame_publish_ns)
         if size is None or frame_publish_ns in self._answered:
             return  # not a frame of this agent's last seconds, or read twice
         self._answered.add(frame_publish_ns)
         age_ms = (arrival_ns - frame_publish_ns) / 1e6
-        self._answers.append((arrival_ns, frame_publish_ns, age_ms, size))
-        while self._floor and self._floor[-1][1] >= age_ms:
+        transport_ms = max(0.0, age_ms - max(0.0, processing_ms))
+        self._answers.append((arrival_ns, frame_publish_ns, age_ms, transport_ms, size, processing_ms))
+        while self._floor and self._floor[-1][1] >= transport_ms:
             self._floor.pop()
-        self._floor.append((arrival_ns, age_ms))
+        self._floor.append((arrival_ns, transport_ms))
         self._last_answer_ns = arrival_ns
 
     def reading(self, now_ns: int, sent_after_ns: int = 0) -> UplinkReading:
@@ -120,14 +126,17 @@ class UplinkEstimator:
         newest = max((a[1] for a in answers), default=0)
         due = [t for t in sent if sent_after_ns <= t <= min(newest, now_ns - int(s.answer_grace_s * 1e9))]
         ages = sorted(a[2] for a in answers)
+        transports = sorted(a[3] for a in answers)
         # Rates over the part of the window that had frames going out (the first second is not a whole one).
         span_s = max(min(s.window_s, self.sending_s(now_ns)), 1e-3)
         return UplinkReading(
             sent_fps=len(sent) / span_s, answered_fps=len(answers) / span_s,
             answered_share=sum(t in self._answered for t in due) / len(due) if due else None,
             age_p50_ms=_quantile(ages, 0.5), age_p90_ms=_quantile(ages, 0.9),
+            transport_p50_ms=_quantile(transports, 0.5), transport_p90_ms=_quantile(transports, 0.9),
+            processing_p90_ms=_quantile(sorted(a[5] for a in answers), 0.9),
             floor_ms=self._floor[0][1] if self._floor else None,
-            delivered_bps=8.0 * sum(a[3] for a in answers) / span_s,
+            delivered_bps=8.0 * sum(a[4] for a in answers) / span_s,
             since_answer_s=self._silent_s(now_ns))
 
     def unanswered_bits(self, now_ns: int) -> float:
@@ -187,6 +196,7 @@ class StreamController:
         self.rungs = rungs
         self.rung = 0
         self.changed_ns = 0  # when the stream last changed
+        self.why = "the configured stream"  # why it changed last, in words
         self._judged_from_ns = 0  # the frames published from then on judge the stream now sent
         self._good_since_ns: int | None = None
         self._restore: int | None = None  # the rung the link carried before a silence
@@ -210,32 +220,42 @@ class StreamController:
         and nothing crosses the link for the edge): the configured stream."""
         s = self.settings
         if not measured:
+            self.why = "no edge worker alive: nothing to measure"
             return self._go(0, now_ns)
         # Judged on the frames sent since the last change, once the queue it left has drained: answers to earlier
         # frames still show that queue.
         reading = uplink.reading(now_ns, sent_after_ns=self._judged_from_ns)
         silent = reading.since_answer_s is None or reading.since_answer_s > s.answer_grace_s + s.window_s / 2
-        short = reading.answered_share is not None and reading.answered_share < s.min_answered
-        queued = (reading.age_p90_ms is not None and reading.floor_ms is not None
-                  and reading.age_p90_ms > reading.floor_ms + s.queue_ms)
+        # Only a queue says the link is full: frames missing alone are mostly a worker too busy for them (its mailbox
+        # keeps the newest), and a full link drops frames only once its queue is full. A frame may wait in that
+        # mailbox for the worker to finish the one before, which the transport includes: up to one processing time.
+        transport, floor = reading.transport_p90_ms, reading.floor_ms
+        allowance = s.queue_ms + (reading.processing_p90_ms or 0.0)
+        queued = transport is not None and floor is not None and transport > floor + allowance
         if reading.sent_fps > 0 and silent:
-            return self._silence(now_ns)
-        if reading.sent_fps > 0 and (short or queued):
+            return self._silence(now_ns, reading.since_answer_s or 0.0)
+        if reading.sent_fps > 0 and queued:
             self._good_since_ns = self._restore = None
             if now_ns - self.changed_ns < s.down_hold_s * 1e9 or self.rung == len(self.rungs) - 1:
                 return self.stream
             carried = uplink.reading(now_ns)
+            self.why = (f"frames queue: transport p90 {transport or 0:.0f} ms over a floor of {floor or 0:.0f}, "
+                        f"{(reading.answered_share or 0):.0%} answered, {carried.delivered_bps / 1e3:.0f} kbit/s "
+                        "carried")
             # A stream that filled the link soon after a step up was a failed probe: the next waits twice as long.
             probed = self._stepped_up_ns is not None and now_ns - self._stepped_up_ns < s.retry_after_s * 1e9
             fills = self._capacity[2] + 1 if probed and self._capacity is not None else 1
             self._capacity = (carried.delivered_bps, now_ns, fills)
-            stream = self._go(self._fitting(carried), now_ns)
+            # A few answers tell little of the rate (a worker just started answers its first frames late): one rung.
+            enough = carried.answered_fps * s.window_s >= 5
+            stream = self._go(self._fitting(carried) if enough else self.rung + 1, now_ns)
             # What is on its way now drains at the link's rate before the new stream's frames show what it does.
             self._judged_from_ns = now_ns + int(1e9 * min(2.0, uplink.unanswered_bits(now_ns)
                                                           / max(carried.delivered_bps, 1.0)))
             return stream
         if self._restore is not None:  # answers again after a silence: the stream the link carried before it
             rung, self._restore = self._restore, None
+            self.why = "answers again after a silence: the stream the link carried before it"
             return self._go(min(rung, self.rung), now_ns)
         if self._good_since_ns is None:
             self._good_since_ns = now_ns
@@ -244,21 +264,23 @@ class StreamController:
         after_s = s.up_after_s if self._capacity is not None else s.free_up_after_s
         if up >= 0 and now_ns - self._good_since_ns >= after_s * 1e9 and self._may_go_up(up, reading, now_ns):
             self._stepped_up_ns = now_ns
+            self.why = f"transport at its floor ({transport or 0:.0f} ms p90) for {after_s:g} s"
             return self._go(up, now_ns)
         return self.stream
 
     def _notice_faster_link(self, reading: UplinkReading) -> None:
         """The same frames coming back a quarter sooner than when this rung settled: the link is faster now (each
         frame takes less time on it), so what it carried when it last filled no longer holds it back."""
-        if reading.age_p50_ms is None or reading.answered_fps * self.settings.window_s < 5:
+        age = reading.transport_p50_ms
+        if age is None or reading.answered_fps * self.settings.window_s < 5:
             return
         if self._settled_age_ms is None:
-            self._settled_age_ms = reading.age_p50_ms
-        elif reading.age_p50_ms < min(0.75 * self._settled_age_ms, self._settled_age_ms - 10.0):
+            self._settled_age_ms = age
+        elif age < min(0.75 * self._settled_age_ms, self._settled_age_ms - 10.0):
             self._capacity = None
-            self._settled_age_ms = reading.age_p50_ms
+            self._settled_age_ms = age
 
-    def _silence(self, now_ns: int) -> StreamSettings:
+    def _silence(self, now_ns: int, silent_s: float) -> StreamSettings:
         """No answer at all: the link is cut, or it is so slow that every frame comes too late to be read. Either
         way it says nothing of the link's rate, so the stream steps down one rung at a time; a stream that the link
         had carried for a while before is sent again as soon as answers come back (a cut link that returns)."""
@@ -267,6 +289,7 @@ class StreamController:
         self._good_since_ns = None
         if now_ns - self.changed_ns < self.settings.silent_step_s * 1e9 or self.rung == len(self.rungs) - 1:
             return self.stream
+        self.why = f"no answer for {silent_s:.1f} s"
         return self._go(self.rung + 1, now_ns)
 
     def _may_go_up(self, rung: int, reading: UplinkReading, now_ns: int) -> bool:
