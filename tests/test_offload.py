@@ -169,10 +169,10 @@ def test_the_placement_does_not_flap_under_noisy_results():
         changes += policy.update(reading(p90), FULL, True, T0 + tick * 100 * MS).changed
     assert changes == 0 and policy.placement is Placement.EDGE
     policy = PlacementPolicy(now_ns=T0)  # on board, good stretches shorter than 3 s do not bring it back
-    for tick in range(10):
+    for tick in range(15):
         policy.update(reading(500), FULL, True, T0 + tick * 100 * MS)
     assert policy.placement is Placement.ONBOARD
-    for tick in range(10, 610):
+    for tick in range(15, 615):
         good = tick % 40 < 25  # 2.5 s good, 1.5 s late
         changes += policy.update(reading(80 if good else 400), FULL, True, T0 + tick * 100 * MS).changed
     assert changes == 0 and policy.placement is Placement.ONBOARD

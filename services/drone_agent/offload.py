@@ -69,7 +69,8 @@ class Offloader:
         if not self.settings.enabled:
             return None
         before = self.controller.stream
-        stream = self.controller.update(self.uplink, now_ns, measured=self.edge_alive)
+        share = self.settings.uplink.onboard_share if self.policy.placement is Placement.ONBOARD else 1.0
+        stream = self.controller.update(self.uplink, now_ns, measured=self.edge_alive, share=share)
         if stream != before:
             log.info("camera stream now %.1f fps, JPEG q%d, scale %.2f: %s", stream.fps, stream.jpeg_quality,
                      stream.scale, self.controller.why)
@@ -78,7 +79,10 @@ class Offloader:
         if self.edge_alive and self.uplink.sending_s(now_ns) < settings.window_s + settings.answer_grace_s:
             decision = self.policy.hold()  # the first window is still filling: it would read as slow answers
         else:
-            decision = self.policy.update(reading, stream, self.onboard_alive, now_ns, edge_alive=self.edge_alive)
+            # The edge is judged on the stream the link can carry, not on the one sent while the frames keep to a
+            # share of it (on board), or climb back after they did.
+            decision = self.policy.update(reading, self.controller.edge_stream(self.uplink, now_ns),
+                                          self.onboard_alive, now_ns, edge_alive=self.edge_alive)
         if decision.changed:
             log.warning("recognition now %s: %s", "on the companion" if decision.placement is Placement.ONBOARD
                         else "on the edge", decision.reason)

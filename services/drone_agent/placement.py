@@ -25,7 +25,7 @@ class PlacementSettings(BaseModel):
     min_edge_scale: float = Field(0.75, gt=0, le=1, description="edge results good: frames sent at least this "
                                                                 "size (smaller ones read the hand from less near)")
     silent_s: float = Field(0.5, gt=0, description="no edge result for this long: not good")
-    to_onboard_after_s: float = Field(0.5, ge=0, description="edge results bad this long: onboard")
+    to_onboard_after_s: float = Field(1.0, ge=0, description="edge results bad this long: onboard")
     to_edge_after_s: float = Field(3.0, ge=0, description="edge results good this long: back to the edge")
 
 

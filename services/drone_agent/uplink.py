@@ -37,6 +37,9 @@ class UplinkSettings(BaseModel):
     window_s: float = Field(1.0, gt=0, description="the measurements cover this last stretch of time")
     answer_grace_s: float = Field(0.3, gt=0, description="a frame is counted unanswered only once this old")
     queue_ms: float = Field(40.0, gt=0, description="transport over its floor that says frames queue on the link")
+    max_transport_ms: float = Field(100.0, gt=0, description="transport p50 over this: frames too big for the link")
+    onboard_share: float = Field(0.5, gt=0, le=1, description="of what the link carries, the part the frames may "
+                                                               "take while recognition runs on board")
     down_hold_s: float = Field(0.3, gt=0, description="after a step down, the least wait before the next")
     silent_step_s: float = Field(0.5, gt=0, description="no answer at all: one rung down this often")
     up_after_s: float = Field(0.4, gt=0, description="the age at its floor this long: one rung up")
@@ -68,6 +71,7 @@ class UplinkReading:
     transport_p50_ms: float | None = None
     transport_p90_ms: float | None = None
     processing_p90_ms: float | None = None  # the worker's own time on a frame
+    frame_bits: float | None = None  # the mean size of the frames sent
     floor_ms: float | None = None  # the least transport over the last seconds: the link without a queue
     delivered_bps: float = 0.0  # the answered frames' bits a second
     since_answer_s: float | None = None  # since the last edge answer, or the first frame (None: nothing sent)
@@ -125,6 +129,7 @@ class UplinkEstimator:
         # way still (a cut link, or a queue), which the age and the silence tell.
         newest = max((a[1] for a in answers), default=0)
         due = [t for t in sent if sent_after_ns <= t <= min(newest, now_ns - int(s.answer_grace_s * 1e9))]
+        ours = [t for t in sent if t >= sent_after_ns]
         ages = sorted(a[2] for a in answers)
         transports = sorted(a[3] for a in answers)
         # Rates over the part of the window that had frames going out (the first second is not a whole one).
@@ -137,7 +142,17 @@ class UplinkEstimator:
             processing_p90_ms=_quantile(sorted(a[5] for a in answers), 0.9),
             floor_ms=self._floor[0][1] if self._floor else None,
             delivered_bps=8.0 * sum(a[4] for a in answers) / span_s,
+            frame_bits=8.0 * sum(self._sent[t] for t in ours) / len(ours) if ours else None,
             since_answer_s=self._silent_s(now_ns))
+
+    def queued_rate_bps(self, now_ns: int, over_ms: float) -> float | None:
+        """The rate at which the answers to queued frames (transport over ``over_ms``) came back over the window:
+        a queue hands frames to the link back to back, so they leave it at its rate (None: under 3 such answers)."""
+        since = now_ns - int(self.settings.window_s * 1e9)
+        queued = [(a[0], a[4]) for a in self._answers if a[0] >= since and a[3] > over_ms]
+        if len(queued) < 3 or queued[-1][0] <= queued[0][0]:
+            return None
+        return 8.0 * sum(size for _, size in queued[1:]) / ((queued[-1][0] - queued[0][0]) / 1e9)
 
     def unanswered_bits(self, now_ns: int) -> float:
         """The bits of the frames of the last two seconds not answered yet, the newest that was answered excluded:
@@ -200,10 +215,11 @@ class StreamController:
         self._judged_from_ns = 0  # the frames published from then on judge the stream now sent
         self._good_since_ns: int | None = None
         self._restore: int | None = None  # the rung the link carried before a silence
+        self._silent = False
         self._stepped_up_ns: int | None = None
-        self._settled_age_ms: float | None = None  # the age at this rung once it settled
         # What the link carried when frames last queued, when, and how many times in a row a stream above it did.
         self._capacity: tuple[float, int, int] | None = None
+        self._measured = False  # that rate came from a queue's answers, not a bound (a silence, a short window)
 
     @property
     def stream(self) -> StreamSettings:
@@ -215,9 +231,11 @@ class StreamController:
         scale = relative_size(then.jpeg_quality, then.scale) / relative_size(now.jpeg_quality, now.scale)
         return per_frame_bits * scale * then.fps
 
-    def update(self, uplink: UplinkEstimator, now_ns: int, *, measured: bool = True) -> StreamSettings:
+    def update(self, uplink: UplinkEstimator, now_ns: int, *, measured: bool = True, share: float = 1.0
+               ) -> StreamSettings:
         """The stream to send from now on. ``measured`` False (no edge worker reads the frames, so nothing comes back,
-        and nothing crosses the link for the edge): the configured stream."""
+        and nothing crosses the link for the edge): the configured stream. ``share``: of what the link carries, the
+        part the frames may take (less while recognition runs on board, whose gestures cross the link behind them)."""
         s = self.settings
         if not measured:
             self.why = "no edge worker alive: nothing to measure"
@@ -232,23 +250,29 @@ class StreamController:
         transport, floor = reading.transport_p90_ms, reading.floor_ms
         allowance = s.queue_ms + (reading.processing_p90_ms or 0.0)
         queued = transport is not None and floor is not None and transport > floor + allowance
+        # Frames that take long on the link even without a queue (a big frame on a slow link) are over the budget too.
+        slow = (reading.transport_p50_ms or 0.0) > s.max_transport_ms + (reading.processing_p90_ms or 0.0)
         if reading.sent_fps > 0 and silent:
-            return self._silence(now_ns, reading.since_answer_s or 0.0)
-        if reading.sent_fps > 0 and queued:
+            return self._silence(now_ns, reading.since_answer_s or 0.0, uplink)
+        self._silent = False
+        if reading.sent_fps > 0 and (queued or slow):
             self._good_since_ns = self._restore = None
             if now_ns - self.changed_ns < s.down_hold_s * 1e9 or self.rung == len(self.rungs) - 1:
                 return self.stream
             carried = uplink.reading(now_ns)
-            self.why = (f"frames queue: transport p90 {transport or 0:.0f} ms over a floor of {floor or 0:.0f}, "
-                        f"{(reading.answered_share or 0):.0%} answered, {carried.delivered_bps / 1e3:.0f} kbit/s "
-                        "carried")
+            self.why = (f"frames {'queue' if queued else 'take long'}: transport p90 {transport or 0:.0f} ms over a "
+                        f"floor of {floor or 0:.0f}, {(reading.answered_share or 0):.0%} answered, "
+                        f"{carried.delivered_bps / 1e3:.0f} kbit/s carried")
             # A stream that filled the link soon after a step up was a failed probe: the next waits twice as long.
             probed = self._stepped_up_ns is not None and now_ns - self._stepped_up_ns < s.retry_after_s * 1e9
             fills = self._capacity[2] + 1 if probed and self._capacity is not None else 1
-            self._capacity = (carried.delivered_bps, now_ns, fills)
+            rate = uplink.queued_rate_bps(now_ns, (floor or 0.0) + allowance) if queued else None
+            self._capacity = (rate if rate is not None else self._carried_bps(carried), now_ns, fills)
+            self._measured = rate is not None
             # A few answers tell little of the rate (a worker just started answers its first frames late): one rung.
-            enough = carried.answered_fps * s.window_s >= 5
-            stream = self._go(self._fitting(carried) if enough else self.rung + 1, now_ns)
+            enough = carried.answered_fps * s.window_s >= 3
+            stream = self._go(self._fitting(reading, share * self._capacity[0]) if enough else self.rung + 1,
+                              now_ns)
             # What is on its way now drains at the link's rate before the new stream's frames show what it does.
             self._judged_from_ns = now_ns + int(1e9 * min(2.0, uplink.unanswered_bits(now_ns)
                                                           / max(carried.delivered_bps, 1.0)))
@@ -260,56 +284,95 @@ class StreamController:
         if self._good_since_ns is None:
             self._good_since_ns = now_ns
         self._notice_faster_link(reading)
+        if share < 1.0 and self._over_share(reading, share) and now_ns - self.changed_ns >= s.down_hold_s * 1e9:
+            self.why = f"recognition on board: the frames keep to {share:.0%} of the link, for its gestures"
+            assert self._capacity is not None
+            capacity, _, fills = self._capacity
+            self._capacity = (capacity, now_ns, fills)  # a probe over the share waits its whole time again
+            return self._go(self._fitting(reading, share * capacity), now_ns)
         up = self.rung - 1
         after_s = s.up_after_s if self._capacity is not None else s.free_up_after_s
-        if up >= 0 and now_ns - self._good_since_ns >= after_s * 1e9 and self._may_go_up(up, reading, now_ns):
+        if up >= 0 and now_ns - self._good_since_ns >= after_s * 1e9 and self._may_go_up(up, reading, now_ns, share):
             self._stepped_up_ns = now_ns
             self.why = f"transport at its floor ({transport or 0:.0f} ms p90) for {after_s:g} s"
             return self._go(up, now_ns)
         return self.stream
 
     def _notice_faster_link(self, reading: UplinkReading) -> None:
-        """The same frames coming back a quarter sooner than when this rung settled: the link is faster now (each
-        frame takes less time on it), so what it carried when it last filled no longer holds it back."""
-        age = reading.transport_p50_ms
-        if age is None or reading.answered_fps * self.settings.window_s < 5:
-            return
-        if self._settled_age_ms is None:
-            self._settled_age_ms = age
-        elif age < min(0.75 * self._settled_age_ms, self._settled_age_ms - 10.0):
-            self._capacity = None
-            self._settled_age_ms = age
+        """Frames that cross the link at twice the rate it carried when it last filled (each frame's bits over its
+        transport): the link is faster now, and that rate no longer holds the stream back."""
+        if self._capacity is not None and reading.answered_fps * self.settings.window_s >= 3:
+            per_frame = reading.delivered_bps / reading.answered_fps
+            transport_s = max((reading.transport_p50_ms or 0.0) / 1000, 1e-4)
+            if per_frame / transport_s > 2 * self._capacity[0]:
+                self._capacity = None
 
-    def _silence(self, now_ns: int, silent_s: float) -> StreamSettings:
+    def _silence(self, now_ns: int, silent_s: float, uplink: UplinkEstimator) -> StreamSettings:
         """No answer at all: the link is cut, or it is so slow that every frame comes too late to be read. Either
-        way it says nothing of the link's rate, so the stream steps down one rung at a time; a stream that the link
+        way it says little of the link's rate, so the stream steps down one rung at a time; a stream that the link
         had carried for a while before is sent again as soon as answers come back (a cut link that returns)."""
-        if self._restore is None and self._good_since_ns is not None and now_ns - self._good_since_ns >= 2e9:
-            self._restore = self.rung
+        if not self._silent:
+            self._silent = True
+            if self._good_since_ns is not None and now_ns - self._good_since_ns >= 2e9:
+                self._restore = self.rung
+            # Whatever the link carried before, it does not carry the stream that went silent.
+            frame_bits = uplink.reading(now_ns, sent_after_ns=self.changed_ns).frame_bits
+            if frame_bits is not None:
+                bits = self.bitrate(self.rung, frame_bits)
+                if self._capacity is None or bits < self._capacity[0]:
+                    self._capacity = (bits, now_ns, 1 if self._capacity is None else self._capacity[2])
+                    self._measured = False
         self._good_since_ns = None
         if now_ns - self.changed_ns < self.settings.silent_step_s * 1e9 or self.rung == len(self.rungs) - 1:
             return self.stream
         self.why = f"no answer for {silent_s:.1f} s"
         return self._go(self.rung + 1, now_ns)
 
-    def _may_go_up(self, rung: int, reading: UplinkReading, now_ns: int) -> bool:
+    def _may_go_up(self, rung: int, reading: UplinkReading, now_ns: int, share: float) -> bool:
         """A rung within 90 % of what the link carried when it last filled is taken; one above, only retry_after_s
         after that, twice as long after each failed probe in a row (at most 4 times), so a link just under a rung is
         not filled every few seconds, and one that grew is found (each rung up is then a probe that held)."""
         if self._capacity is None:
             return True
         capacity, at, fills = self._capacity
-        per_frame = reading.delivered_bps / reading.answered_fps if reading.answered_fps > 0 else math.inf
-        if self.bitrate(rung, per_frame) <= 0.9 * capacity:
+        per_frame = reading.frame_bits if reading.frame_bits is not None else math.inf
+        if self.bitrate(rung, per_frame) <= 0.9 * share * capacity:
             return True
-        return now_ns - at >= self.settings.retry_after_s * 1e9 * min(4, 2 ** (fills - 1))
+        # On board a probe above the share delays the gestures behind it: the longest wait between them.
+        times = 4 if share < 1.0 else min(4, 2 ** (fills - 1))
+        return now_ns - at >= self.settings.retry_after_s * 1e9 * times
 
-    def _fitting(self, reading: UplinkReading) -> int:
-        """The highest rung below this one whose bits fit in 85 % of what the link delivered over the whole window
-        (with frames queued, that is what the link carries)."""
-        sent_frames = max(reading.answered_fps, 1e-9)
-        per_frame = reading.delivered_bps / sent_frames
-        budget = 0.85 * reading.delivered_bps
+    @staticmethod
+    def _carried_bps(reading: UplinkReading) -> float:
+        """What the link carries: what it delivered over the window (right while frames queue), or one frame's bits
+        over its transport p90 (right for a frame too big for the link, sent without a queue, where the p90 is the
+        frame's own time; with a queue it is longer, and the first term wins), whichever is more."""
+        per_frame = reading.delivered_bps / reading.answered_fps if reading.answered_fps > 0 else 0.0
+        transport_s = (reading.transport_p90_ms or 0.0) / 1000
+        return max(reading.delivered_bps, per_frame / transport_s if transport_s > 0 else 0.0)
+
+    def edge_stream(self, uplink: UplinkEstimator, now_ns: int) -> StreamSettings:
+        """The stream the edge can have: the one sent now, or the highest rung within what the link carried when it
+        last filled, if higher (while the frames keep to a share of the link, or climb back after they did; the
+        measure falls a little short of the link's rate, as frames were lost meanwhile)."""
+        bits = uplink.reading(now_ns, sent_after_ns=self.changed_ns).frame_bits
+        if self._capacity is None or not self._measured or bits is None:
+            return self.stream  # a bound on the rate is no promise of it
+        for rung in range(self.rung):
+            if self.bitrate(rung, bits) <= self._capacity[0]:
+                return self.rungs[rung]
+        return self.stream
+
+    def _over_share(self, reading: UplinkReading, share: float) -> bool:
+        if self._capacity is None or reading.frame_bits is None or self.rung == len(self.rungs) - 1:
+            return False
+        return self.bitrate(self.rung, reading.frame_bits) > 0.9 * share * self._capacity[0]
+
+    def _fitting(self, reading: UplinkReading, carried_bps: float) -> int:
+        """The highest rung below this one whose bits fit in 85 % of ``carried_bps`` (with frames queued, what the
+        link delivered over the whole window is what it carries), from the bits of the frames sent at this one."""
+        per_frame = reading.frame_bits or reading.delivered_bps / max(reading.answered_fps, 1e-9)
+        budget = 0.85 * carried_bps
         for rung in range(self.rung + 1, len(self.rungs)):
             if self.bitrate(rung, per_frame) <= budget:
                 return rung
@@ -319,6 +382,5 @@ class StreamController:
         if rung != self.rung:
             self.rung = rung
             self.changed_ns = self._judged_from_ns = now_ns
-            self._settled_age_ms = None
             self._good_since_ns = None
         return self.stream
