@@ -38,7 +38,7 @@ from link import ACK_HZ, CONNECT_S, Link, pct  # noqa: E402
 if TYPE_CHECKING:
     from shared.messages import Frame
 
-SETTLE_S = 3.0  # a steady row leaves out the first seconds, while the stream finds the link
+SETTLE_S = 5.0  # a steady row leaves out the first seconds, while the stream finds the link
 CUT_MBIT = 0.008
 
 

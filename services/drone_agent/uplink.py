@@ -291,7 +291,8 @@ class StreamController:
             self._capacity = (capacity, now_ns, fills)  # a probe over the share waits its whole time again
             return self._go(self._fitting(reading, share * capacity), now_ns)
         up = self.rung - 1
-        after_s = s.up_after_s if self._capacity is not None else s.free_up_after_s
+        # On board a climb that overshoots queues the gestures behind the frames: never the quick one there.
+        after_s = s.free_up_after_s if self._capacity is None and share >= 1.0 else s.up_after_s
         if up >= 0 and now_ns - self._good_since_ns >= after_s * 1e9 and self._may_go_up(up, reading, now_ns, share):
             self._stepped_up_ns = now_ns
             self.why = f"transport at its floor ({transport or 0:.0f} ms p90) for {after_s:g} s"
