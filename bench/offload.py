@@ -136,6 +136,7 @@ def run_drone(endpoint: str, seconds: float, fps: float, adaptive: bool, onboard
     start = time.monotonic()
     next_frame = next_ack = next_tick = start
     sent = 0
+    placements: list[tuple[float, str, str, float]] = []  # timed here: a cut link holds them up on their way
     while time.monotonic() - start < seconds:
         now = time.monotonic()
         if now >= next_frame:
@@ -157,12 +158,15 @@ def run_drone(endpoint: str, seconds: float, fps: float, adaptive: bool, onboard
                 decision = core.tick(now_ns())
             if decision is not None:
                 offloads.put(decision)
+                if not placements or placements[-1][1] != decision.placement.value:
+                    placements.append((decision.stamp_ns / 1e9, decision.placement.value, decision.reason,
+                                       decision.scale))
             next_tick += 0.1
         time.sleep(max(0.0, min(next_frame, next_ack, next_tick) - time.monotonic()))
     stop.set()
     time.sleep(2.0)  # let the queues drain before the session goes
     bus.close()
-    print(json.dumps({"frames": sent}), flush=True)
+    print(json.dumps({"frames": sent, "placements": placements}), flush=True)
     return 0
 
 
@@ -240,7 +244,8 @@ def one_run(link: Link, endpoint: str, args: argparse.Namespace, adaptive: bool,
     if os.environ.get("OFFLOAD_DUMP"):
         Path(os.environ["OFFLOAD_DUMP"]).write_text(json.dumps(seen))
     seen["changes"] = changes
-    seen["sent"] = json.loads(drone_out.strip().splitlines()[-1])["frames"]
+    drone_said = json.loads(drone_out.strip().splitlines()[-1])
+    seen["sent"], seen["placements"] = drone_said["frames"], drone_said["placements"]
     return seen
 
 
