@@ -132,9 +132,17 @@ def run_drone(endpoint: str, seconds: float, fps: float, adaptive: bool, onboard
     onboard = reader(onboard_inbox, onboard_ms / 1000, gestures.put, "onboard", stop,
                      lambda: core.policy.placement is Placement.ONBOARD)
     onboard.start()
+
+    def send_acks() -> None:  # on a thread of their own, as the agent's come from its command callback: a reliable
+        # put blocks while the link is cut, and the camera loop and the offloading core must go on meanwhile
+        while not stop.wait(1.0 / ACK_HZ):
+            acks.put(CommandAck(stamp_ns=now_ns(), command_seq=0, command_sender="bench", name="hover",
+                                result=ActionResult.ACCEPTED, command_publish_ns=now_ns(), received_ns=now_ns()))
+
+    threading.Thread(target=send_acks, daemon=True).start()
     time.sleep(1.0)  # the edge's subscriptions reach this session
     start = time.monotonic()
-    next_frame = next_ack = next_tick = start
+    next_frame = next_tick = start
     sent = 0
     placements: list[tuple[float, str, str, float]] = []  # timed here: a cut link holds them up on their way
     while time.monotonic() - start < seconds:
@@ -149,10 +157,6 @@ def run_drone(endpoint: str, seconds: float, fps: float, adaptive: bool, onboard
             onboard_inbox.set(frames.put(frame))
             sent += 1
             next_frame = max(next_frame + 1.0 / stream.fps, now)
-        if now >= next_ack:
-            acks.put(CommandAck(stamp_ns=now_ns(), command_seq=0, command_sender="bench", name="hover",
-                                result=ActionResult.ACCEPTED, command_publish_ns=now_ns(), received_ns=now_ns()))
-            next_ack += 1.0 / ACK_HZ
         if now >= next_tick:
             with lock:
                 decision = core.tick(now_ns())
@@ -162,7 +166,7 @@ def run_drone(endpoint: str, seconds: float, fps: float, adaptive: bool, onboard
                     placements.append((decision.stamp_ns / 1e9, decision.placement.value, decision.reason,
                                        decision.scale))
             next_tick += 0.1
-        time.sleep(max(0.0, min(next_frame, next_ack, next_tick) - time.monotonic()))
+        time.sleep(max(0.0, min(next_frame, next_tick) - time.monotonic()))
     stop.set()
     time.sleep(2.0)  # let the queues drain before the session goes
     bus.close()
