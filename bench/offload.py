@@ -108,8 +108,8 @@ def run_drone(endpoint: str, seconds: float, fps: float, adaptive: bool, onboard
     from shared.bus import Bus, QoS
     from shared.config import BusSettings
     from shared.keys import Service, Topic
+    from shared.latest import Latest
     from shared.messages import ActionResult, CommandAck, Frame, Gesture, Placement, now_ns
-    from shared.port import Latest
 
     encoder = Encoder()
     bus = Bus(BusSettings(connect=[endpoint], shared_memory=False), "bench", Service.DRONE_AGENT, "bench-agent",
