@@ -106,6 +106,23 @@ def test_a_worker_too_busy_for_every_frame_is_not_taken_for_a_slow_link():
     assert f.offloader.stream == StreamSettings(30.0, 80, 1.0)
 
 
+def test_edge_workers_starting_are_given_time_for_their_first_answers():
+    f = flight(0)
+    f.link.cut = True  # nothing comes back for 2.5 s: workers loading their models
+    f.run(2.5)
+    assert f.offloader.controller.rung == 0
+    f.link.cut = False
+    f.run(3)
+    f.offloader.on_worker_alive("edge-1", False)  # the edge worker restarts: 2.5 s without one, then slow again
+    f.run(1)
+    f.link.cut = True
+    f.offloader.on_worker_alive("edge-1", True)
+    f.run(2.5)
+    assert f.offloader.controller.rung == 0
+    f.run(1.5)
+    assert f.offloader.controller.rung > 0  # 3 s and still nothing: a silence after all
+
+
 def test_a_stream_a_cut_link_carried_is_sent_again_as_soon_as_it_answers():
     f = flight(0)
     f.run(10)

@@ -54,7 +54,10 @@ class Offloader:
                                   (gesture.publish_ns - gesture.received_ns) / 1e6)
 
     def on_worker_alive(self, instance: str, alive: bool) -> None:
+        had_edge = self.edge_alive
         (self._alive.add if alive else self._alive.discard)(instance)
+        if self.edge_alive and not had_edge:
+            self.uplink.restart()
 
     @property
     def onboard_alive(self) -> bool:

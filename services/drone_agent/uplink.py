@@ -41,6 +41,7 @@ class UplinkSettings(BaseModel):
     onboard_share: float = Field(0.5, gt=0, le=1, description="of what the link carries, the part the frames may "
                                                                "take while recognition runs on board")
     down_hold_s: float = Field(0.3, gt=0, description="after a step down, the least wait before the next")
+    first_answer_s: float = Field(3.0, gt=0, description="no answer yet this long after the first frame: silence")
     silent_step_s: float = Field(0.5, gt=0, description="no answer at all: one rung down this often")
     up_after_s: float = Field(0.4, gt=0, description="the age at its floor this long: one rung up")
     free_up_after_s: float = Field(0.25, gt=0, description="the same while no rate is known to fill the link")
@@ -75,6 +76,7 @@ class UplinkReading:
     floor_ms: float | None = None  # the least transport over the last seconds: the link without a queue
     delivered_bps: float = 0.0  # the answered frames' bits a second
     since_answer_s: float | None = None  # since the last edge answer, or the first frame (None: nothing sent)
+    answered_yet: bool = False  # any edge answer since the frames began
 
 
 class UplinkEstimator:
@@ -94,6 +96,10 @@ class UplinkEstimator:
         self._floor: deque[tuple[int, float]] = deque()  # (arrival ns, transport ms), rising from left to right
         self._last_answer_ns: int | None = None
         self.first_sent_ns: int | None = None
+
+    def restart(self) -> None:
+        """Edge workers again after none: their silence so far is not the link's, and their first frames are slow."""
+        self._last_answer_ns = self.first_sent_ns = None
 
     def on_sent(self, publish_ns: int, size_bytes: int) -> None:
         if self.first_sent_ns is None:
@@ -143,7 +149,7 @@ class UplinkEstimator:
             floor_ms=self._floor[0][1] if self._floor else None,
             delivered_bps=8.0 * sum(a[4] for a in answers) / span_s,
             frame_bits=8.0 * sum(self._sent[t] for t in ours) / len(ours) if ours else None,
-            since_answer_s=self._silent_s(now_ns))
+            since_answer_s=self._silent_s(now_ns), answered_yet=self._last_answer_ns is not None)
 
     def queued_rate_bps(self, now_ns: int, over_ms: float) -> float | None:
         """The rate at which the answers to queued frames (transport over ``over_ms``) came back over the window:
@@ -243,7 +249,9 @@ class StreamController:
         # Judged on the frames sent since the last change, once the queue it left has drained: answers to earlier
         # frames still show that queue.
         reading = uplink.reading(now_ns, sent_after_ns=self._judged_from_ns)
-        silent = reading.since_answer_s is None or reading.since_answer_s > s.answer_grace_s + s.window_s / 2
+        # Before any answer the edge's workers may still be starting (a landmarker's first frames are slow).
+        wait_s = s.answer_grace_s + s.window_s / 2 if reading.answered_yet else s.first_answer_s
+        silent = reading.since_answer_s is not None and reading.since_answer_s > wait_s
         # Only a queue says the link is full: frames missing alone are mostly a worker too busy for them (its mailbox
         # keeps the newest), and a full link drops frames only once its queue is full. A frame may wait in that
         # mailbox for the worker to finish the one before, which the transport includes: up to one processing time.
