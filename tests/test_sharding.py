@@ -70,8 +70,10 @@ def test_a_peer_that_never_answers_leaves_after_its_grace_and_stall_detection_ca
 
 
 def test_the_placement_keeps_the_companions_worker_off_the_frames_until_recognition_moves_there():
+    from services.vision_worker.placed import PlacedPlan
+
     clock = Clock()
-    plans = {w: ShardPlan(w, clock=clock) for w in ("edge-a", "edge-b", "onboard")}
+    plans = {w: PlacedPlan(w, ShardPlan(w, clock=clock), clock=clock) for w in ("edge-a", "edge-b", "onboard")}
     for plan in plans.values():
         for w in plans:
             plan.on_alive(w, True)
@@ -80,17 +82,24 @@ def test_the_placement_keeps_the_companions_worker_off_the_frames_until_recognit
     def taken(worker: str) -> set[int]:
         return {i for i in frames if plans[worker].mine(i)}
 
+    def answers(worker: str) -> None:  # a gesture of ``worker``'s reaches every worker
+        for plan in plans.values():
+            plan.on_result(worker)
+
     for plan in plans.values():
         plan.on_placement(False, ["onboard"])
+    clock.t += 1.5  # past the grace of joining: only those who answer take part
+    answers("edge-a")
+    answers("edge-b")
     assert taken("onboard") == set()
     assert taken("edge-a").isdisjoint(taken("edge-b")) and taken("edge-a") | taken("edge-b") == set(frames)
     for plan in plans.values():
         plan.on_placement(True, ["onboard"])
+    answers("onboard")  # reading every frame now: the edge's workers keep their split between the two of them
     # On board: the companion's worker reads every frame; the edge's go on with theirs, which measure the link.
     assert taken("onboard") == set(frames) and taken("edge-a") | taken("edge-b") == set(frames)
+    assert taken("edge-a").isdisjoint(taken("edge-b"))
     clock.t += 3.5  # no placement heard for longer than placement_s: split between all three as before
-    for plan in plans.values():
-        for w in plans:
-            plan.on_result(w)
-    assert taken("onboard") and taken("onboard") | taken("edge-a") | taken("edge-b") == set(frames)
-    assert len(taken("onboard")) == 10
+    for w in plans:
+        answers(w)
+    assert len(taken("onboard")) == 10 and taken("onboard") | taken("edge-a") | taken("edge-b") == set(frames)

@@ -20,12 +20,13 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from services.vision_worker.assignment import Heard, StickyPlan
 from services.vision_worker.pipeline import HandPipeline
 from services.vision_worker.pipeline_config import DEFAULT_PIPELINE, PipelineName
+from services.vision_worker.placed import PlacedPlan
 from services.vision_worker.sharding import FramePlan, ShardPlan
 from services.vision_worker.worker import RecognitionWorker
 from shared.bus import Bus, Fleet
 from shared.keys import Service, Topic, check_id
 from shared.latest import Slots
-from shared.messages import DropCategory, Frame, Gesture, ModelUpdate, now_ns
+from shared.messages import DropCategory, Frame, Gesture, ModelUpdate, Offload, Placement, now_ns
 from shared.port import FleetBus, MessageBus, QoS
 from shared.service import ServiceContext
 
@@ -124,7 +125,9 @@ class Lane:
         self.drone = bus.drone
         self.pipeline = pipeline
         self.mode = mode
-        self.plan = frame_plan(mode, bus.instance, bus.drone, settings, heard)
+        # The drone agent's placement (shared.messages.Offload) over the plan: a companion worker reads frames only
+        # while recognition runs on board.
+        self.plan = PlacedPlan(bus.instance, frame_plan(mode, bus.instance, bus.drone, settings, heard))
         self._slots = slots
         self._max_age_s = settings.max_frame_age_s
         camera = bus.key(Topic.CAMERA)
@@ -135,6 +138,8 @@ class Lane:
         bus.subscribe(Topic.MODEL, ModelUpdate, lambda update: statuses.put(self.worker.on_model(update)))
         bus.watch_alive(Service.VISION_WORKER, self.plan.on_alive)
         bus.subscribe(Topic.GESTURE, Gesture, lambda gesture: self.plan.on_result(gesture.worker, gesture.frame_seq))
+        bus.subscribe(Topic.OFFLOAD, Offload, lambda offload: self.plan.on_placement(
+            offload.placement is Placement.ONBOARD, offload.onboard_workers))
         self.gestures = bus.publisher(Topic.GESTURE, QoS.STATE)
         bus.subscribe(Topic.CAMERA, Frame, self._arrived)
 
