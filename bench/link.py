@@ -40,7 +40,7 @@ ACK_HZ = 10.0
 CONNECT_S = 30.0  # how long the sender and the receiver wait for the router before giving up
 
 
-def scene_jpeg(quality: int) -> bytes:
+def scene_image() -> np.ndarray:
     """A real photo (a shared scene) at 1280×720: flat test images compress far better than a camera's frames."""
     import cv2
 
@@ -53,7 +53,14 @@ def scene_jpeg(quality: int) -> bytes:
     scene = cv2.imread(str(images[0]))
     if scene is None:
         raise SystemExit(f"error: cannot read {images[0]}")
-    img = cv2.resize(scene, (1280, 720), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(scene, (1280, 720), interpolation=cv2.INTER_LINEAR)
+
+
+def scene_jpeg(quality: int) -> bytes:
+    """:func:`scene_image` as the camera loop would send it."""
+    import cv2
+
+    img = scene_image()
     ok, jpeg = cv2.imencode(".jpg", img, [int(cv2.IMWRITE_JPEG_QUALITY), quality])
     assert ok
     return jpeg.tobytes()

@@ -27,34 +27,17 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 # The script's own folder is on the path when it runs: bench/link.py's namespaces and limit, shared.
-from link import ACK_HZ, CONNECT_S, Link, pct  # noqa: E402
+from link import ACK_HZ, CONNECT_S, Link, pct, scene_image  # noqa: E402
 
 if TYPE_CHECKING:
     from shared.messages import Frame
 
 SETTLE_S = 5.0  # a steady row leaves out the first seconds, while the stream finds the link
 CUT_MBIT = 0.008
-
-
-def scene_image() -> np.ndarray:
-    import cv2
-
-    from shared.config import data_dir
-
-    root = data_dir()
-    images = sorted((root / "scenes" / "images").glob("*.jpg")) if root is not None else []
-    if not images:
-        raise SystemExit("error: no scenes in the shared data (set SKYHAND_DATA)")
-    scene = cv2.imread(str(images[0]))
-    if scene is None:
-        raise SystemExit(f"error: cannot read {images[0]}")
-    return cv2.resize(scene, (1280, 720), interpolation=cv2.INTER_LINEAR)
 
 
 class Encoder:
