@@ -50,6 +50,7 @@ SAME_SHAPE: dict[str, str] = {
 # HaGRID classes that are no command (the data README's mapping; `none` = a hand showing no gesture).
 HAGRID_OPEN_SET: tuple[str, ...] = ("call", "mute", "ok", "rock", "stop_inverted", "none")
 FLOOR = 0.6
+SLOT_SHARES: tuple[float | None, ...] = (None, 0.0, 0.1, 0.2)  # --slots: the commander's one-shape rule, off and on
 
 
 def shape_key(name: str) -> str:
@@ -84,10 +85,15 @@ class OpenSetData:
     # (n,) int8: 1 the palm faces the camera, 0 the back of the hand does, -1 unknown (features.palm_faces_camera
     # from MediaPipe's handedness: photos only; a CSV row has no handedness)
     palm_front: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
+    # (n,) int: the CSV run the row belongs to (consecutive rows of one recorder and label, as its logger wrote
+    # them while the key was held: frames of one held hand); -1 = no run (photos, synthetic rows)
+    run: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __post_init__(self) -> None:
         if len(self.palm_front) != len(self.label):
             self.palm_front = np.full(len(self.label), -1, dtype=np.int8)
+        if len(self.run) != len(self.label):
+            self.run = np.full(len(self.label), -1, dtype=np.int64)
 
 
 @dataclass
@@ -204,16 +210,22 @@ def fold_temperature(data: OpenSetData, fits: Sequence[Fit]) -> float:
 # -- scoring ---------------------------------------------------------------------------------------------------
 
 
-def decide(data: OpenSetData, fits: Fits, fit: Fit, rule: R.Rule) -> tuple[np.ndarray, np.ndarray]:
-    """(predicted label, acts) for a fit's scored rows: the label model's best label, acting when it is a command
-    scoring at least FLOOR that the rule lets through (the rule calibrated on the fit's own training rows)."""
+def read(data: OpenSetData, fits: Fits, fit: Fit, rule: R.Rule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(label read, its probability, the rule lets it act) for a fit's scored rows: the label model's best label,
+    the rule calibrated on the fit's own training rows."""
     t = fits.temperature
     state = rule.calibrate(R.Outputs.of(fit.train_logits, fit.train_hidden, data.feat[fit.train_idx], t,
                                         data.palm_front[fit.train_idx]), data.shape[fit.train_idx])
     out = R.Outputs.of(fit.test_logits, fit.test_hidden, data.feat[fit.test_idx], t, data.palm_front[fit.test_idx])
     pred = np.array(GESTURES)[out.label_probs.argmax(axis=1)]
-    acts = (pred != OTHER) & (out.label_probs.max(axis=1) >= FLOOR) & rule.accept(state, out, pred)
-    return pred, acts
+    return pred, out.label_probs.max(axis=1), rule.accept(state, out, pred)
+
+
+def decide(data: OpenSetData, fits: Fits, fit: Fit, rule: R.Rule) -> tuple[np.ndarray, np.ndarray]:
+    """(predicted label, acts) for a fit's scored rows: acting when the label is a command scoring at least FLOOR
+    that the rule lets through."""
+    pred, score, accepted = read(data, fits, fit, rule)
+    return pred, (pred != OTHER) & (score >= FLOOR) & accepted
 
 
 def _correct(truth: np.ndarray, pred: np.ndarray, acts: np.ndarray) -> np.ndarray:
@@ -400,8 +412,11 @@ def shared_data(data_dir: Path, cache_dir: Path, *, photos: bool = True, quick: 
     if photos:
         is_photo = d.source == "photo"
         front_rows[is_photo] = [front_of[h] for h in d.photo_hash[is_photo]]
+    run = np.full(len(d.label), -1, dtype=np.int64)
+    run[:n_csv] = csv_runs(rows.group, rows.label_raw)
     data = OpenSetData(feat=d.feat, shape=d.shape, label=d.label, key=key.astype(str), fold=d.fold,
-                       trainable=corpus.use, source=d.source, needs_depth=d.needs_depth, palm_front=front_rows)
+                       trainable=corpus.use, source=d.source, needs_depth=d.needs_depth, palm_front=front_rows,
+                       run=run)
     if negatives:
         real = np.nonzero(corpus.use & (d.source != "synthetic"))[0]
         neg, made_from = R.synthetic_negatives(d.feat[real], d.shape[real], np.random.default_rng(cfg.seed),
@@ -427,6 +442,13 @@ def shared_data(data_dir: Path, cache_dir: Path, *, photos: bool = True, quick: 
     real = data.source != "synthetic"
     shapes = sorted({k for k in data.key[real].tolist() if k and k != "synthetic_negative"})
     return data, shapes
+
+
+def csv_runs(group: np.ndarray, label_raw: np.ndarray) -> np.ndarray:
+    """(n,) run number of each CSV row: a new run wherever the recorder or the label changes from the row before."""
+    change = np.ones(len(group), dtype=bool)
+    change[1:] = (group[1:] != group[:-1]) | (label_raw[1:] != label_raw[:-1])
+    return np.cumsum(change) - 1
 
 
 def palm_front(ext: dict[str, np.ndarray]) -> np.ndarray:
@@ -489,6 +511,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--no-photos", action="store_true", help="the landmark CSV only")
     p.add_argument("--quick", action="store_true", help="3 epochs on a quarter of the rows: a check, not a figure")
     p.add_argument("--jobs", type=int, default=1, help="fits in parallel (forked processes)")
+    p.add_argument("--slots", action="store_true", help="also the commander's vote over slots of the CSV's runs "
+                   "(offline/slots.py), as shipped and with its one-shape rule")
     p.add_argument("--json", type=Path, default=None, help="write every rule's report here")
     return p
 
@@ -527,6 +551,11 @@ def main(argv: list[str] | None = None) -> int:
     fits.meta = {"shapes": shapes, "quick": args.quick, "photos": not args.no_photos, "negatives": args.negatives,
                  "fits": [f.name for f in fits.fits], "seconds": fits.seconds}
     reports = [score_rule(data, fits, r) for r in rules]
+    if args.slots:
+        from offline.slots import score_slots
+
+        for rule, rep in zip(rules, reports, strict=True):
+            rep["slots"] = score_slots(data, fits, rule, SLOT_SHARES)
     check = recipe_check(data, fits)
     print(f"folds, CSV rows, no floor (as `skyhand train` prints them): {check}", file=sys.stderr)
     if args.json is not None:
@@ -534,6 +563,10 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps({"temperature": fits.temperature, "meta": fits.meta, "recipe_check": check,
                                          "reports": reports}, indent=2) + "\n", encoding="utf-8")
     print(format_table(reports))
+    for rep in reports if args.slots else ():
+        from offline.slots import format_slots
+
+        print(format_slots(rep["rule"], rep["slots"]))
     for rep in reports[:-1]:
         print(summary_line(rep))
     print(summary_line(reports[-1]))

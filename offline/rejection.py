@@ -42,17 +42,12 @@ from offline import dataset as ds
 from offline import shape_model as S
 from services.vision_worker import features as F
 from services.vision_worker import shape_rules as SR
-from shared.vocabulary import GESTURES, OTHER
+from shared.vocabulary import COMMAND_SHAPE, GESTURES, OTHER
 
 RULE_HELP = ("floor, shape-rule, front, geometry, geometry-strict, geometry-strict3, upright:DEG, thumb-in:T, "
              "circle:C, maha:Q, knn:Q, energy:Q, maxlogit:Q, classfloor:Q, A+B (Q a quantile)")
 NEGATIVES_HELP = "finger-swap[:SHARE] (one finger of a command hand folded or unfolded; SHARE of command rows)"
 
-# A label -> the shape it is read from (direction rules aside).
-LABEL_SHAPE: dict[str, str] = {
-    "open_palm": "palm", "fist": "fist", "thumbs_up": "thumb", "thumbs_down": "thumb", "pointing_up": "point",
-    "point_left_user": "point", "point_right_user": "point", "victory": "victory", OTHER: "other",
-}
 
 
 @dataclass
@@ -83,7 +78,7 @@ class Rule(Protocol):
 
 
 def _pred_shape(pred: np.ndarray) -> np.ndarray:
-    return np.array([S.SHAPES.index(LABEL_SHAPE.get(p, "other")) for p in pred], dtype=np.int64)
+    return np.array([S.SHAPES.index(COMMAND_SHAPE.get(p, "other")) for p in pred], dtype=np.int64)
 
 
 class Floor:

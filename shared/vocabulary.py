@@ -26,6 +26,11 @@ COMMAND_GESTURES: Final[tuple[str, ...]] = tuple(g for g in GESTURES if g != OTH
 PHOTO_GESTURES: Final[tuple[str, ...]] = tuple(g for g in GESTURES if g not in SIDEWAYS_POINTING)
 POINTING: Final[frozenset[str]] = frozenset({"pointing_up", POINT_LEFT, POINT_RIGHT})
 NON_COMMANDS: Final[frozenset[str]] = frozenset({OTHER, NO_HAND})
+# The hand shape each command is read from: the three pointing directions are one shape, as are the two thumbs.
+COMMAND_SHAPE: Final[dict[str, str]] = {
+    "open_palm": "palm", "fist": "fist", "thumbs_up": "thumb", "thumbs_down": "thumb", "pointing_up": "point",
+    POINT_LEFT: "point", POINT_RIGHT: "point", "victory": "victory",
+}
 # Shown only with the palm towards the camera: the back of a victory sign (HaGRID peace_inverted) is not a command.
 FRONT_ONLY: Final[frozenset[str]] = frozenset({"victory"})
 
@@ -58,6 +63,11 @@ def hagrid_classes(gesture: str) -> tuple[str, ...]:
     if not classes:
         raise KeyError(f"unknown gesture {gesture!r}; known: {', '.join(GESTURES)}")
     return classes
+
+
+def shape_of(gesture: str) -> str:
+    """The hand shape a gesture is read from (COMMAND_SHAPE; any other label is a shape of its own)."""
+    return COMMAND_SHAPE.get(gesture, gesture)
 
 
 def acts(gesture: str) -> bool:

@@ -292,3 +292,30 @@ def test_front_rule_refuses_a_palm_seen_from_the_back_and_passes_the_unknown() -
     assert front[1:].tolist() == [-1, -1] and front[0] in (0, 1)
     ext["handedness"] = np.array(["Left", "", ""])
     assert O.palm_front(ext)[0] == 1 - front[0]  # the other hand: the other side faces the camera
+
+
+def test_slots_are_cut_from_runs_and_the_commanders_vote_decides_each() -> None:
+    from offline import slots as SL
+
+    runs = O.csv_runs(np.array(["g1"] * 5 + ["g2"] * 4), np.array(["a"] * 3 + ["b"] * 2 + ["b"] * 4))
+    assert runs.tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2]
+    # Two frames a slot: a run of 3 gives one (its last frame left out), of 2 one, of 4 two.
+    assert [s.tolist() for s in SL.slots_of(runs, 2)] == [[0, 1], [3, 4], [5, 6], [7, 8]]
+    assert SL.decide_slot(["fist"] * 4 + ["other"] * 6, [0.9] * 10, SL.window(None)) == "fist"  # near: 40 %
+    assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window(None)) == "open_palm"
+    assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window(0.2)) is None
+
+
+def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
+    from offline import slots as SL
+
+    data = tiny_set(np.random.default_rng(3))
+    data.run = np.repeat(np.arange(len(data.label) // 10 + 1), 10)[: len(data.label)]
+    data.run[data.source != "csv"] = -1
+    fits = O.run_fits(data, centroid_fit, [0, 1], ["far", "near"])
+    rep = SL.score_slots(data, fits, R.Floor(), [None, 0.0], frames=5)
+    vote = rep["vote"]
+    # Every 10-row block is one recorder's run: two slots of 5; `near` reads as a palm in every frame.
+    assert vote["per_shape"]["near"] == {"slots": 8, "acts": 1.0}
+    assert vote["command_slot_accuracy"] == 1.0 and vote["folds_slot_false_action_rate"] == 0.0
+    assert set(rep) == {"vote", "vote+one-shape:0"} and "near" in SL.format_slots("floor", rep)

@@ -1,0 +1,118 @@
+"""The commander's vote over decision slots made of the landmark CSV's runs (`skyhand eval open-set --slots`).
+
+A frame-level false-action rate says how often one frame of a shape is read as a command; what flies is a slot's
+decision. The CSV's logger wrote a recorder's rows while a key was held, so consecutive rows of one recorder and
+label are frames of one held hand (openset.csv_runs). Each run is cut into slots of `frames` consecutive rows,
+every row votes with the label its fit read (a command the rejection rule refuses votes `other`, as the
+pipeline's reading steps make it), and the commander's DecisionWindow (services/commander/voting.py, at
+CommanderSettings' defaults) decides each slot. Every vote puts the operator at 2 m, so the near rule (a slot's
+only command decides at 40 %) applies: the permissive case. Photos are single frames of different people and make
+no slots.
+
+Scored per rule and per slot vote: the share of an unseen shape's slots that decide a command, and on the recorder
+folds the share of command slots decided right and of all slots decided wrong.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+
+from offline import rejection as R
+from offline.openset import FLOOR, Fits, OpenSetData, read
+from services.commander.settings import CommanderSettings
+from services.commander.voting import DecisionWindow, Vote
+from shared.vocabulary import OTHER
+
+SLOT_FRAMES = 15  # half of a 1 s slot at 30 fps: a held shape read over the slot's first half
+NEAR_M = 2.0
+
+
+def slots_of(run: np.ndarray, frames: int) -> list[np.ndarray]:
+    """Positions (into `run`) of each slot: consecutive positions of one run, `frames` each (a run's last, shorter
+    piece is left out)."""
+    out: list[np.ndarray] = []
+    if len(run) == 0:
+        return out
+    starts = np.r_[0, np.nonzero(run[1:] != run[:-1])[0] + 1, len(run)]
+    for a, b in itertools.pairwise(starts):
+        out += [np.arange(i, i + frames) for i in range(a, b - frames + 1, frames)]
+    return out
+
+
+def window(other_shape_share: float | None) -> DecisionWindow:
+    return CommanderSettings(other_shape_share=other_shape_share).decision_window()
+
+
+def decide_slot(labels: Sequence[str], scores: Sequence[float], win: DecisionWindow) -> str | None:
+    for i, (g, sc) in enumerate(zip(labels, scores, strict=True)):
+        win.add(Vote(frame_seq=i, gesture=g, score=float(sc), stamp_ns=i, received_ns=i, distance_m=NEAR_M))
+    return win.close().gesture
+
+
+def score_slots(data: OpenSetData, fits: Fits, rule: R.Rule, shares: Sequence[float | None],
+                frames: int = SLOT_FRAMES) -> dict[str, dict]:
+    """Per slot vote (`other_shape_share`, None = the commander as shipped): the unseen shapes' slots that act,
+    mean and worst, and the folds' command slots decided right and slots decided wrong."""
+    from offline.evaluate import is_correct
+
+    out: dict[str, dict] = {}
+    for share in shares:
+        per_shape: dict[str, dict] = {}
+        cmd_ok: list[bool] = []
+        wrong: list[bool] = []
+        for f in fits.fits:
+            if f.name == "final" or len(f.test_idx) == 0:
+                continue
+            pred, score, accepted = read(data, fits, f, rule)
+            voted = np.where((pred != OTHER) & (score >= FLOOR) & ~accepted, OTHER, pred)
+            csv = np.nonzero(data.run[f.test_idx] >= 0)[0]
+            decided = []
+            for pos in slots_of(data.run[f.test_idx][csv], frames):
+                rows = csv[pos]
+                g = decide_slot(voted[rows].tolist(), score[rows].tolist(), window(share))
+                decided.append((data.label[f.test_idx][rows[0]], g))
+            if f.name.startswith("shape:"):
+                acted = [g is not None for _, g in decided]
+                per_shape[f.name.split(":", 1)[1]] = {"slots": len(acted),
+                                                      "acts": round(float(np.mean(acted)), 4) if acted else None}
+                continue
+            for truth, g in decided:
+                ok = is_correct(truth, g or OTHER)
+                wrong.append(g is not None and not ok)
+                if truth != OTHER:
+                    cmd_ok.append(ok)
+        rates = [v["acts"] for v in per_shape.values() if v["acts"] is not None]
+        worst = max((k for k in per_shape if per_shape[k]["acts"] is not None),
+                    key=lambda k: per_shape[k]["acts"], default=None)
+        out["vote" if share is None else f"vote+one-shape:{share:g}"] = {
+            "per_shape": per_shape,
+            "unseen_slot_false_action_rate": round(float(np.mean(rates)), 4) if rates else None,
+            "worst_shape": worst, "worst_slot_false_action_rate": per_shape[worst]["acts"] if worst else None,
+            "command_slot_accuracy": round(float(np.mean(cmd_ok)), 4) if cmd_ok else None,
+            "folds_slot_false_action_rate": round(float(np.mean(wrong)), 4) if wrong else None,
+            "folds_slots": len(wrong),
+        }
+    return out
+
+
+def format_slots(rule: str, report: dict[str, dict]) -> str:
+    names = list(report)
+    shapes = list(report[names[0]]["per_shape"])
+    ws = [max(14, len(n) + 2) for n in names]
+    lines = [f"slots of {SLOT_FRAMES} frames, rule {rule}: share of slots that act",
+             f"{'shape':<16}{'slots':>7}" + "".join(f"{n:>{w}}" for n, w in zip(names, ws, strict=True))]
+    for s in shapes:
+        lines.append(f"{s:<16}{report[names[0]]['per_shape'][s]['slots']:>7}"
+                     + "".join(f"{_f(report[n]['per_shape'][s]['acts']):>{w}}" for n, w in zip(names, ws, strict=True)))
+    for label, key in (("mean", "unseen_slot_false_action_rate"), ("worst", "worst_slot_false_action_rate"),
+                       ("command slots right", "command_slot_accuracy"),
+                       ("folds slots wrong", "folds_slot_false_action_rate")):
+        lines.append(f"{label:<23}" + "".join(f"{_f(report[n][key]):>{w}}" for n, w in zip(names, ws, strict=True)))
+    return "\n".join(lines)
+
+
+def _f(v: object) -> str:
+    return "-" if v is None else f"{v:.4f}" if isinstance(v, float) else str(v)
