@@ -19,6 +19,9 @@ each scored row, whether the command read may act; the commander's 0.6 floor app
   accepted within the Q quantile of the training rows' own such distance.
 - `upright:DEG`: victory only while wrist -> middle knuckle is within DEG of up (a V held sideways is HaGRID's and
   the CSV's `gun`, not a victory sign).
+- `back-palm:Z`: `front-palm` where the depth agrees (the thumb tip Z palm lengths behind the knuckles).
+- `v-spread:S`: victory only with the index and middle tips S palm widths apart (not two fingers together).
+- `edge-on:W`: pointing and victory only with the palm at least W as wide as long in the image (`mute`).
 - `thumb-in:T`: an open palm with the thumb tip past T of the way from knuckle 5 to 17 is a `four`; `circle:C`: an
   open palm, victory or pointing hand with thumb and index tips within C palm widths is an `ok` or a pinch.
 - `energy:Q`, `maxlogit:Q`: T·logsumexp(logits / T), the largest logit: accepted above the 1 - Q quantile of that
@@ -44,8 +47,9 @@ from services.vision_worker import features as F
 from services.vision_worker import shape_rules as SR
 from shared.vocabulary import COMMAND_SHAPE, GESTURES, OTHER
 
-RULE_HELP = ("floor, shape-rule, front, geometry, geometry-strict, geometry-strict3, upright:DEG, thumb-in:T, "
-             "circle:C, maha:Q, knn:Q, energy:Q, maxlogit:Q, classfloor:Q, A+B (Q a quantile)")
+RULE_HELP = ("floor, shape-rule, front, front-palm, back-palm:Z, v-spread:S, geometry, geometry-strict, "
+             "geometry-strict3, upright:DEG, thumb-in:T, thumb-near:T, circle:C, edge-on:W, maha:Q, knn:Q, energy:Q, "
+             "maxlogit:Q, classfloor:Q, A+B (Q a quantile)")
 NEGATIVES_HELP = "finger-swap[:SHARE] (one finger of a command hand folded or unfolded; SHARE of command rows)"
 
 
@@ -207,10 +211,61 @@ class Upright:
         return (pred != "victory") | (up >= np.cos(np.radians(self.deg)))
 
 
+class EdgeOn:
+    """`edge-on:W`: a pointing hand or a V sign only with its palm at least W as wide (knuckle 5 to 17) as it is
+    long (wrist to knuckle 9) in the image: a hand seen edge-on with the index up is HaGRID's `mute` (a finger at
+    the lips)."""
+
+    LABELS = ("victory", "pointing_up", "point_left_user", "point_right_user")
+
+    def __init__(self, limit: float) -> None:
+        self.limit = limit
+        self.name = f"edge-on:{limit:g}"
+
+    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
+        return None
+
+    def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
+        return ~np.isin(pred, self.LABELS) | (SR.palm_aspect(out.feat[:, : F.N_FEATURES]) >= self.limit)
+
+
+class BackOfPalm:
+    """`back-palm:Z`: an open palm is refused where MediaPipe's handedness and the knuckles' turn say the back of the
+    hand faces the camera (features.palm_faces_camera) and its depth agrees: the thumb tip more than Z palm lengths
+    behind the knuckles (shape_rules.thumb_depth). The handedness alone misjudges 7 % of HaGRID's stop photos."""
+
+    def __init__(self, limit: float) -> None:
+        self.limit = limit
+        self.name = f"back-palm:{limit:g}"
+
+    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
+        return None
+
+    def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
+        back = (out.palm_front == 0) & (np.nan_to_num(SR.thumb_depth(out.feat), nan=-np.inf) > self.limit)
+        return (pred != "open_palm") | ~back
+
+
+class VSpread:
+    """`v-spread:S`: victory only with the index and middle finger tips at least S palm widths apart: two fingers
+    held together (HaGRID's `none` hands, a `two_up`) are no V."""
+
+    def __init__(self, limit: float) -> None:
+        self.limit = limit
+        self.name = f"v-spread:{limit:g}"
+
+    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
+        return None
+
+    def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
+        return (pred != "victory") | (SR.v_spread(out.feat[:, : F.N_FEATURES]) >= self.limit)
+
+
 class ThumbTip:
     """Where the thumb tip lies decides two look-alikes of commands. `thumb-in:T`: an open palm whose thumb tip lies
     more than T of the way from knuckle 5 to knuckle 17 is a `four` (the thumb folded across the palm; the same
-    measure as train.synthetic_four). `circle:C`: an open palm, victory or pointing hand whose thumb tip is within C
+    measure as train.synthetic_four); `thumb-near:T`: the same when the thumb tip lies within T palm widths of the
+    middle finger's knuckle (9). `circle:C`: an open palm, victory or pointing hand whose thumb tip is within C
     palm widths (knuckle 5 to 17) of the index tip is an `ok` or a pinch."""
 
     PALM_LIKE = frozenset({"open_palm", "victory", "pointing_up", "point_left_user", "point_right_user"})
@@ -226,6 +281,8 @@ class ThumbTip:
         kz = out.feat[:, : F.N_FEATURES]
         if self.kind == "thumb-in":
             return (pred != "open_palm") | (SR.thumb_across_palm(kz) <= self.limit)
+        if self.kind == "thumb-near":
+            return (pred != "open_palm") | (SR.thumb_to_middle_knuckle(kz) > self.limit)
         return ~np.isin(pred, list(self.PALM_LIKE)) | (SR.thumb_index_gap(kz) > self.limit)
 
 
@@ -273,17 +330,18 @@ class ClassFloor:
 
 class FrontOnly:
     """`front`: an open palm or a victory sign counts only with the palm towards the camera (the pipeline's
-    back-of-hand rule, features.palm_faces_camera, which it applies to victory alone); unknown (no handedness, a
-    CSV row) passes."""
+    back-of-hand rule, features.palm_faces_camera, which it applies to victory alone); `front-palm` the open palm
+    alone (its back is HaGRID's `stop_inverted`). Unknown (no handedness, a CSV row) passes."""
 
-    name = "front"
-    LABELS = ("open_palm", "victory")
+    def __init__(self, labels: tuple[str, ...] = ("open_palm", "victory")) -> None:
+        self.labels = labels
+        self.name = "front" if len(labels) > 1 else "front-palm"
 
     def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
         return None
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
-        return ~np.isin(pred, self.LABELS) | (out.palm_front != 0)
+        return ~np.isin(pred, self.labels) | (out.palm_front != 0)
 
 
 class LiveShapeRule:
@@ -298,7 +356,7 @@ class LiveShapeRule:
         return None
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
-        return self.shapes.fits(out.feat[:, : F.N_FEATURES], pred)
+        return self.shapes.fits(out.feat, pred, out.palm_front)
 
 
 class Both:
@@ -331,14 +389,20 @@ def _one_rule(text: str) -> Rule:
         return LiveShapeRule()
     if name == "front" and not arg:
         return FrontOnly()
+    if name == "front-palm" and not arg:
+        return FrontOnly(("open_palm",))
     if name in ("geometry", "geometry-strict", "geometry-strict3") and not arg:
         return Geometry(strict=name != "geometry", palm_fingers=3 if name.endswith("3") else 4)
-    if name in ("thumb-in", "circle"):
+    if name in ("thumb-in", "thumb-near", "circle", "edge-on", "v-spread", "back-palm"):
         try:
             limit = float(arg)
         except ValueError as exc:
             raise ValueError(f"rule {text!r}: {name} needs a number, e.g. {name}:0.3") from exc
-        return ThumbTip(name, limit)
+        if name == "edge-on":
+            return EdgeOn(limit)
+        if name == "v-spread":
+            return VSpread(limit)
+        return BackOfPalm(limit) if name == "back-palm" else ThumbTip(name, limit)
     if name == "upright":
         try:
             deg = float(arg)

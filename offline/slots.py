@@ -47,9 +47,11 @@ def window(other_shape_share: float | None) -> DecisionWindow:
 
 
 def decide_slot(labels: Sequence[str], scores: Sequence[float], win: DecisionWindow) -> str | None:
+    """The command the slot decides (None: no command; a slot decided `other` gives none either)."""
     for i, (g, sc) in enumerate(zip(labels, scores, strict=True)):
         win.add(Vote(frame_seq=i, gesture=g, score=float(sc), stamp_ns=i, received_ns=i, distance_m=NEAR_M))
-    return win.close().gesture
+    decided = win.close().gesture
+    return None if decided is None or decided in win.non_commands else decided
 
 
 def score_slots(data: OpenSetData, fits: Fits, rule: R.Rule, shares: Sequence[float | None],

@@ -255,16 +255,21 @@ def test_the_pipelines_shape_rule_refuses_a_command_without_its_shape() -> None:
 
     horns = folded(folded(PALM, (9, 10, 11, 12)), (13, 14, 15, 16))
 
-    def hand(kz: np.ndarray, label: str) -> Reading:
-        # The camera is not mirrored: x flipped back from the mirrored kz42 convention, scaled to pixels.
+    def hand(kz: np.ndarray, label: str, handedness: str = "Left", thumb_z: float = -10.0) -> Reading:
+        # The camera is not mirrored: x flipped back from the mirrored kz42 convention, scaled to pixels. As a left
+        # hand these rows show the palm; the thumb tip 10 px nearer the camera than the rest, as on a palm.
         pts = kz.reshape(21, 2) * np.array([-100.0, 100.0]) + 300.0
-        found = Found(np.column_stack([pts, np.zeros(21)]), "Right", 1.0)
+        z = np.zeros(21)
+        z[4] = thumb_z
+        found = Found(np.column_stack([pts, z]), handedness, 1.0)
         return Reading(found, roi.Box(250, 250, 100, 100), label, 0.9)
 
     hands = [hand(PALM, "open_palm"), hand(POINT, "point_left_user"), hand(horns, "pointing_up"),
-             hand(horns, "other")]
+             hand(horns, "other"), hand(PALM, "open_palm", "Right", 10.0), hand(PALM, "open_palm", "Right")]
     ShapeRule().apply(hands, None)
-    assert [h.label for h in hands] == ["open_palm", "point_left_user", "other", "other"]
+    # The back of a right hand with its thumb tip behind the knuckles is refused; with the depth against the
+    # handedness (the thumb in front) the palm stands.
+    assert [h.label for h in hands] == ["open_palm", "point_left_user", "other", "other", "other", "open_palm"]
     kz = F.normalize_kz42(np.stack([PALM, POINT, horns]))
     assert CommandShapes().fits(kz, ["open_palm", "point_left_user", "pointing_up"]).tolist() == [True, True, False]
     assert CommandShapes(palm_fingers=4).fits(kz[:1], ["open_palm"]).tolist() == [True]
@@ -304,6 +309,7 @@ def test_slots_are_cut_from_runs_and_the_commanders_vote_decides_each() -> None:
     assert SL.decide_slot(["fist"] * 4 + ["other"] * 6, [0.9] * 10, SL.window(None)) == "fist"  # near: 40 %
     assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window(None)) == "open_palm"
     assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window(0.2)) is None
+    assert SL.decide_slot(["other"] * 8 + ["fist"] * 2, [0.9] * 10, SL.window(None)) is None  # `other`: no command
 
 
 def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
@@ -319,3 +325,20 @@ def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
     assert vote["per_shape"]["near"] == {"slots": 8, "acts": 1.0}
     assert vote["command_slot_accuracy"] == 1.0 and vote["folds_slot_false_action_rate"] == 0.0
     assert set(rep) == {"vote", "vote+one-shape:0"} and "near" in SL.format_slots("floor", rep)
+
+
+def test_edge_on_and_thumb_near_rules() -> None:
+    p = PALM.reshape(21, 2)
+    edge = p.copy()
+    edge[:, 0] = edge[0, 0] + (edge[:, 0] - edge[0, 0]) * 0.15  # the palm turned edge-on: its width gone
+    four = p.copy()
+    four[4] = p[9] + np.array([0.0, 0.02])  # thumb tip on the middle knuckle
+    rows = F.pad_to_input(F.normalize_kz42(np.stack([PALM, edge.reshape(-1), four.reshape(-1)])))
+    out = R.Outputs.of(np.zeros((3, 6)), np.zeros((3, 1)), rows, 1.0)
+    palms, ups = np.array(["open_palm"] * 3), np.array(["pointing_up"] * 3)
+    assert R.parse_rule("edge-on:0.4").accept(None, out, ups).tolist() == [True, False, True]
+    assert R.parse_rule("edge-on:0.4").accept(None, out, palms).all()
+    assert R.parse_rule("thumb-near:0.3").accept(None, out, palms).tolist() == [True, True, False]
+    assert R.parse_rule("thumb-near:0.3").accept(None, out, ups).all()
+    with pytest.raises(ValueError, match="edge-on needs a number"):
+        R.parse_rule("edge-on:wide")

@@ -17,7 +17,7 @@ import numpy as np
 from services.vision_worker import fusion, roi
 from services.vision_worker.classifier import GestureClassifier, best_labels
 from services.vision_worker.detector import Found
-from services.vision_worker.features import hand_batch, kz42_batch, palm_faces_camera
+from services.vision_worker.features import hand_batch, palm_faces_camera
 from services.vision_worker.shape_rules import CommandShapes
 from services.vision_worker.views import ViewPooler, ViewReading
 from shared.vocabulary import FRONT_ONLY, OTHER
@@ -228,8 +228,11 @@ class ShapeRule:
         asked = [h for h in hands if h.label != OTHER]
         if not asked:
             return
-        kz = kz42_batch([h.found.points_px for h in asked], mirrored=False)
-        for h, ok in zip(asked, self.shapes.fits(kz, [h.label for h in asked]), strict=True):
+        feat = hand_batch([h.found.points_px if h.found.has_depth else h.found.points_px[:, :2] for h in asked],
+                          mirrored=False)
+        front = np.array([{True: 1, False: 0, None: -1}[palm_faces_camera(h.found.points_px, h.found.handedness)]
+                          for h in asked])
+        for h, ok in zip(asked, self.shapes.fits(feat, [h.label for h in asked], front), strict=True):
             if not ok:
                 h.label = OTHER
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.vision_worker.features import N_FEATURES, N_LANDMARKS
+from services.vision_worker.features import N_FEATURES, N_INPUT, N_LANDMARKS
 
 EPS = 1e-6
 # tip, pip, mcp of the index, middle, ring and little finger
@@ -74,27 +74,81 @@ def thumb_index_gap(kz42: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, 4] - p[:, 8], axis=1) / width
 
 
+def thumb_to_middle_knuckle(kz42: np.ndarray) -> np.ndarray:
+    """(n,) thumb tip to the middle finger's knuckle (9) in palm widths: small when the thumb lies on the palm."""
+    p = _points(kz42)
+    width = np.linalg.norm(p[:, 17] - p[:, 5], axis=1) + EPS
+    return np.linalg.norm(p[:, 4] - p[:, 9], axis=1) / width
+
+
+def v_spread(kz42: np.ndarray) -> np.ndarray:
+    """(n,) index tip to middle tip in palm widths: about 0.9 for a V sign, under 0.4 for two fingers together."""
+    p = _points(kz42)
+    width = np.linalg.norm(p[:, 17] - p[:, 5], axis=1) + EPS
+    return np.linalg.norm(p[:, 8] - p[:, 12], axis=1) / width
+
+
+def palm_aspect(kz42: np.ndarray) -> np.ndarray:
+    """(n,) the palm's width (knuckle 5 to 17) over its length (wrist to knuckle 9) in the image: about 0.6-0.9
+    for a palm facing the camera, small for one seen edge-on."""
+    p = _points(kz42)
+    return np.linalg.norm(p[:, 17] - p[:, 5], axis=1) / (np.linalg.norm(p[:, 9] - p[:, 0], axis=1) + EPS)
+
+
+def thumb_depth(feat: np.ndarray) -> np.ndarray:
+    """(n,) from kz42+z rows: the thumb tip's depth less the four knuckles' mean, in palm lengths (wrist to knuckle
+    9); positive = behind them, as on the back of an open hand. NaN where the row has no depth (flag 0)."""
+    f = np.asarray(feat, dtype=np.float64).reshape(len(feat), -1)
+    out = np.full(len(f), np.nan)
+    if f.shape[1] < N_INPUT:
+        return out
+    z = f[:, N_FEATURES : N_FEATURES + N_LANDMARKS]
+    p = _points(f)
+    length = np.linalg.norm(p[:, 9] - p[:, 0], axis=1) + EPS
+    real = f[:, N_INPUT - 1] > 0.5
+    out[real] = ((z[:, 4] - z[:, [5, 9, 13, 17]].mean(axis=1)) / length)[real]
+    return out
+
+
 class CommandShapes(BaseModel):
     """The shape rule as the pipeline applies it (PipelineSpec.shape_rule): a command counts only where the hand
-    has that command's own shape. Each limit is one of the measures above; `skyhand eval open-set --rules
-    shape-rule` scores this composition against shapes no training row shows."""
+    has that command's own shape. Each limit is one of the measures above (0 or None: that check off); `skyhand eval
+    open-set --rules shape-rule` scores this composition against shapes no training row shows, and
+    records/experiments.md ("Rejection rules on shapes it has never seen") each check alone."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     palm_fingers: int = Field(4, ge=1, le=4)  # an open palm shows at least this many fingers
     # A V sign's hand within this of up (sideways: a gun). 180 = any way: on the CSV, 60 cost a point of command
-    # accuracy and took out no false action (records/experiments.md, "Rejection rules on shapes it has never seen").
+    # accuracy and took out no false action.
     victory_max_deg: float = Field(180.0, gt=0.0, le=180.0)
     thumb_across_max: float = 0.2  # an open palm's thumb tip no farther along knuckle 5 -> 17 (past it: a four)
+    thumb_middle_min_gap: float = Field(0.6, ge=0.0)  # nor within this many palm widths of knuckle 9 (a four)
     thumb_index_min_gap: float = 0.4  # palm, V and pointing: thumb and index tips this many palm widths apart
+    # Pointing and V: the palm at least this wide for its length in the image (edge-on, the index up: a `mute`).
+    palm_min_aspect: float = Field(0.5, ge=0.0)
+    victory_min_spread: float = Field(0.45, ge=0.0)  # V: index and middle tips this many palm widths apart
+    # An open palm whose back faces the camera (handedness and knuckles' turn) with the thumb tip more than this many
+    # palm lengths behind the knuckles (its depth) is the back of a hand: HaGRID's `stop_inverted`. None: off.
+    back_thumb_depth: float | None = -0.05
 
-    def fits(self, kz42: np.ndarray, labels: np.ndarray | list[str]) -> np.ndarray:
-        """(n,) bool: each row's label is `other`, a user class, or a command whose shape the hand has."""
-        kz = np.asarray(kz42, dtype=np.float64)
+    def fits(self, feat: np.ndarray, labels: np.ndarray | list[str], palm_front: np.ndarray | None = None
+             ) -> np.ndarray:
+        """(n,) bool: each row's label is `other`, a user class, or a command whose shape the hand has. `feat`:
+        kz42 or kz42+z rows (the depth check needs z); `palm_front` (n,) 1 palm towards the camera, 0 its back,
+        -1 unknown (features.palm_faces_camera; None: all unknown)."""
+        kz = np.asarray(feat, dtype=np.float64)
         lab = np.asarray(labels).astype(str)
         ok = finger_pattern_fits(kz, lab, self.palm_fingers)
+        palm = lab == "open_palm"
         ok &= (lab != "victory") | (hand_up_cosine(kz) >= np.cos(np.radians(self.victory_max_deg)))
-        ok &= (lab != "open_palm") | (thumb_across_palm(kz) <= self.thumb_across_max)
+        ok &= ~palm | (thumb_across_palm(kz) <= self.thumb_across_max)
+        ok &= ~palm | (thumb_to_middle_knuckle(kz) > self.thumb_middle_min_gap)
         circled = np.isin(lab, ["open_palm", "victory", *POINTING_LABELS])
         ok &= ~circled | (thumb_index_gap(kz) > self.thumb_index_min_gap)
+        ok &= ~np.isin(lab, ["victory", *POINTING_LABELS]) | (palm_aspect(kz) >= self.palm_min_aspect)
+        ok &= (lab != "victory") | (v_spread(kz) >= self.victory_min_spread)
+        if self.back_thumb_depth is not None and palm_front is not None:
+            behind = np.nan_to_num(thumb_depth(kz), nan=-np.inf) > self.back_thumb_depth
+            ok &= ~palm | ~((np.asarray(palm_front) == 0) & behind)
         return ok
