@@ -50,7 +50,6 @@ SAME_SHAPE: dict[str, str] = {
 # HaGRID classes that are no command (the data README's mapping; `none` = a hand showing no gesture).
 HAGRID_OPEN_SET: tuple[str, ...] = ("call", "mute", "ok", "rock", "stop_inverted", "none")
 FLOOR = 0.6
-SLOT_SHARES: tuple[float | None, ...] = (None, 0.0, 0.1, 0.2)  # --slots: the commander's one-shape rule, off and on
 
 
 def shape_key(name: str) -> str:
@@ -512,7 +511,7 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--quick", action="store_true", help="3 epochs on a quarter of the rows: a check, not a figure")
     p.add_argument("--jobs", type=int, default=1, help="fits in parallel (forked processes)")
     p.add_argument("--slots", action="store_true", help="also the commander's vote over slots of the CSV's runs "
-                   "(offline/slots.py), as shipped and with its one-shape rule")
+                   "(offline/slots.py)")
     p.add_argument("--json", type=Path, default=None, help="write every rule's report here")
     return p
 
@@ -555,7 +554,7 @@ def main(argv: list[str] | None = None) -> int:
         from offline.slots import score_slots
 
         for rule, rep in zip(rules, reports, strict=True):
-            rep["slots"] = score_slots(data, fits, rule, SLOT_SHARES)
+            rep["slots"] = score_slots(data, fits, rule)
     check = recipe_check(data, fits)
     print(f"folds, CSV rows, no floor (as `skyhand train` prints them): {check}", file=sys.stderr)
     if args.json is not None:
@@ -563,10 +562,10 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps({"temperature": fits.temperature, "meta": fits.meta, "recipe_check": check,
                                          "reports": reports}, indent=2) + "\n", encoding="utf-8")
     print(format_table(reports))
-    for rep in reports if args.slots else ():
+    if args.slots:
         from offline.slots import format_slots
 
-        print(format_slots(rep["rule"], rep["slots"]))
+        print(format_slots(reports))
     for rep in reports[:-1]:
         print(summary_line(rep))
     print(summary_line(reports[-1]))

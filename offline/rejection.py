@@ -48,7 +48,9 @@ from services.vision_worker import shape_rules as SR
 from shared.vocabulary import COMMAND_SHAPE, GESTURES, OTHER
 
 RULE_HELP = ("floor, shape-rule, front, front-palm, back-palm:Z, v-spread:S, geometry, geometry-strict, "
-             "geometry-strict3, upright:DEG, thumb-in:T, thumb-near:T, circle:C, edge-on:W, maha:Q, knn:Q, energy:Q, "
+             "geometry-strict3, upright:DEG, thumb-in:T, thumb-near:T, v-thumb:T, tip-pip:R, "
+             "circle:C, edge-on:W, maha:Q, knn:Q, "
+             "energy:Q, "
              "maxlogit:Q, classfloor:Q, A+B (Q a quantile)")
 NEGATIVES_HELP = "finger-swap[:SHARE] (one finger of a command hand folded or unfolded; SHARE of command rows)"
 
@@ -281,6 +283,10 @@ class ThumbTip:
         kz = out.feat[:, : F.N_FEATURES]
         if self.kind == "thumb-in":
             return (pred != "open_palm") | (SR.thumb_across_palm(kz) <= self.limit)
+        if self.kind == "tip-pip":
+            return (pred != "open_palm") | (SR.thumb_tip_to_index_tip_over_pip(kz) >= self.limit)
+        if self.kind == "v-thumb":
+            return (pred != "victory") | (SR.thumb_across_palm(kz) >= self.limit)
         if self.kind == "thumb-near":
             return (pred != "open_palm") | (SR.thumb_to_middle_knuckle(kz) > self.limit)
         return ~np.isin(pred, list(self.PALM_LIKE)) | (SR.thumb_index_gap(kz) > self.limit)
@@ -393,7 +399,7 @@ def _one_rule(text: str) -> Rule:
         return FrontOnly(("open_palm",))
     if name in ("geometry", "geometry-strict", "geometry-strict3") and not arg:
         return Geometry(strict=name != "geometry", palm_fingers=3 if name.endswith("3") else 4)
-    if name in ("thumb-in", "thumb-near", "circle", "edge-on", "v-spread", "back-palm"):
+    if name in ("thumb-in", "thumb-near", "v-thumb", "tip-pip", "circle", "edge-on", "v-spread", "back-palm"):
         try:
             limit = float(arg)
         except ValueError as exc:

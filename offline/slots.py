@@ -9,8 +9,8 @@ CommanderSettings' defaults) decides each slot. Every vote puts the operator at 
 only command decides at 40 %) applies: the permissive case. Photos are single frames of different people and make
 no slots.
 
-Scored per rule and per slot vote: the share of an unseen shape's slots that decide a command, and on the recorder
-folds the share of command slots decided right and of all slots decided wrong.
+Scored per rule: the share of an unseen shape's slots that decide a command, and on the recorder folds the share
+of command slots decided right and of all slots decided wrong.
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ def slots_of(run: np.ndarray, frames: int) -> list[np.ndarray]:
     return out
 
 
-def window(other_shape_share: float | None) -> DecisionWindow:
-    return CommanderSettings(other_shape_share=other_shape_share).decision_window()
+def window() -> DecisionWindow:
+    return CommanderSettings().decision_window()
 
 
 def decide_slot(labels: Sequence[str], scores: Sequence[float], win: DecisionWindow) -> str | None:
@@ -54,65 +54,64 @@ def decide_slot(labels: Sequence[str], scores: Sequence[float], win: DecisionWin
     return None if decided is None or decided in win.non_commands else decided
 
 
-def score_slots(data: OpenSetData, fits: Fits, rule: R.Rule, shares: Sequence[float | None],
-                frames: int = SLOT_FRAMES) -> dict[str, dict]:
-    """Per slot vote (`other_shape_share`, None = the commander as shipped): the unseen shapes' slots that act,
-    mean and worst, and the folds' command slots decided right and slots decided wrong."""
+def score_slots(data: OpenSetData, fits: Fits, rule: R.Rule, frames: int = SLOT_FRAMES) -> dict:
+    """The unseen shapes' slots that act, mean and worst, and the folds' command slots decided right and slots
+    decided wrong."""
     from offline.evaluate import is_correct
 
-    out: dict[str, dict] = {}
-    for share in shares:
-        per_shape: dict[str, dict] = {}
-        cmd_ok: list[bool] = []
-        wrong: list[bool] = []
-        for f in fits.fits:
-            if f.name == "final" or len(f.test_idx) == 0:
-                continue
-            pred, score, accepted = read(data, fits, f, rule)
-            voted = np.where((pred != OTHER) & (score >= FLOOR) & ~accepted, OTHER, pred)
-            csv = np.nonzero(data.run[f.test_idx] >= 0)[0]
-            decided = []
-            for pos in slots_of(data.run[f.test_idx][csv], frames):
-                rows = csv[pos]
-                g = decide_slot(voted[rows].tolist(), score[rows].tolist(), window(share))
-                decided.append((data.label[f.test_idx][rows[0]], g))
-            if f.name.startswith("shape:"):
-                acted = [g is not None for _, g in decided]
-                per_shape[f.name.split(":", 1)[1]] = {"slots": len(acted),
-                                                      "acts": round(float(np.mean(acted)), 4) if acted else None}
-                continue
-            for truth, g in decided:
-                ok = is_correct(truth, g or OTHER)
-                wrong.append(g is not None and not ok)
-                if truth != OTHER:
-                    cmd_ok.append(ok)
-        rates = [v["acts"] for v in per_shape.values() if v["acts"] is not None]
-        worst = max((k for k in per_shape if per_shape[k]["acts"] is not None),
-                    key=lambda k: per_shape[k]["acts"], default=None)
-        out["vote" if share is None else f"vote+one-shape:{share:g}"] = {
-            "per_shape": per_shape,
-            "unseen_slot_false_action_rate": round(float(np.mean(rates)), 4) if rates else None,
-            "worst_shape": worst, "worst_slot_false_action_rate": per_shape[worst]["acts"] if worst else None,
-            "command_slot_accuracy": round(float(np.mean(cmd_ok)), 4) if cmd_ok else None,
-            "folds_slot_false_action_rate": round(float(np.mean(wrong)), 4) if wrong else None,
-            "folds_slots": len(wrong),
-        }
-    return out
+    per_shape: dict[str, dict] = {}
+    cmd_ok: list[bool] = []
+    wrong: list[bool] = []
+    for f in fits.fits:
+        if f.name == "final" or len(f.test_idx) == 0:
+            continue
+        pred, score, accepted = read(data, fits, f, rule)
+        voted = np.where((pred != OTHER) & (score >= FLOOR) & ~accepted, OTHER, pred)
+        csv = np.nonzero(data.run[f.test_idx] >= 0)[0]
+        decided = []
+        for pos in slots_of(data.run[f.test_idx][csv], frames):
+            rows = csv[pos]
+            decided.append((data.label[f.test_idx][rows[0]],
+                            decide_slot(voted[rows].tolist(), score[rows].tolist(), window())))
+        if f.name.startswith("shape:"):
+            if decided:
+                per_shape[f.name.split(":", 1)[1]] = {
+                    "slots": len(decided), "acts": round(float(np.mean([g is not None for _, g in decided])), 4)}
+            continue
+        for truth, g in decided:
+            ok = is_correct(truth, g or OTHER)
+            wrong.append(g is not None and not ok)
+            if truth != OTHER:
+                cmd_ok.append(ok)
+    worst = max(per_shape, key=lambda k: per_shape[k]["acts"], default=None)
+    return {
+        "per_shape": per_shape,
+        "unseen_slot_false_action_rate": round(float(np.mean([v["acts"] for v in per_shape.values()])), 4)
+        if per_shape else None,
+        "worst_shape": worst, "worst_slot_false_action_rate": per_shape[worst]["acts"] if worst else None,
+        "command_slot_accuracy": round(float(np.mean(cmd_ok)), 4) if cmd_ok else None,
+        "folds_slot_false_action_rate": round(float(np.mean(wrong)), 4) if wrong else None,
+        "folds_slots": len(wrong),
+    }
 
 
-def format_slots(rule: str, report: dict[str, dict]) -> str:
-    names = list(report)
-    shapes = list(report[names[0]]["per_shape"])
-    ws = [max(14, len(n) + 2) for n in names]
-    lines = [f"slots of {SLOT_FRAMES} frames, rule {rule}: share of slots that act",
-             f"{'shape':<16}{'slots':>7}" + "".join(f"{n:>{w}}" for n, w in zip(names, ws, strict=True))]
+def format_slots(reports: Sequence[dict]) -> str:
+    """Per CSV shape, the share of its slots that act under each rule; then the folds' slot figures."""
+    shapes = list(reports[0]["slots"]["per_shape"])
+    ws = [max(14, len(r["rule"]) + 2) for r in reports]
+
+    def cells(values: Sequence[object]) -> str:
+        return "".join(f"{_f(v):>{w}}" for v, w in zip(values, ws, strict=True))
+
+    lines = [f"slots of {SLOT_FRAMES} frames (the CSV's runs), the commander's vote: share of slots that act",
+             f"{'shape':<16}{'slots':>7}" + "".join(f"{r['rule']:>{w}}" for r, w in zip(reports, ws, strict=True))]
     for s in shapes:
-        lines.append(f"{s:<16}{report[names[0]]['per_shape'][s]['slots']:>7}"
-                     + "".join(f"{_f(report[n]['per_shape'][s]['acts']):>{w}}" for n, w in zip(names, ws, strict=True)))
+        lines.append(f"{s:<16}{reports[0]['slots']['per_shape'][s]['slots']:>7}"
+                     + cells([r["slots"]["per_shape"][s]["acts"] for r in reports]))
     for label, key in (("mean", "unseen_slot_false_action_rate"), ("worst", "worst_slot_false_action_rate"),
                        ("command slots right", "command_slot_accuracy"),
                        ("folds slots wrong", "folds_slot_false_action_rate")):
-        lines.append(f"{label:<23}" + "".join(f"{_f(report[n][key]):>{w}}" for n, w in zip(names, ws, strict=True)))
+        lines.append(f"{label:<23}" + cells([r["slots"][key] for r in reports]))
     return "\n".join(lines)
 
 

@@ -65,11 +65,6 @@ def hagrid_classes(gesture: str) -> tuple[str, ...]:
     return classes
 
 
-def shape_of(gesture: str) -> str:
-    """The hand shape a gesture is read from (COMMAND_SHAPE; any other label is a shape of its own)."""
-    return COMMAND_SHAPE.get(gesture, gesture)
-
-
 def acts(gesture: str) -> bool:
     """Whether a reading can ever become a command (the gesture map may still leave it unmapped)."""
     return gesture not in NON_COMMANDS

@@ -241,25 +241,3 @@ def test_a_slot_is_settled_only_when_no_vote_to_come_can_change_its_command(pair
         for v in votes([("peace", 0.9)] * more, start=100):
             window.add(v)
         assert window.close().gesture == settled
-
-
-def test_a_slot_whose_frames_disagree_about_the_shape_does_not_act():
-    slot = [("fist", 0.9)] * 10 + [("open_palm", 0.9)] * 2 + [("other", 0.9)] * 3  # fist 67 %, a palm in 2
-    assert decide(slot).gesture == "fist"  # the majority rule alone
-    d = decide(slot, other_shape_share=0.1)
-    assert d.gesture is None and "another shape" in d.reason
-    assert decide(slot, other_shape_share=0.2).gesture == "fist"  # 2 of 15 is within 20 %
-    # Another direction of the same shape is no disagreement about the shape; unsure frames are none either.
-    assert decide([("point_left_user", 0.9)] * 10 + [("pointing_up", 0.9)] * 3, other_shape_share=0.0).gesture \
-        == "point_left_user"
-    assert decide([("fist", 0.9)] * 10 + [("open_palm", 0.3)] * 3, other_shape_share=0.0).gesture == "fist"
-    # A slot settled early must still be what its end decides: a frame of another shape still to come counts.
-    window = DecisionWindow(other_shape_share=0.1)
-    for v in votes([("fist", 0.9)] * 12):
-        window.add(v)
-    assert window.settled(3) is None and window.settled(1) == "fist"
-    with pytest.raises(ValueError, match="other_shape_share"):
-        DecisionWindow(other_shape_share=1.0)
-    from services.commander.main import CommanderSettings
-
-    assert CommanderSettings(other_shape_share=0.1).decision_window().other_shape_share == 0.1

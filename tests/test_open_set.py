@@ -306,11 +306,10 @@ def test_slots_are_cut_from_runs_and_the_commanders_vote_decides_each() -> None:
     assert runs.tolist() == [0, 0, 0, 1, 1, 2, 2, 2, 2]
     # Two frames a slot: a run of 3 gives one (its last frame left out), of 2 one, of 4 two.
     assert [s.tolist() for s in SL.slots_of(runs, 2)] == [[0, 1], [3, 4], [5, 6], [7, 8]]
-    assert SL.decide_slot(["fist"] * 4 + ["other"] * 6, [0.9] * 10, SL.window(None)) == "fist"  # near: 40 %
-    assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window(None)) == "open_palm"
-    assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window(0.2)) is None
-    assert SL.decide_slot(["other"] * 8 + ["fist"] * 2, [0.9] * 10, SL.window(None)) is None  # `other`: no command
-
+    assert SL.decide_slot(["fist"] * 4 + ["other"] * 6, [0.9] * 10, SL.window()) == "fist"  # near: 40 %
+    assert SL.decide_slot(["fist"] * 4 + ["open_palm"] * 6, [0.9] * 10, SL.window()) == "open_palm"
+    assert SL.decide_slot(["fist"] * 5 + ["open_palm"] * 5, [0.9] * 10, SL.window()) is None
+    assert SL.decide_slot(["other"] * 8 + ["fist"] * 2, [0.9] * 10, SL.window()) is None  # `other`: no command
 
 def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
     from offline import slots as SL
@@ -319,26 +318,11 @@ def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
     data.run = np.repeat(np.arange(len(data.label) // 10 + 1), 10)[: len(data.label)]
     data.run[data.source != "csv"] = -1
     fits = O.run_fits(data, centroid_fit, [0, 1], ["far", "near"])
-    rep = SL.score_slots(data, fits, R.Floor(), [None, 0.0], frames=5)
-    vote = rep["vote"]
+    rep = SL.score_slots(data, fits, R.Floor(), frames=5)
     # Every 10-row block is one recorder's run: two slots of 5; `near` reads as a palm in every frame.
-    assert vote["per_shape"]["near"] == {"slots": 8, "acts": 1.0}
-    assert vote["command_slot_accuracy"] == 1.0 and vote["folds_slot_false_action_rate"] == 0.0
-    assert set(rep) == {"vote", "vote+one-shape:0"} and "near" in SL.format_slots("floor", rep)
-
-
-def test_edge_on_and_thumb_near_rules() -> None:
-    p = PALM.reshape(21, 2)
-    edge = p.copy()
-    edge[:, 0] = edge[0, 0] + (edge[:, 0] - edge[0, 0]) * 0.15  # the palm turned edge-on: its width gone
-    four = p.copy()
-    four[4] = p[9] + np.array([0.0, 0.02])  # thumb tip on the middle knuckle
-    rows = F.pad_to_input(F.normalize_kz42(np.stack([PALM, edge.reshape(-1), four.reshape(-1)])))
-    out = R.Outputs.of(np.zeros((3, 6)), np.zeros((3, 1)), rows, 1.0)
-    palms, ups = np.array(["open_palm"] * 3), np.array(["pointing_up"] * 3)
-    assert R.parse_rule("edge-on:0.4").accept(None, out, ups).tolist() == [True, False, True]
-    assert R.parse_rule("edge-on:0.4").accept(None, out, palms).all()
-    assert R.parse_rule("thumb-near:0.3").accept(None, out, palms).tolist() == [True, True, False]
-    assert R.parse_rule("thumb-near:0.3").accept(None, out, ups).all()
-    with pytest.raises(ValueError, match="edge-on needs a number"):
-        R.parse_rule("edge-on:wide")
+    assert rep["per_shape"]["near"] == {"slots": 8, "acts": 1.0}
+    assert rep["command_slot_accuracy"] == 1.0 and rep["folds_slot_false_action_rate"] == 0.0
+    geo = SL.score_slots(data, fits, R.Geometry(), frames=5)
+    assert geo["per_shape"]["near"]["acts"] == 0.0 and geo["command_slot_accuracy"] == 1.0
+    table = SL.format_slots([{"rule": "floor", "slots": rep}, {"rule": "geometry", "slots": geo}])
+    assert "near" in table and table.splitlines()[1].split()[-2:] == ["floor", "geometry"]

@@ -24,10 +24,6 @@ class CommanderSettings(BaseModel):
     near_range_m: float = Field(4.5, ge=0.0, description="the farthest the operator may be (median of the slot's "
                                 "estimates) for near_share to apply")
     min_votes: int = Field(3, ge=1)
-    other_shape_share: float | None = Field(
-        None, ge=0.0, lt=1.0, description="a slot does not act when more than this share of its frames confidently "
-        "read a command of another hand shape than the winner's (null: off; docs/numbers.md, \"Shapes it has "
-        "never seen\")")
     early_stop_frames: int = Field(6, ge=0, description="frames without the moving gesture that stop a move "
                                    "before the slot ends (0: only at slot ends)")
     decide_when_settled: bool = Field(
@@ -69,5 +65,4 @@ class CommanderSettings(BaseModel):
     def decision_window(self, non_commands: Iterable[str] = NON_COMMANDS) -> DecisionWindow:
         """The slot vote these settings describe; ``non_commands``: the gesture map's rejection list."""
         return DecisionWindow(self.confidence_floor, self.min_share, self.min_votes, near_share=self.near_share,
-                              near_range_m=self.near_range_m, other_shape_share=self.other_shape_share,
-                              non_commands=non_commands)
+                              near_range_m=self.near_range_m, non_commands=non_commands)

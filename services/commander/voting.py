@@ -7,7 +7,7 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from shared.vocabulary import NON_COMMANDS, shape_of
+from shared.vocabulary import NON_COMMANDS
 
 
 @dataclass(frozen=True)
@@ -46,29 +46,22 @@ class DecisionWindow:
     There a hand's frames that miss are read as no command (the hand read as ``other``, or not found) rather
     than as another one, so insisting on ``min_share`` of them only holds the drone back; farther out,
     misreadings are as consistent as readings (docs/numbers.md, "The commander's slots near the camera").
-
-    With ``other_shape_share`` a slot whose frames disagree about the hand's shape does not act: more than that
-    share of its frames confidently read a command of another shape than the winner's (vocabulary.shape_of:
-    pointing up and pointing left are one shape, a fist and an open palm are two).
     """
 
     def __init__(self, confidence_floor: float = 0.6, min_share: float = 0.6, min_votes: int = 3, *,
                  near_share: float | None = None, near_range_m: float = 0.0,
-                 other_shape_share: float | None = None, non_commands: Iterable[str] = NON_COMMANDS) -> None:
+                 non_commands: Iterable[str] = NON_COMMANDS) -> None:
         if not 0.0 <= confidence_floor <= 1.0 or not 0.0 < min_share <= 1.0 or min_votes < 1:
             raise ValueError("confidence_floor in [0,1], min_share in (0,1], min_votes >= 1")
         if near_share is not None and not 0.0 < near_share <= min_share:
             raise ValueError("near_share must be in (0, min_share]")
         if near_range_m < 0.0:
             raise ValueError("near_range_m must not be negative")
-        if other_shape_share is not None and not 0.0 <= other_shape_share < 1.0:
-            raise ValueError("other_shape_share must be in [0, 1)")
         self.confidence_floor = confidence_floor
         self.min_share = min_share
         self.min_votes = min_votes
         self.near_share = near_share
         self.near_range_m = near_range_m
-        self.other_shape_share = other_shape_share
         self.non_commands = frozenset(non_commands)
         self._votes: dict[int, Vote] = {}
 
@@ -92,16 +85,7 @@ class DecisionWindow:
             return None
         if count / (len(votes) + more) < self.min_share or runner_up + more >= count:
             return None
-        if self.other_shape_share is not None and (
-                self._other_shape_votes(votes, gesture) + more > self.other_shape_share * (len(votes) + more)):
-            return None
         return gesture
-
-    def _other_shape_votes(self, votes: list[Vote], gesture: str) -> int:
-        """How many of ``votes`` confidently read a command of another shape than ``gesture``'s."""
-        shape = shape_of(gesture)
-        return sum(1 for v in votes if v.score >= self.confidence_floor and v.gesture not in self.non_commands
-                   and shape_of(v.gesture) != shape)
 
     def close(self) -> Decision:
         """Decide on the slot's votes and start an empty slot."""
@@ -122,11 +106,6 @@ class DecisionWindow:
         if share < self.min_share:
             return Decision(None, len(votes), share, mean,
                             f"{gesture!r} won only {share:.0%} of {len(votes)} frames", newest, last_received)
-        if self.other_shape_share is not None and gesture not in self.non_commands:
-            others = self._other_shape_votes(votes, gesture)
-            if others > self.other_shape_share * len(votes):
-                return Decision(None, len(votes), share, mean, f"{others} of {len(votes)} frames read another "
-                                f"shape than {gesture!r}", newest, last_received)
         return Decision(gesture, len(votes), share, mean, "clear majority", newest, last_received)
 
     def _near_decision(self, votes: list[Vote], confident: list[Vote], newest: int,

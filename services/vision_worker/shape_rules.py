@@ -74,6 +74,13 @@ def thumb_index_gap(kz42: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, 4] - p[:, 8], axis=1) / width
 
 
+def thumb_tip_to_index_tip_over_pip(kz42: np.ndarray) -> np.ndarray:
+    """(n,) thumb tip to index tip over thumb tip to the index's middle joint (6): under 1 where the thumb reaches
+    for the index tip (an `ok` whose circle is open), about 1.5 on an open palm."""
+    p = _points(kz42)
+    return np.linalg.norm(p[:, 4] - p[:, 8], axis=1) / (np.linalg.norm(p[:, 4] - p[:, 6], axis=1) + EPS)
+
+
 def thumb_to_middle_knuckle(kz42: np.ndarray) -> np.ndarray:
     """(n,) thumb tip to the middle finger's knuckle (9) in palm widths: small when the thumb lies on the palm."""
     p = _points(kz42)
@@ -125,9 +132,15 @@ class CommandShapes(BaseModel):
     thumb_across_max: float = 0.2  # an open palm's thumb tip no farther along knuckle 5 -> 17 (past it: a four)
     thumb_middle_min_gap: float = Field(0.6, ge=0.0)  # nor within this many palm widths of knuckle 9 (a four)
     thumb_index_min_gap: float = 0.4  # palm, V and pointing: thumb and index tips this many palm widths apart
+    # An open palm's thumb tip at least this many times as far from the index tip as from the index's middle joint
+    # (nearer the tip: an `ok` sign with its circle open).
+    palm_tip_pip_min: float = Field(0.8, ge=0.0)
     # Pointing and V: the palm at least this wide for its length in the image (edge-on, the index up: a `mute`).
     palm_min_aspect: float = Field(0.5, ge=0.0)
     victory_min_spread: float = Field(0.45, ge=0.0)  # V: index and middle tips this many palm widths apart
+    # V: the thumb tip at least this far along knuckle 5 -> 17, holding the folded fingers (a V with the thumb held
+    # out is a three, and most of HaGRID's `none` hands read as a V). None: off.
+    victory_thumb_across_min: float | None = -0.6
     # An open palm whose back faces the camera (handedness and knuckles' turn) with the thumb tip more than this many
     # palm lengths behind the knuckles (its depth) is the back of a hand: HaGRID's `stop_inverted`. None: off.
     back_thumb_depth: float | None = -0.05
@@ -144,10 +157,13 @@ class CommandShapes(BaseModel):
         ok &= (lab != "victory") | (hand_up_cosine(kz) >= np.cos(np.radians(self.victory_max_deg)))
         ok &= ~palm | (thumb_across_palm(kz) <= self.thumb_across_max)
         ok &= ~palm | (thumb_to_middle_knuckle(kz) > self.thumb_middle_min_gap)
+        ok &= ~palm | (thumb_tip_to_index_tip_over_pip(kz) >= self.palm_tip_pip_min)
         circled = np.isin(lab, ["open_palm", "victory", *POINTING_LABELS])
         ok &= ~circled | (thumb_index_gap(kz) > self.thumb_index_min_gap)
         ok &= ~np.isin(lab, ["victory", *POINTING_LABELS]) | (palm_aspect(kz) >= self.palm_min_aspect)
         ok &= (lab != "victory") | (v_spread(kz) >= self.victory_min_spread)
+        if self.victory_thumb_across_min is not None:
+            ok &= (lab != "victory") | (thumb_across_palm(kz) >= self.victory_thumb_across_min)
         if self.back_thumb_depth is not None and palm_front is not None:
             behind = np.nan_to_num(thumb_depth(kz), nan=-np.inf) > self.back_thumb_depth
             ok &= ~palm | ~((np.asarray(palm_front) == 0) & behind)
