@@ -300,11 +300,11 @@ def load_classifier(model: Path | None) -> GestureClassifier:
 
 def open_pipeline(model: Path | None, task: Path | None, num_hands: int,
                   pipeline: str = "whole-frame", appearance_model: Path | None = None,
-                  search_width: int | None = None, shape_rule: bool = False) -> HandPipeline:
+                  search_width: int | None = None, shape_rule: bool = True) -> HandPipeline:
     from services.vision_worker.pipeline import HandPipeline
     from services.vision_worker.pipeline_config import pipeline_spec
 
-    changes: dict[str, Path | int | bool] = {"shape_rule": True} if shape_rule else {}
+    changes: dict[str, Path | int | bool] = {} if shape_rule else {"shape_rule": False}
     if search_width is not None:
         changes["search_width"] = search_width
     if appearance_model is not None:
@@ -358,7 +358,7 @@ class PhotosEval(_Eval):
     seed: int = 0  # of the draw of limit_per_class photos
     frames: int = Field(default=3, ge=1)  # each photo shown as a still stream of this many frames, the last scored
     include_training: bool = False  # also the photos the model trained on
-    shape_rule: bool = False  # the pipeline's shape rule on (PipelineSpec.shape_rule)
+    shape_rule: bool = True  # the pipeline's shape rule (PipelineSpec.shape_rule); False: off, as before it
     quiet: bool = False
 
     @property
@@ -406,7 +406,7 @@ def eval_params(args: argparse.Namespace) -> EvalParams:
             raise DataError("--limit-per-class must be 0 (all) or positive")
         return PhotosEval(photos=args.dir, model=args.model, task=args.task, limit_per_class=args.limit_per_class,
                           seed=args.seed, frames=args.frames, include_training=args.include_training,
-                          shape_rule=args.shape_rule, quiet=args.quiet)
+                          shape_rule=not args.no_shape_rule, quiet=args.quiet)
     return RangeEval(scenes=args.dir, model=args.model, distances=tuple(args.distances), task=args.task,
                      num_hands=args.num_hands, pipeline=args.pipeline, frames=args.frames,
                      appearance_model=args.appearance_model, camera=args.camera, quiet=args.quiet)
@@ -786,8 +786,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "pipeline reads a near hand as taken, mirrored, as taken, and pools the two views)")
     ph.add_argument("--include-training", action="store_true",
                     help="also score photos the model was trained on (listed in models/gesture_train_photos.txt)")
-    ph.add_argument("--shape-rule", action="store_true",
-                    help="a command counts only where the hand has its shape (services/vision_worker/shape_rules.py)")
+    ph.add_argument("--no-shape-rule", action="store_true",
+                    help="without the shape rule (services/vision_worker/shape_rules.py): the pipeline before it")
     rg = sub.add_parser("range", parents=[common], help="DIR/boxes.csv + DIR/images/ (scenes layout)",
                         description="Score the pipeline against distance: the scenes (DIR/boxes.csv + DIR/images/) "
                                     "rescaled as a camera would see them.")

@@ -273,9 +273,9 @@ def test_the_pipelines_shape_rule_refuses_a_command_without_its_shape() -> None:
     kz = F.normalize_kz42(np.stack([PALM, POINT, horns]))
     assert CommandShapes().fits(kz, ["open_palm", "point_left_user", "pointing_up"]).tolist() == [True, True, False]
     assert CommandShapes(palm_fingers=4).fits(kz[:1], ["open_palm"]).tolist() == [True]
-    # Off in every pipeline until it is measured end to end; the spec turns it on.
-    assert not any(spec.shape_rule for spec in PIPELINES.values())
-    assert pipeline_spec("tracking", shape_rule=True).shape_rule
+    # On in every pipeline; the spec turns it off.
+    assert all(spec.shape_rule for spec in PIPELINES.values())
+    assert not pipeline_spec("tracking", shape_rule=False).shape_rule
 
 
 def test_the_command_line_sends_eval_open_set_to_the_protocol(capsys) -> None:

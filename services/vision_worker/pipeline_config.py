@@ -63,9 +63,9 @@ class PipelineSpec(BaseModel):
     read_pose_guesses: bool = False  # also read by appearance the boxes the pose alone puts at the wrists
     appearance_scales: tuple[float, ...] = (1.0,)  # sizes a box without landmarks is read at, around its own
     back_of_hand_rule: bool = True  # FRONT_ONLY gestures count only with the palm towards the camera
-    # A command counts only where the hand has that command's own shape (shape_rules.CommandShapes). Off in every
-    # pipeline: measured on landmarks (`skyhand eval open-set`), not yet end to end (docs/numbers.md, Recognition).
-    shape_rule: bool = False
+    # A command counts only where the hand has that command's own shape (shape_rules.CommandShapes): shapes that no
+    # training row shows become `other` (docs/numbers.md, "Shapes it has never seen").
+    shape_rule: bool = True
     small_hand_floor: float = 0.0  # a hand under landmarks_only_px needs this score to command
 
     def replace(self, **changes: Any) -> PipelineSpec:
