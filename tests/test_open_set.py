@@ -326,3 +326,22 @@ def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
     assert geo["per_shape"]["near"]["acts"] == 0.0 and geo["command_slot_accuracy"] == 1.0
     table = SL.format_slots([{"rule": "floor", "slots": rep}, {"rule": "geometry", "slots": geo}])
     assert "near" in table and table.splitlines()[1].split()[-2:] == ["floor", "geometry"]
+
+
+def test_the_shape_rule_knows_a_v_and_an_open_palm_from_their_look_alikes() -> None:
+    from services.vision_worker.shape_rules import CommandShapes
+
+    v = folded(folded(PALM, (13, 14, 15, 16)), (17, 18, 19, 20)).reshape(21, 2)
+    held = v.copy()  # the thumb folded over the ring and little finger: a V sign
+    held[3], held[4] = (v[2] + v[13]) / 2, v[13] * 0.95
+    together = held.copy()  # the middle finger along the index: two fingers, no V
+    together[10:13] = held[6:9] + (held[9] - held[5]) * 0.3
+    reach = PALM.reshape(21, 2).copy()  # the thumb tip reaching past the index tip: an ok with its circle open
+    reach[4] = reach[8] + (reach[5] - reach[9]) * 1.6
+    reach[3] = (reach[2] + reach[4]) / 2
+    rows = F.normalize_kz42(np.stack([x.reshape(-1) for x in (v, held, together, reach, PALM.reshape(21, 2))]))
+    labels = ["victory", "victory", "victory", "open_palm", "open_palm"]
+    # The thumb held out (a three), the fingers together and the open circle are refused; each check turns off.
+    assert CommandShapes().fits(rows, labels).tolist() == [False, True, False, False, True]
+    loose = CommandShapes(victory_thumb_across_min=None, victory_min_spread=0.0, palm_tip_pip_min=0.0)
+    assert loose.fits(rows, labels).all()
