@@ -83,15 +83,19 @@ class Rule(Protocol):
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray: ...
 
 
+class Uncalibrated:
+    """A rule that needs nothing from the training rows (the geometry of the hand, or none)."""
+
+    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
+        return None
+
+
 def _pred_shape(pred: np.ndarray) -> np.ndarray:
     return np.array([S.SHAPES.index(COMMAND_SHAPE.get(p, "other")) for p in pred], dtype=np.int64)
 
 
-class Floor:
+class Floor(Uncalibrated):
     name = "floor"
-
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         return np.ones(len(pred), dtype=bool)
@@ -102,13 +106,10 @@ def strict_geometry(kz42: np.ndarray, labels: np.ndarray, palm_fingers: int = 4)
     return SR.finger_pattern_fits(kz42, labels, palm_fingers)
 
 
-class Geometry:
+class Geometry(Uncalibrated):
     def __init__(self, strict: bool = False, palm_fingers: int = 4) -> None:
         self.strict, self.palm_fingers = strict, palm_fingers
         self.name = ("geometry-strict" + ("" if palm_fingers == 4 else str(palm_fingers))) if strict else "geometry"
-
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         kz = out.feat[:, : F.N_FEATURES]
@@ -198,22 +199,19 @@ class Nearest:
         return ok
 
 
-class Upright:
+class Upright(Uncalibrated):
     """Victory only with the hand upright: wrist -> middle knuckle within DEG of up (a sideways V is a `gun`)."""
 
     def __init__(self, deg: float) -> None:
         self.deg = deg
         self.name = f"upright:{deg:g}"
 
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
-
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         up = SR.hand_up_cosine(out.feat[:, : F.N_FEATURES])
         return (pred != "victory") | (up >= np.cos(np.radians(self.deg)))
 
 
-class EdgeOn:
+class EdgeOn(Uncalibrated):
     """`edge-on:W`: a pointing hand or a V sign only with its palm at least W as wide (knuckle 5 to 17) as it is
     long (wrist to knuckle 9) in the image: a hand seen edge-on with the index up is HaGRID's `mute` (a finger at
     the lips)."""
@@ -224,14 +222,11 @@ class EdgeOn:
         self.limit = limit
         self.name = f"edge-on:{limit:g}"
 
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
-
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         return ~np.isin(pred, self.LABELS) | (SR.palm_aspect(out.feat[:, : F.N_FEATURES]) >= self.limit)
 
 
-class BackOfPalm:
+class BackOfPalm(Uncalibrated):
     """`back-palm:Z`: an open palm is refused where MediaPipe's handedness and the knuckles' turn say the back of the
     hand faces the camera (features.palm_faces_camera) and its depth agrees: the thumb tip more than Z palm lengths
     behind the knuckles (shape_rules.thumb_depth). The handedness alone misjudges 7 % of HaGRID's stop photos."""
@@ -240,15 +235,12 @@ class BackOfPalm:
         self.limit = limit
         self.name = f"back-palm:{limit:g}"
 
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
-
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         back = (out.palm_front == 0) & (np.nan_to_num(SR.thumb_depth(out.feat), nan=-np.inf) > self.limit)
         return (pred != "open_palm") | ~back
 
 
-class VSpread:
+class VSpread(Uncalibrated):
     """`v-spread:S`: victory only with the index and middle finger tips at least S palm widths apart: two fingers
     held together (HaGRID's `none` hands, a `two_up`) are no V."""
 
@@ -256,14 +248,11 @@ class VSpread:
         self.limit = limit
         self.name = f"v-spread:{limit:g}"
 
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
-
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         return (pred != "victory") | (SR.v_spread(out.feat[:, : F.N_FEATURES]) >= self.limit)
 
 
-class ThumbTip:
+class ThumbTip(Uncalibrated):
     """Where the thumb tip lies decides two look-alikes of commands. `thumb-in:T`: an open palm whose thumb tip lies
     more than T of the way from knuckle 5 to knuckle 17 is a `four` (the thumb folded across the palm; the same
     measure as train.synthetic_four); `thumb-near:T`: the same when the thumb tip lies within T palm widths of the
@@ -275,9 +264,6 @@ class ThumbTip:
     def __init__(self, kind: str, limit: float) -> None:
         self.kind, self.limit = kind, limit
         self.name = f"{kind}:{limit:g}"
-
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         kz = out.feat[:, : F.N_FEATURES]
@@ -334,7 +320,7 @@ class ClassFloor:
         return out.label_probs.max(axis=1) >= np.asarray(state)[idx]
 
 
-class FrontOnly:
+class FrontOnly(Uncalibrated):
     """`front`: an open palm or a victory sign counts only with the palm towards the camera (the pipeline's
     back-of-hand rule, features.palm_faces_camera, which it applies to victory alone); `front-palm` the open palm
     alone (its back is HaGRID's `stop_inverted`). Unknown (no handedness, a CSV row) passes."""
@@ -343,23 +329,17 @@ class FrontOnly:
         self.labels = labels
         self.name = "front" if len(labels) > 1 else "front-palm"
 
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
-
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         return ~np.isin(pred, self.labels) | (out.palm_front != 0)
 
 
-class LiveShapeRule:
+class LiveShapeRule(Uncalibrated):
     """shape_rules.CommandShapes with its defaults: the composition the pipeline applies (PipelineSpec.shape_rule)."""
 
     name = "shape-rule"
 
     def __init__(self) -> None:
         self.shapes = SR.CommandShapes()
-
-    def calibrate(self, train: Outputs, shape: np.ndarray) -> object:
-        return None
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         return self.shapes.fits(out.feat, pred, out.palm_front)
