@@ -1,9 +1,10 @@
-"""Plain 2-D geometry of a hand's landmarks that each command's shape needs (pure numpy, on kz42 rows).
+"""Plain geometry of a hand's landmarks that each command's shape needs (pure numpy, on kz42 or kz42+z rows).
 
 The landmark model reads any hand as the command it looks most like, including shapes no training row shows.
 These measures say what a command's own shape is made of, so a reading whose hand lacks it can be refused:
-which fingers are out, which way the hand points, where the thumb tip lies. They are mirror-invariant (a left
-hand measures as a right one), so they hold for the mirrored CSV rows and the camera's frames alike.
+which fingers are out, which way the hand points, where the thumb tip lies, how wide the palm looks. All but one
+are 2-D and mirror-invariant (a left hand measures as a right one), so they hold for the mirrored CSV rows and the
+camera's frames alike; the thumb's depth (MediaPipe's z) backs up the handedness in telling the back of a hand.
 `skyhand eval open-set` (offline/openset.py, offline/rejection.py) measures each as a rejection rule.
 """
 
