@@ -38,6 +38,7 @@ import numpy as np
 
 from offline import rejection as R
 from offline import shape_model as S
+from offline import slots
 from shared.vocabulary import GESTURES, OTHER
 
 # CSV label_raw (case folded) or HaGRID class -> the open-set shape it shows.
@@ -225,6 +226,18 @@ def decide(data: OpenSetData, fits: Fits, fit: Fit, rule: R.Rule) -> tuple[np.nd
     that the rule lets through."""
     pred, score, accepted = read(data, fits, fit, rule)
     return pred, (pred != OTHER) & (score >= FLOOR) & accepted
+
+
+def slot_readings(data: OpenSetData, fits: Fits, rule: R.Rule) -> list[slots.FitReadings]:
+    """Each fold's and shape's readings as frames of the commander's slots (offline/slots.py)."""
+    out = []
+    for f in fits.fits:
+        if f.name == "final" or len(f.test_idx) == 0:
+            continue
+        pred, score, accepted = read(data, fits, f, rule)
+        voted = np.where((pred != OTHER) & (score >= FLOOR) & ~accepted, OTHER, pred)
+        out.append(slots.FitReadings(f.name, data.label[f.test_idx], data.run[f.test_idx], voted, score))
+    return out
 
 
 def _correct(truth: np.ndarray, pred: np.ndarray, acts: np.ndarray) -> np.ndarray:
@@ -551,10 +564,8 @@ def main(argv: list[str] | None = None) -> int:
                  "fits": [f.name for f in fits.fits], "seconds": fits.seconds}
     reports = [score_rule(data, fits, r) for r in rules]
     if args.slots:
-        from offline.slots import score_slots
-
         for rule, rep in zip(rules, reports, strict=True):
-            rep["slots"] = score_slots(data, fits, rule)
+            rep["slots"] = slots.score_slots(slot_readings(data, fits, rule))
     check = recipe_check(data, fits)
     print(f"folds, CSV rows, no floor (as `skyhand train` prints them): {check}", file=sys.stderr)
     if args.json is not None:
@@ -563,9 +574,7 @@ def main(argv: list[str] | None = None) -> int:
                                          "reports": reports}, indent=2) + "\n", encoding="utf-8")
     print(format_table(reports))
     if args.slots:
-        from offline.slots import format_slots
-
-        print(format_slots(reports))
+        print(slots.format_slots(reports))
     for rep in reports[:-1]:
         print(summary_line(rep))
     print(summary_line(reports[-1]))

@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from offline import rejection as R
-from offline.openset import FLOOR, Fits, OpenSetData, read
 from services.commander.settings import CommanderSettings
 from services.commander.voting import DecisionWindow, Vote
 from shared.vocabulary import OTHER
@@ -54,7 +53,18 @@ def decide_slot(labels: Sequence[str], scores: Sequence[float], win: DecisionWin
     return None if decided is None or decided in win.non_commands else decided
 
 
-def score_slots(data: OpenSetData, fits: Fits, rule: R.Rule, frames: int = SLOT_FRAMES) -> dict:
+@dataclass(frozen=True)
+class FitReadings:
+    """What one fit read of the rows it scored, as the commander would see the frames."""
+
+    name: str  # "fold0".., "shape:<name>"
+    truth: np.ndarray  # (n,) the label shown
+    run: np.ndarray  # (n,) the CSV run of each row (-1: no run, a photo)
+    voted: np.ndarray  # (n,) the label each frame votes: `other` where the rejection rule refused the command
+    score: np.ndarray  # (n,) the label's probability
+
+
+def score_slots(readings: Sequence[FitReadings], frames: int = SLOT_FRAMES) -> dict:
     """The unseen shapes' slots that act, mean and worst, and the folds' command slots decided right and slots
     decided wrong."""
     from offline.evaluate import is_correct
@@ -62,17 +72,12 @@ def score_slots(data: OpenSetData, fits: Fits, rule: R.Rule, frames: int = SLOT_
     per_shape: dict[str, dict] = {}
     cmd_ok: list[bool] = []
     wrong: list[bool] = []
-    for f in fits.fits:
-        if f.name == "final" or len(f.test_idx) == 0:
-            continue
-        pred, score, accepted = read(data, fits, f, rule)
-        voted = np.where((pred != OTHER) & (score >= FLOOR) & ~accepted, OTHER, pred)
-        csv = np.nonzero(data.run[f.test_idx] >= 0)[0]
+    for f in readings:
+        csv = np.nonzero(f.run >= 0)[0]
         decided = []
-        for pos in slots_of(data.run[f.test_idx][csv], frames):
+        for pos in slots_of(f.run[csv], frames):
             rows = csv[pos]
-            decided.append((data.label[f.test_idx][rows[0]],
-                            decide_slot(voted[rows].tolist(), score[rows].tolist(), window())))
+            decided.append((f.truth[rows[0]], decide_slot(f.voted[rows].tolist(), f.score[rows].tolist(), window())))
         if f.name.startswith("shape:"):
             if decided:
                 per_shape[f.name.split(":", 1)[1]] = {

@@ -318,11 +318,11 @@ def test_slot_scores_of_an_unseen_shape_and_of_the_folds() -> None:
     data.run = np.repeat(np.arange(len(data.label) // 10 + 1), 10)[: len(data.label)]
     data.run[data.source != "csv"] = -1
     fits = O.run_fits(data, centroid_fit, [0, 1], ["far", "near"])
-    rep = SL.score_slots(data, fits, R.Floor(), frames=5)
+    rep = SL.score_slots(O.slot_readings(data, fits, R.Floor()), frames=5)
     # Every 10-row block is one recorder's run: two slots of 5; `near` reads as a palm in every frame.
     assert rep["per_shape"]["near"] == {"slots": 8, "acts": 1.0}
     assert rep["command_slot_accuracy"] == 1.0 and rep["folds_slot_false_action_rate"] == 0.0
-    geo = SL.score_slots(data, fits, R.Geometry(), frames=5)
+    geo = SL.score_slots(O.slot_readings(data, fits, R.Geometry()), frames=5)
     assert geo["per_shape"]["near"]["acts"] == 0.0 and geo["command_slot_accuracy"] == 1.0
     table = SL.format_slots([{"rule": "floor", "slots": rep}, {"rule": "geometry", "slots": geo}])
     assert "near" in table and table.splitlines()[1].split()[-2:] == ["floor", "geometry"]

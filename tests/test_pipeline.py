@@ -324,10 +324,11 @@ def test_a_small_hand_needs_the_small_hand_floor_to_command() -> None:
         return pipe.process_landmarks([tuple(p) for p in pts], (FRAME_W, FRAME_H)).gesture
 
     unsure: Any = Unsure()  # a stand-in for a GestureClassifier
-    with HandPipeline.composed(TASK, unsure, roi_tracking=False, small_hand_floor=0.9) as pipe:
+    # The points are a circle, no hand's shape: the shape rule is off so that the floor is tested alone.
+    with HandPipeline.composed(TASK, unsure, roi_tracking=False, small_hand_floor=0.9, shape_rule=False) as pipe:
         assert read(pipe, 120) == "victory"  # large: the floor does not apply
         assert read(pipe, 30) == "other"  # under 48 px and under 0.9: no command
-    with HandPipeline.composed(TASK, unsure, roi_tracking=False, small_hand_floor=0.0) as pipe:
+    with HandPipeline.composed(TASK, unsure, roi_tracking=False, small_hand_floor=0.0, shape_rule=False) as pipe:
         assert read(pipe, 30) == "victory"
 
 
