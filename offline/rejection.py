@@ -390,20 +390,9 @@ def _one_rule(text: str) -> Rule:
             return VSpread(limit)
         return BackOfPalm(limit) if name == "back-palm" else ThumbTip(name, limit)
     if name == "upright":
-        try:
-            deg = float(arg)
-        except ValueError:
-            deg = -1.0
-        if not 0.0 < deg <= 180.0:
-            raise ValueError(f"rule {text!r}: upright needs degrees in (0, 180], e.g. upright:60")
-        return Upright(deg)
+        return Upright(_bounded(text, arg, 180.0, "upright needs degrees in (0, 180], e.g. upright:60"))
     if name in ("maha", "energy", "maxlogit", "classfloor", "knn"):
-        try:
-            q = float(arg)
-        except ValueError:
-            q = -1.0
-        if not 0.0 < q <= 1.0:
-            raise ValueError(f"rule {text!r}: {name} needs a quantile in (0, 1], e.g. {name}:0.99")
+        q = _bounded(text, arg, 1.0, f"{name} needs a quantile in (0, 1], e.g. {name}:0.99")
         if name == "maha":
             return Mahalanobis(q)
         if name == "knn":
@@ -412,6 +401,17 @@ def _one_rule(text: str) -> Rule:
             return ClassFloor(q)
         return LogitScore(name, q)
     raise ValueError(f"unknown rule {text!r}; rules: {RULE_HELP}")
+
+
+def _bounded(text: str, arg: str, top: float, need: str) -> float:
+    """The rule's number, in (0, top]; else the rule is refused, saying what it needs."""
+    try:
+        value = float(arg)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value <= top:
+        raise ValueError(f"rule {text!r}: {need}")
+    return value
 
 
 # -- synthetic negatives ----------------------------------------------------------------------------------------

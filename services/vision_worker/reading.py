@@ -74,6 +74,19 @@ class Reading:
     score: float = 0.0
     probabilities: np.ndarray | None = None  # the landmark classifier's (pooled), where a later step needs them
     appearance: np.ndarray | None = None  # the appearance check's reading of its pixels, pooled over two views
+    features: np.ndarray | None = None  # the kz42+z row the landmark classifier read (features.hand_batch)
+
+
+def reading_features(hands: list[Reading]) -> np.ndarray:
+    """(n, N_INPUT) each hand's kz42+z row, computed once per hand and kept on its reading. The drone camera is
+    not mirrored; a hand without depth gets the row's no-depth flag."""
+    missing = [h for h in hands if h.features is None]
+    if missing:
+        rows = hand_batch([h.found.points_px if h.found.has_depth else h.found.points_px[:, :2] for h in missing],
+                          mirrored=False)
+        for h, row in zip(missing, rows, strict=True):
+            h.features = row
+    return np.stack([h.features for h in hands if h.features is not None])
 
 
 class ReadingStep(Protocol):
@@ -95,8 +108,7 @@ class LandmarkClassification:
     def apply(self, hands: list[Reading], rgb: np.ndarray | None) -> None:
         if not hands:
             return
-        feats = hand_batch([h.found.points_px if h.found.has_depth else h.found.points_px[:, :2] for h in hands],
-                           mirrored=False)
+        feats = reading_features(hands)
         classifier = self.models.classifier
         if not (self.pooled or (self.fused and rgb is not None)):
             for h, (label, score) in zip(hands, classifier.predict(feats), strict=True):
@@ -228,8 +240,7 @@ class ShapeRule:
         asked = [h for h in hands if h.label != OTHER]
         if not asked:
             return
-        feat = hand_batch([h.found.points_px if h.found.has_depth else h.found.points_px[:, :2] for h in asked],
-                          mirrored=False)
+        feat = reading_features(asked)
         front = np.array([{True: 1, False: 0, None: -1}[palm_faces_camera(h.found.points_px, h.found.handedness)]
                           for h in asked])
         for h, ok in zip(asked, self.shapes.fits(feat, [h.label for h in asked], front), strict=True):
