@@ -112,7 +112,11 @@ def test_get_asks_the_drone_agent_for_the_state_now(router):
                       distance_to_operator_m=3.0, active_action="hover")
     try:
         agent.answer(Topic.STATUS, lambda: state)
-        answers = asker.ask(Topic.STATUS, Telemetry, timeout_s=5.0)
+        deadline = time.monotonic() + 15.0  # the queryable reaches the router a moment after it is declared
+        answers = asker.ask(Topic.STATUS, Telemetry, timeout_s=2.0)
+        while not answers and time.monotonic() < deadline:
+            time.sleep(0.1)
+            answers = asker.ask(Topic.STATUS, Telemetry, timeout_s=2.0)
         assert [(a.flight_state, a.battery_pct) for a in answers] == [(FlightState.FLYING, 80.0)]
         out = subprocess.run(tool(router, "get", "-s", "skyhand/v1/sky1/status", "--decoder", "skyhand"),
                              capture_output=True, text=True, timeout=30)
