@@ -4,8 +4,8 @@ A rule is calibrated on the rows its model trained on (never on the rows it is s
 each scored row, whether the command read may act; the commander's 0.6 floor applies before it in every case.
 
 - `floor`: nothing more (today).
-- `shape-rule`: what the pipeline's shape rule applies (shape_rules.CommandShapes: geometry-strict, thumb-in:0.2
-  and circle:0.4 together).
+- `shape-rule`: what the pipeline's shape rule applies (shape_rules.CommandShapes, every check together);
+  `shape-rule-2d` the same without the palm's depth (the rule as first shipped).
 - `front`: an open palm or victory sign only with the palm towards the camera (MediaPipe's handedness and the
   knuckles' turn, features.palm_faces_camera: the photos only, a CSV row has no handedness).
 - `geometry`: dataset.geometry_consistent on the predicted label: the finger pattern that command needs (open palm
@@ -22,6 +22,8 @@ each scored row, whether the command read may act; the commander's 0.6 floor app
 - `back-palm:Z`: `front-palm` where the depth agrees (the thumb tip Z palm lengths behind the knuckles).
 - `v-spread:S`: victory only with the index and middle tips S palm widths apart (not two fingers together).
 - `edge-on:W`: pointing and victory only with the palm at least W as wide as long in the image (`mute`).
+- `facing:N`: pointing, victory and fist only with the palm's plane in 3-D at least N square to the camera
+  (shape_rules.palm_facing, the photos' depth; a CSV row passes).
 - `thumb-in:T`: an open palm with the thumb tip past T of the way from knuckle 5 to 17 is a `four`; `circle:C`: an
   open palm, victory or pointing hand with thumb and index tips within C palm widths is an `ok` or a pinch.
 - `energy:Q`, `maxlogit:Q`: T·logsumexp(logits / T), the largest logit: accepted above the 1 - Q quantile of that
@@ -47,7 +49,8 @@ from services.vision_worker import features as F
 from services.vision_worker import shape_rules as SR
 from shared.vocabulary import COMMAND_SHAPE, GESTURES, OTHER
 
-RULE_HELP = ("floor, shape-rule, front, front-palm, back-palm:Z, v-spread:S, geometry, geometry-strict, "
+RULE_HELP = ("floor, shape-rule, shape-rule-2d, front, front-palm, back-palm:Z, facing:N, v-spread:S, geometry, "
+             "geometry-strict, "
              "geometry-strict3, upright:DEG, thumb-in:T, thumb-near:T, v-thumb:T, tip-pip:R, "
              "circle:C, edge-on:W, maha:Q, knn:Q, "
              "energy:Q, "
@@ -226,6 +229,20 @@ class EdgeOn(Uncalibrated):
         return ~np.isin(pred, self.LABELS) | (SR.palm_aspect(out.feat[:, : F.N_FEATURES]) >= self.limit)
 
 
+class Facing(Uncalibrated):
+    """`facing:N`: pointing, victory and fist only with the palm's plane in 3-D at least N square to the camera
+    (shape_rules.palm_facing): a hand turned edge-on with the index up is HaGRID's `mute`. A row without depth (the
+    CSV) passes."""
+
+    def __init__(self, limit: float) -> None:
+        self.limit = limit
+        self.name = f"facing:{limit:g}"
+
+    def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
+        turned = np.nan_to_num(SR.palm_facing(out.feat), nan=1.0) < self.limit
+        return ~(np.isin(pred, list(SR.FACING_LABELS)) & turned)
+
+
 class BackOfPalm(Uncalibrated):
     """`back-palm:Z`: an open palm is refused where MediaPipe's handedness and the knuckles' turn say the back of the
     hand faces the camera (features.palm_faces_camera) and its depth agrees: the thumb tip more than Z palm lengths
@@ -334,12 +351,13 @@ class FrontOnly(Uncalibrated):
 
 
 class LiveShapeRule(Uncalibrated):
-    """shape_rules.CommandShapes with its defaults: the composition the pipeline applies (PipelineSpec.shape_rule)."""
+    """shape_rules.CommandShapes with its defaults: the composition the pipeline applies (PipelineSpec.shape_rule).
+    `shape-rule-2d` is the same without the palm's depth (no `facing`, the back of a hand by the thumb's depth past
+    -0.05 palm lengths): the rule as first shipped, for comparison."""
 
-    name = "shape-rule"
-
-    def __init__(self) -> None:
-        self.shapes = SR.CommandShapes()
+    def __init__(self, flat: bool = False) -> None:
+        self.shapes = SR.CommandShapes(facing_min=None, back_thumb_depth=-0.05) if flat else SR.CommandShapes()
+        self.name = "shape-rule-2d" if flat else "shape-rule"
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
         return self.shapes.fits(out.feat, pred, out.palm_front)
@@ -371,21 +389,24 @@ def _one_rule(text: str) -> Rule:
     name, _, arg = text.partition(":")
     if name == "floor" and not arg:
         return Floor()
-    if name == "shape-rule" and not arg:
-        return LiveShapeRule()
+    if name in ("shape-rule", "shape-rule-2d") and not arg:
+        return LiveShapeRule(flat=name.endswith("2d"))
     if name == "front" and not arg:
         return FrontOnly()
     if name == "front-palm" and not arg:
         return FrontOnly(("open_palm",))
     if name in ("geometry", "geometry-strict", "geometry-strict3") and not arg:
         return Geometry(strict=name != "geometry", palm_fingers=3 if name.endswith("3") else 4)
-    if name in ("thumb-in", "thumb-near", "v-thumb", "tip-pip", "circle", "edge-on", "v-spread", "back-palm"):
+    if name in ("thumb-in", "thumb-near", "v-thumb", "tip-pip", "circle", "edge-on", "v-spread", "back-palm",
+                "facing"):
         try:
             limit = float(arg)
         except ValueError as exc:
             raise ValueError(f"rule {text!r}: {name} needs a number, e.g. {name}:0.3") from exc
         if name == "edge-on":
             return EdgeOn(limit)
+        if name == "facing":
+            return Facing(limit)
         if name == "v-spread":
             return VSpread(limit)
         return BackOfPalm(limit) if name == "back-palm" else ThumbTip(name, limit)

@@ -345,3 +345,28 @@ def test_the_shape_rule_knows_a_v_and_an_open_palm_from_their_look_alikes() -> N
     assert CommandShapes().fits(rows, labels).tolist() == [False, True, False, False, True]
     loose = CommandShapes(victory_thumb_across_min=None, victory_min_spread=0.0, palm_tip_pip_min=0.0)
     assert loose.fits(rows, labels).all()
+
+
+def test_a_pointing_hand_turned_edge_on_in_depth_is_refused_and_a_row_without_depth_passes() -> None:
+    from services.vision_worker.shape_rules import CommandShapes, palm_facing
+
+    def turned(kz: np.ndarray, deg: float) -> np.ndarray:
+        """The flat hand of the row turned `deg` about the image's vertical axis: x shrinks, z grows."""
+        p = kz.reshape(21, 2)
+        a = np.radians(deg)
+        pts = np.column_stack([p[:, 0] * np.cos(a) * 100.0, p[:, 1] * 100.0, p[:, 0] * np.sin(a) * 100.0])
+        return F.hand_features(pts, mirrored=True)
+
+    rows = np.stack([turned(POINT, 15.0), turned(POINT, 70.0), F.pad_to_input(F.normalize_kz42(POINT[None]))[0]])
+    facing = palm_facing(rows)
+    assert facing[0] == pytest.approx(np.cos(np.radians(15.0)), abs=1e-3)
+    assert facing[1] == pytest.approx(np.cos(np.radians(70.0)), abs=1e-3) and np.isnan(facing[2])
+    labels = ["point_left_user"] * 3
+    assert CommandShapes(palm_min_aspect=0.0).fits(rows, labels).tolist() == [True, False, True]
+    assert CommandShapes(palm_min_aspect=0.0, facing_min=None).fits(rows, labels).all()
+    # A thumb is held sideways: the check is not asked of it, only of pointing, V and fist.
+    assert CommandShapes(palm_min_aspect=0.0).fits(rows[1:2], ["thumbs_up"]).tolist() == \
+        CommandShapes(palm_min_aspect=0.0, facing_min=None).fits(rows[1:2], ["thumbs_up"]).tolist()
+    out = R.Outputs.of(np.zeros((3, 6)), np.zeros((3, 1)), rows, 1.0, np.full(3, -1, dtype=np.int8))
+    assert R.parse_rule("facing:0.8").accept(None, out, np.array(labels)).tolist() == [True, False, True]
+    assert R.parse_rule("facing:0.8").accept(None, out, np.array(["open_palm"] * 3)).all()

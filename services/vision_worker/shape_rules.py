@@ -2,9 +2,10 @@
 
 The landmark model reads any hand as the command it looks most like, including shapes no training row shows.
 These measures say what a command's own shape is made of, so a reading whose hand lacks it can be refused:
-which fingers are out, which way the hand points, where the thumb tip lies, how wide the palm looks. All but one
+which fingers are out, which way the hand points, where the thumb tip lies, how wide the palm looks. All but two
 are 2-D and mirror-invariant (a left hand measures as a right one), so they hold for the mirrored CSV rows and the
-camera's frames alike; the thumb's depth (MediaPipe's z) backs up the handedness in telling the back of a hand.
+camera's frames alike; MediaPipe's depth (z) tells how squarely the palm faces the camera and backs up the
+handedness in telling the back of a hand, where a row has it.
 `skyhand eval open-set` (offline/openset.py, offline/rejection.py) measures each as a rejection rule.
 """
 
@@ -19,6 +20,8 @@ EPS = 1e-6
 # tip, pip, mcp of the index, middle, ring and little finger
 FINGER_JOINTS: tuple[tuple[int, int, int], ...] = ((8, 6, 5), (12, 10, 9), (16, 14, 13), (20, 18, 17))
 POINTING_LABELS = frozenset({"pointing_up", "point_left_user", "point_right_user"})
+# The commands whose hand faces the camera squarely (a thumb is held sideways: it is not among them)
+FACING_LABELS = POINTING_LABELS | {"victory", "fist"}
 
 
 def _points(kz42: np.ndarray) -> np.ndarray:
@@ -118,6 +121,21 @@ def thumb_depth(feat: np.ndarray) -> np.ndarray:
     return out
 
 
+def palm_facing(feat: np.ndarray) -> np.ndarray:
+    """(n,) from kz42+z rows: how squarely the palm faces the camera in 3-D, |z| of the unit normal of the plane
+    through the wrist and knuckles 5 and 17: about 0.95 for a palm (or its back) towards the camera, small for one
+    turned edge-on. NaN where the row has no depth (flag 0)."""
+    f = np.asarray(feat, dtype=np.float64).reshape(len(feat), -1)
+    out = np.full(len(f), np.nan)
+    if f.shape[1] < N_INPUT:
+        return out
+    p = np.concatenate([_points(f), f[:, N_FEATURES : N_FEATURES + N_LANDMARKS, None]], axis=2)
+    normal = np.cross(p[:, 5] - p[:, 0], p[:, 17] - p[:, 0])
+    real = f[:, N_INPUT - 1] > 0.5
+    out[real] = (np.abs(normal[:, 2]) / (np.linalg.norm(normal, axis=1) + EPS))[real]
+    return out
+
+
 class CommandShapes(BaseModel):
     """The shape rule as the pipeline applies it (PipelineSpec.shape_rule): a command counts only where the hand
     has that command's own shape. Each limit is one of the measures above (0 or None: that check off); `skyhand eval
@@ -144,7 +162,11 @@ class CommandShapes(BaseModel):
     victory_thumb_across_min: float | None = -0.6
     # An open palm whose back faces the camera (handedness and knuckles' turn) with the thumb tip more than this many
     # palm lengths behind the knuckles (its depth) is the back of a hand: HaGRID's `stop_inverted`. None: off.
-    back_thumb_depth: float | None = -0.05
+    back_thumb_depth: float | None = -0.15
+    # Pointing, V and fist: the palm's plane in 3-D (palm_facing) at least this square to the camera; the same hand
+    # turned edge-on, the index up, is a `mute` that the image's outline alone (palm_min_aspect) passes where the
+    # hand is turned only partly. Rows without depth (the CSV) pass. None: off.
+    facing_min: float | None = 0.8
 
     def fits(self, feat: np.ndarray, labels: np.ndarray | list[str], palm_front: np.ndarray | None = None
              ) -> np.ndarray:
@@ -165,6 +187,9 @@ class CommandShapes(BaseModel):
         ok &= (lab != "victory") | (v_spread(kz) >= self.victory_min_spread)
         if self.victory_thumb_across_min is not None:
             ok &= (lab != "victory") | (thumb_across_palm(kz) >= self.victory_thumb_across_min)
+        if self.facing_min is not None:
+            turned = np.nan_to_num(palm_facing(kz), nan=1.0) < self.facing_min
+            ok &= ~(np.isin(lab, list(FACING_LABELS)) & turned)
         if self.back_thumb_depth is not None and palm_front is not None:
             behind = np.nan_to_num(thumb_depth(kz), nan=-np.inf) > self.back_thumb_depth
             ok &= ~palm | ~((np.asarray(palm_front) == 0) & behind)
