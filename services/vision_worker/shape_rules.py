@@ -160,8 +160,9 @@ class CommandShapes(BaseModel):
     # V: the thumb tip at least this far along knuckle 5 -> 17, holding the folded fingers (a V with the thumb held
     # out is a three, and most of HaGRID's `none` hands read as a V). None: off.
     victory_thumb_across_min: float | None = -0.6
-    # An open palm whose back faces the camera (handedness and knuckles' turn) with the thumb tip more than this many
-    # palm lengths behind the knuckles (its depth) is the back of a hand: HaGRID's `stop_inverted`. None: off.
+    # An open palm whose back faces the camera (handedness and knuckles' turn) with the thumb tip's depth past this
+    # (thumb_depth, in palm lengths; -0.15: less than 0.15 in front of the knuckles, where a palm's thumb lies about
+    # 0.18 in front) is the back of a hand: HaGRID's `stop_inverted`. None: off.
     back_thumb_depth: float | None = -0.15
     # Pointing, V and fist: the palm's plane in 3-D (palm_facing) at least this square to the camera; the same hand
     # turned edge-on, the index up, is a `mute` that the image's outline alone (palm_min_aspect) passes where the
