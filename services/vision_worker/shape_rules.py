@@ -22,6 +22,14 @@ FINGER_JOINTS: tuple[tuple[int, int, int], ...] = ((8, 6, 5), (12, 10, 9), (16, 
 POINTING_LABELS = frozenset({"pointing_up", "point_left_user", "point_right_user"})
 # The commands whose hand faces the camera squarely (a thumb is held sideways: it is not among them)
 FACING_LABELS = POINTING_LABELS | {"victory", "fist"}
+OUTLINE_LABELS = POINTING_LABELS | {"victory"}  # a palm seen edge-on is no pointing hand nor V
+CIRCLE_LABELS = OUTLINE_LABELS | {"open_palm"}  # thumb and index tips apart
+
+
+def _among(labels: np.ndarray, wanted: frozenset[str]) -> np.ndarray:
+    """(n,) bool: each label is one of `wanted` (a set lookup: np.isin costs tens of microseconds on the one or two
+    hands of a frame)."""
+    return np.fromiter((label in wanted for label in labels), dtype=bool, count=len(labels))
 
 
 def _points(kz42: np.ndarray) -> np.ndarray:
@@ -129,10 +137,13 @@ def palm_facing(feat: np.ndarray) -> np.ndarray:
     out = np.full(len(f), np.nan)
     if f.shape[1] < N_INPUT:
         return out
-    p = np.concatenate([_points(f), f[:, N_FEATURES : N_FEATURES + N_LANDMARKS, None]], axis=2)
-    normal = np.cross(p[:, 5] - p[:, 0], p[:, 17] - p[:, 0])
+    xy = _points(f)
+    z = f[:, N_FEATURES : N_FEATURES + N_LANDMARKS]
+    (ax, ay), az = (xy[:, 5] - xy[:, 0]).T, z[:, 5] - z[:, 0]
+    (bx, by), bz = (xy[:, 17] - xy[:, 0]).T, z[:, 17] - z[:, 0]
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx  # (a × b), written out: np.cross is slow
     real = f[:, N_INPUT - 1] > 0.5
-    out[real] = (np.abs(normal[:, 2]) / (np.linalg.norm(normal, axis=1) + EPS))[real]
+    out[real] = (np.abs(nz) / (np.sqrt(nx * nx + ny * ny + nz * nz) + EPS))[real]
     return out
 
 
@@ -182,15 +193,15 @@ class CommandShapes(BaseModel):
         ok &= ~palm | (thumb_across_palm(kz) <= self.thumb_across_max)
         ok &= ~palm | (thumb_to_middle_knuckle(kz) > self.thumb_middle_min_gap)
         ok &= ~palm | (thumb_tip_to_index_tip_over_pip(kz) >= self.palm_tip_pip_min)
-        circled = np.isin(lab, ["open_palm", "victory", *POINTING_LABELS])
+        circled = _among(lab, CIRCLE_LABELS)
         ok &= ~circled | (thumb_index_gap(kz) > self.thumb_index_min_gap)
-        ok &= ~np.isin(lab, ["victory", *POINTING_LABELS]) | (palm_aspect(kz) >= self.palm_min_aspect)
+        ok &= ~_among(lab, OUTLINE_LABELS) | (palm_aspect(kz) >= self.palm_min_aspect)
         ok &= (lab != "victory") | (v_spread(kz) >= self.victory_min_spread)
         if self.victory_thumb_across_min is not None:
             ok &= (lab != "victory") | (thumb_across_palm(kz) >= self.victory_thumb_across_min)
         if self.facing_min is not None:
             turned = np.nan_to_num(palm_facing(kz), nan=1.0) < self.facing_min
-            ok &= ~(np.isin(lab, list(FACING_LABELS)) & turned)
+            ok &= ~(_among(lab, FACING_LABELS) & turned)
         if self.back_thumb_depth is not None and palm_front is not None:
             behind = np.nan_to_num(thumb_depth(kz), nan=-np.inf) > self.back_thumb_depth
             ok &= ~palm | ~((np.asarray(palm_front) == 0) & behind)
