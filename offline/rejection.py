@@ -239,8 +239,7 @@ class Facing(Uncalibrated):
         self.name = f"facing:{limit:g}"
 
     def accept(self, state: object, out: Outputs, pred: np.ndarray) -> np.ndarray:
-        turned = np.nan_to_num(SR.palm_facing(out.feat), nan=1.0) < self.limit
-        return ~(np.isin(pred, list(SR.FACING_LABELS)) & turned)
+        return ~SR.turned_away(out.feat, pred, self.limit)
 
 
 class BackOfPalm(Uncalibrated):

@@ -147,6 +147,13 @@ def palm_facing(feat: np.ndarray) -> np.ndarray:
     return out
 
 
+def turned_away(feat: np.ndarray, labels: np.ndarray, limit: float) -> np.ndarray:
+    """(n,) bool: a pointing, V or fist label on a hand whose palm faces the camera less than `limit`
+    (palm_facing); a row without depth is not turned away."""
+    turned = np.nan_to_num(palm_facing(feat), nan=1.0) < limit
+    return _among(labels, FACING_LABELS) & turned
+
+
 class CommandShapes(BaseModel):
     """The shape rule as the pipeline applies it (PipelineSpec.shape_rule): a command counts only where the hand
     has that command's own shape. Each limit is one of the measures above (0 or None: that check off); `skyhand eval
@@ -200,8 +207,7 @@ class CommandShapes(BaseModel):
         if self.victory_thumb_across_min is not None:
             ok &= (lab != "victory") | (thumb_across_palm(kz) >= self.victory_thumb_across_min)
         if self.facing_min is not None:
-            turned = np.nan_to_num(palm_facing(kz), nan=1.0) < self.facing_min
-            ok &= ~(_among(lab, FACING_LABELS) & turned)
+            ok &= ~turned_away(kz, lab, self.facing_min)
         if self.back_thumb_depth is not None and palm_front is not None:
             behind = np.nan_to_num(thumb_depth(kz), nan=-np.inf) > self.back_thumb_depth
             ok &= ~palm | ~((np.asarray(palm_front) == 0) & behind)
